@@ -1,0 +1,3 @@
+from pickgraph.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""The node feature vector f(v) in R^(2N+9) of the paper (Fig. 3), in one place.
+
+Layout, for N types::
+
+    [0, N)       one-hot object type (zeros on goal nodes)
+    [N, 2N)      one-hot goal type (zeros on object nodes)
+    2N .. 2N+2   x, y, z (world frame, metres)
+    2N+3 .. 2N+6 quaternion q0..q3 = (w, x, y, z), sign fixed so that w >= 0
+    2N+7         reachable (paper IV-C)
+    2N+8         placed (object in a goal of its type) / filled (goal holding an object of its type)
+
+Nodes are ordered objects first, then goals.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pickgraph.policy.scene import Scene, TaskState
+
+POSE = slice(-9, -2)
+
+
+def feature_size(n_types: int) -> int:
+    return 2 * n_types + 9
+
+
+def reachable_column(n_types: int) -> int:
+    return 2 * n_types + 7
+
+
+def encode(scene: Scene, state: TaskState, n_types: int) -> np.ndarray:
+    """Features of every node of ``scene`` as float32 [n_objects + n_goals, 2N+9]."""
+    n_o, n_g = len(scene.objects), len(scene.goals)
+    out = np.zeros((n_o + n_g, feature_size(n_types)), dtype=np.float32)
+    entities = scene.entities
+    types = np.array([e.type for e in entities], dtype=np.int64)
+    out[np.arange(n_o), types[:n_o]] = 1.0
+    out[n_o + np.arange(n_g), n_types + types[n_o:]] = 1.0
+    quat = np.array([e.orientation for e in entities], dtype=np.float32).reshape(-1, 4)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
+    out[:, 2 * n_types : 2 * n_types + 3] = np.array([e.position for e in entities]).reshape(-1, 3)
+    out[:, 2 * n_types + 3 : 2 * n_types + 7] = quat
+    obj_reach, goal_reach = state.reachability()
+    out[:, reachable_column(n_types)] = obj_reach + goal_reach
+    out[:, -1] = state.placed() + state.filled()
+    return out
+
+
+def mark_chosen(features: np.ndarray, n_objects: int, chosen: int, n_types: int) -> np.ndarray:
+    """GNN_goal's input: the chosen object is the only reachable object (paper IV-D)."""
+    out = features.copy()
+    column = reachable_column(n_types)
+    out[:n_objects, column] = 0.0
+    out[chosen, column] = 1.0
+    return out

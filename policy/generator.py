@@ -1,0 +1,170 @@
+"""Synthetic tasks and expert demonstrations (paper V-A).
+
+A task is drawn with every variable the paper names (types, objects per type, object stacks,
+goal stacks, positions, table height) and is completable by construction: the generator first
+draws the goal stacks and a random order in which they can be filled (bottom up), then deals that
+sequence of types onto the object stacks so that each stack is emptied top down in the same
+order. Every completable scene can arise this way (it has at least one such completion), while
+independent draws of object and goal stacks are rarely completable (~12-20 % at 18 objects and
+4 types, ~1 % with 8 types).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pickgraph.policy.scene import Entity, Feasibility, Scene, TaskState
+from pickgraph.proto.world import (
+    CUBE_EDGE_M,
+    TABLE_Z_M,
+    TEST_DISC_CENTRE_M,
+    TEST_DISC_RADIUS_M,
+    WORKSPACE_X_M,
+    WORKSPACE_Y_M,
+)
+
+Region = Literal["train", "anywhere", "disc"]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """The variables of a task instance; ranges are inclusive."""
+
+    type_slots: int = 5
+    """Type ids are drawn from ``range(type_slots)`` (the model's N)."""
+    types: tuple[int, int] = (1, 5)
+    objects: tuple[int, int] = (1, 12)
+    object_stacks: tuple[int, int] = (1, 4)
+    goal_stacks: tuple[int, int] = (1, 4)
+    region: Region = "train"
+    """``train`` keeps out of the test disc; ``anywhere`` uses the whole workspace; ``disc`` only it."""
+    table_z: float = TABLE_Z_M
+    random_yaw: bool = True
+    stack_spacing: float = 0.05
+    """Smallest distance between two stack centres (room for the gripper's fingers)."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One state-action pair of a demonstration."""
+
+    scene: Scene
+    state: TaskState
+    object: int
+    goal: int
+
+
+def composition(total: int, parts: int, rng: np.random.Generator) -> list[int]:
+    """A uniformly random split of ``total`` into ``parts`` positive sizes."""
+    cuts = np.sort(rng.choice(np.arange(1, total), size=parts - 1, replace=False)) if parts > 1 else []
+    edges = [0, *cuts, total]
+    return [int(b - a) for a, b in itertools.pairwise(edges)]
+
+
+def _in_region(x: float, y: float, region: Region) -> bool:
+    in_disc = math.dist((x, y), TEST_DISC_CENTRE_M) < TEST_DISC_RADIUS_M
+    return {"train": not in_disc, "anywhere": True, "disc": in_disc}[region]
+
+
+def stack_sites(count: int, spec: TaskSpec, rng: np.random.Generator) -> list[tuple[float, float]]:
+    """``count`` stack centres in the spec's region, pairwise at least ``stack_spacing`` apart."""
+    margin = CUBE_EDGE_M / 2
+    sites: list[tuple[float, float]] = []
+    for _ in range(10_000):
+        if len(sites) == count:
+            return sites
+        x = rng.uniform(WORKSPACE_X_M[0] + margin, WORKSPACE_X_M[1] - margin)
+        y = rng.uniform(WORKSPACE_Y_M[0] + margin, WORKSPACE_Y_M[1] - margin)
+        if _in_region(x, y, spec.region) and all(math.dist((x, y), s) >= spec.stack_spacing for s in sites):
+            sites.append((x, y))
+    raise ValueError(f"cannot place {count} stacks {spec.stack_spacing} m apart in region {spec.region!r}")
+
+
+def _yaw_quaternion(rng: np.random.Generator, random_yaw: bool) -> tuple[float, float, float, float]:
+    yaw = rng.uniform(0.0, 2.0 * math.pi) if random_yaw else 0.0
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def _stack(
+    site: tuple[float, float],
+    types: list[int],
+    kind: str,
+    first_id: int,
+    spec: TaskSpec,
+    rng: np.random.Generator,
+) -> list[Entity]:
+    """Cubes bottom up on one site."""
+    prefix = "o" if kind == "object" else "g"
+    return [
+        Entity(
+            id=f"{prefix}{first_id + level}",
+            kind="object" if kind == "object" else "goal",
+            type=t,
+            position=(site[0], site[1], spec.table_z + CUBE_EDGE_M * (level + 0.5)),
+            orientation=_yaw_quaternion(rng, spec.random_yaw),
+        )
+        for level, t in enumerate(types)
+    ]
+
+
+def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None = None) -> Scene:
+    """A completable task drawn from ``spec`` (``n_objects`` overrides the spec's range)."""
+    n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
+    n_types = int(rng.integers(spec.types[0], min(spec.types[1], n, spec.type_slots) + 1))
+    type_ids = rng.choice(spec.type_slots, size=n_types, replace=False)
+    counts = composition(n, n_types, rng)
+    type_bag = [int(t) for t, c in zip(type_ids, counts, strict=True) for _ in range(c)]
+
+    goal_sizes = composition(n, int(rng.integers(spec.goal_stacks[0], min(spec.goal_stacks[1], n) + 1)), rng)
+    object_sizes = composition(
+        n, int(rng.integers(spec.object_stacks[0], min(spec.object_stacks[1], n) + 1)), rng
+    )
+    goal_types = [int(t) for t in rng.permutation(type_bag)]
+    goal_columns, start = [], 0
+    for size in goal_sizes:
+        goal_columns.append(goal_types[start : start + size])
+        start += size
+
+    # A random bottom-up filling order of the goal stacks, i.e. the types in the order of the moves.
+    levels = [0] * len(goal_columns)
+    order: list[int] = []
+    for s in rng.permutation([s for s, size in enumerate(goal_sizes) for _ in range(size)]):
+        order.append(goal_columns[s][levels[s]])
+        levels[s] += 1
+    # Deal the moves onto the object stacks; each stack is emptied top down, so it is built bottom up
+    # from its last move to its first.
+    object_columns: list[list[int]] = [[] for _ in object_sizes]
+    for move, s in enumerate(
+        rng.permutation([s for s, size in enumerate(object_sizes) for _ in range(size)])
+    ):
+        object_columns[s].append(order[move])
+    object_columns = [column[::-1] for column in object_columns]
+
+    sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
+    goals: list[Entity] = []
+    for site, column in zip(sites, goal_columns, strict=False):
+        goals += _stack(site, column, "goal", len(goals), spec, rng)
+    objects: list[Entity] = []
+    for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
+        objects += _stack(site, column, "object", len(objects), spec, rng)
+    return Scene(tuple(objects), tuple(goals))
+
+
+def demonstrate(scene: Scene, rng: np.random.Generator) -> list[Step]:
+    """The expert's demonstration: at each step, a random valid move that keeps the task completable."""
+    state = TaskState.of(scene)
+    search = Feasibility(state.layout)
+    if not search.completable(state):
+        raise ValueError("the task cannot be completed")
+    steps: list[Step] = []
+    while not state.done:
+        good = search.good_moves(state)
+        obj, goal = good[int(rng.integers(len(good)))]
+        steps.append(Step(scene, state, obj, goal))
+        scene, state = scene.move(obj, goal), state.apply(obj, goal)
+    return steps

@@ -1,0 +1,221 @@
+"""The planner: a scene in, a decision (which object, which goal) out — Algorithm 1 of the paper.
+
+``o* = argmax p_obj`` over the objects, then GNN_goal runs on the graph in which o* is the only
+reachable object and ``g* = argmax p_goal`` over the goals. Scenes are batched: one forward pass
+per GNN for any number of scenes.
+
+The guard (on by default, off for evaluation) makes the answer safe to execute: when the GNN's
+pair breaks the rule, or walks into a deadlock while a move that keeps the task completable
+exists, it is replaced by the best-scoring good pair and the decision says so and why.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from pickgraph.policy import checkpoint
+from pickgraph.policy.features import encode, feature_size, mark_chosen
+from pickgraph.policy.layers import DenseSAGEConv
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.policy.scene import Entity, Feasibility, Scene, SearchBudgetExceeded, TaskState
+
+Status = Literal["ok", "done", "deadlock"]
+
+GUARD_SEARCH_BUDGET = 20_000
+"""States the guard's feasibility search may visit per decision before it settles for validity."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    status: Status
+    object: Entity | None
+    goal: Entity | None
+    object_scores: dict[str, float]
+    goal_scores: dict[str, float]
+    corrected: bool = False
+    correction: str | None = None
+
+
+@dataclass
+class _Pending:
+    """A scene on its way through the cascade."""
+
+    scene: Scene
+    state: TaskState
+    features: np.ndarray
+    p_obj: np.ndarray | None = None
+    p_goal: np.ndarray | None = None
+    obj: int = -1
+    goal: int = -1
+
+
+def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    size = max(len(a) for a in arrays)
+    x = np.zeros((len(arrays), size, width), np.float32)
+    mask = np.zeros((len(arrays), size), np.float32)
+    for k, a in enumerate(arrays):
+        x[k, : len(a)] = a
+        mask[k, : len(a)] = 1.0
+    return torch.from_numpy(x), torch.from_numpy(mask)
+
+
+def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
+    """Why (obj, goal) breaks the rule, or None when it is a valid move."""
+    layout = state.layout
+    if obj not in state.pickable():
+        return f"object index {obj} is not a highest free object"
+    if goal not in state.open_goals():
+        return f"goal index {goal} is not a lowest free goal"
+    if layout.object_types[obj] != layout.goal_types[goal]:
+        return f"type mismatch: object type {layout.object_types[obj]}, goal type {layout.goal_types[goal]}"
+    return None
+
+
+def _compiled(net: torch.nn.Module, width: int) -> torch.nn.Module:
+    """A traced, frozen copy for inference: half the per-call overhead of eager mode.
+
+    Only the SAGE layers are traced (their ops do not depend on the graph size); GAT stays eager.
+    """
+    if not all(isinstance(c, DenseSAGEConv) for c in net.convs):  # type: ignore[union-attr]
+        return net
+    example = (torch.zeros(1, 2, width), torch.ones(1, 2))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter(
+            "ignore", DeprecationWarning
+        )  # TorchScript still works; nothing replaces it on CPU yet
+        return torch.jit.freeze(torch.jit.trace(net.eval(), example))
+
+
+class Planner:
+    """Holds a trained two-GNN policy and answers decisions."""
+
+    def __init__(self, policy: TwoGNNPolicy, card: dict[str, Any], guard: bool = True, threads: int = 1):
+        self.policy = policy.eval()
+        self.card = card
+        self.guard = guard
+        self.n_types = policy.config.n_types
+        self._width = feature_size(self.n_types)
+        torch.set_num_threads(threads)
+        torch.set_flush_denormal(True)
+        self._gnn_obj = _compiled(policy.gnn_obj, self._width)
+        self._gnn_goal = _compiled(policy.gnn_goal, self._width)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, guard: bool = True, threads: int = 1) -> Planner:
+        """The model at ``path`` (the shipped default when None)."""
+        model = checkpoint.load(path)
+        return cls(model.policy, model.card, guard=guard, threads=threads)
+
+    @classmethod
+    def random(cls, n_types: int = 5, seed: int = 0, guard: bool = True) -> Planner:
+        """An untrained policy: the same interface, for tests of what surrounds the planner."""
+        torch.manual_seed(seed)
+        policy = TwoGNNPolicy(PolicyConfig(n_types=n_types))
+        return cls(policy, {"model_id": f"untrained-{seed}", "config": policy.config.model_dump()}, guard)
+
+    @property
+    def model_id(self) -> str:
+        return str(self.card["model_id"])
+
+    def validate(self, scene: Scene) -> None:
+        scene.validate(self.n_types)
+
+    def decide(self, scene: Scene, guard: bool | None = None) -> Decision:
+        return self.decide_batch([scene], guard)[0]
+
+    def decide_batch(self, scenes: Sequence[Scene], guard: bool | None = None) -> list[Decision]:
+        for scene in scenes:
+            self.validate(scene)
+        states = [TaskState.of(s) for s in scenes]
+        return self._decide(scenes, states, self.guard if guard is None else guard)
+
+    @torch.no_grad()
+    def _goal_scores(self, pending: Sequence[_Pending]) -> None:
+        """Run GNN_goal with each scene's chosen object marked as the only reachable one."""
+        inputs = [mark_chosen(p.features, len(p.scene.objects), p.obj, self.n_types) for p in pending]
+        x, mask = _batch(inputs, self._width)
+        probs = torch.sigmoid(self._gnn_goal(x, mask)).numpy()
+        for k, p in enumerate(pending):
+            n_o = len(p.scene.objects)
+            p.p_goal = probs[k, n_o : len(p.features)]
+            p.goal = int(p.p_goal.argmax())
+
+    @torch.no_grad()
+    def _decide(self, scenes: Sequence[Scene], states: Sequence[TaskState], guard: bool) -> list[Decision]:
+        decisions: list[Decision | None] = [None] * len(scenes)
+        pending: dict[int, _Pending] = {}
+        for k, (scene, state) in enumerate(zip(scenes, states, strict=True)):
+            if state.done or state.deadlocked:
+                decisions[k] = Decision("done" if state.done else "deadlock", None, None, {}, {})
+            else:
+                pending[k] = _Pending(scene, state, encode(scene, state, self.n_types))
+        if pending:
+            x, mask = _batch([p.features for p in pending.values()], self._width)
+            probs = torch.sigmoid(self._gnn_obj(x, mask)).numpy()
+            for row, p in enumerate(pending.values()):
+                p.p_obj = probs[row, : len(p.scene.objects)]
+                p.obj = int(p.p_obj.argmax())
+            self._goal_scores(list(pending.values()))
+        reasons = {k: self._guard_reason(p) for k, p in pending.items()} if guard else {}
+        corrected = {k: pending[k] for k, why in reasons.items() if why is not None}
+        regoal = [p for p in corrected.values() if self._correct(p)]
+        if regoal:
+            self._goal_scores(regoal)
+        for p in corrected.values():
+            p.goal = self._best_goal(p)
+        for k, p in pending.items():
+            assert p.p_obj is not None and p.p_goal is not None
+            decisions[k] = Decision(
+                "ok",
+                p.scene.objects[p.obj],
+                p.scene.goals[p.goal],
+                {e.id: float(v) for e, v in zip(p.scene.objects, p.p_obj, strict=True)},
+                {e.id: float(v) for e, v in zip(p.scene.goals, p.p_goal, strict=True)},
+                corrected=k in corrected,
+                correction=reasons.get(k),
+            )
+        return [d for d in decisions if d is not None]
+
+    # The guard -----------------------------------------------------------------------------------
+
+    @staticmethod
+    def _good_moves(state: TaskState) -> list[tuple[int, int]]:
+        """Valid moves that keep the task completable; all valid moves if the search runs out."""
+        try:
+            return Feasibility(state.layout, budget=GUARD_SEARCH_BUDGET).good_moves(state) or state.moves()
+        except SearchBudgetExceeded:
+            return state.moves()
+
+    def _guard_reason(self, p: _Pending) -> str | None:
+        why = _why_not(p.state, p.obj, p.goal)
+        if why is not None:
+            return why
+        search = Feasibility(p.state.layout, budget=GUARD_SEARCH_BUDGET)
+        try:
+            if search.completable(p.state.apply(p.obj, p.goal)) or not search.completable(p.state):
+                return None
+        except SearchBudgetExceeded:
+            return None
+        return "the move leads into a deadlock; another move keeps the task completable"
+
+    def _correct(self, p: _Pending) -> bool:
+        """Switch to the best-scoring object of a good move; True when GNN_goal must run again."""
+        assert p.p_obj is not None
+        good = self._good_moves(p.state)
+        objects = {o for o, _ in good}
+        best = max(objects, key=lambda o: p.p_obj[o])  # type: ignore[index]
+        changed = best != p.obj
+        p.obj = best
+        return changed
+
+    def _best_goal(self, p: _Pending) -> int:
+        assert p.p_goal is not None
+        goals = [g for o, g in self._good_moves(p.state) if o == p.obj]
+        return max(goals, key=lambda g: p.p_goal[g])  # type: ignore[index]

@@ -1,0 +1,128 @@
+"""Named test scenarios: the tasks behind the paper's Tables I-III and Fig. 4.
+
+Test scenes use the whole workspace, the disc that training avoids included, and are completable
+(see ``generator``). A scenario is a list of points (one for Table I, one per type count for
+Table II, one per object count for Fig. 4); each point draws a scene from a seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from pickgraph.policy.generator import TaskSpec, composition, sample_task, stack_sites
+from pickgraph.policy.scene import Entity, Scene
+from pickgraph.proto.world import CUBE_EDGE_M
+
+TEST = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
+
+
+@dataclass(frozen=True)
+class Point:
+    label: str
+    x: float
+    """The swept variable (object count, type count), for plots."""
+    draw: Callable[[np.random.Generator], Scene]
+    needs_types: int = 1
+    """Type slots the model must have for this point."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    sweep: str
+    points: tuple[Point, ...]
+
+
+def _typed(n_objects: int, n_types: int, slots: int) -> Callable[[np.random.Generator], Scene]:
+    spec = replace(TEST, type_slots=max(slots, n_types), types=(n_types, n_types), objects=(n_objects,) * 2)
+    return lambda rng: sample_task(spec, rng)
+
+
+def _single_type(rng: np.random.Generator, slots: int) -> int:
+    return int(rng.integers(slots))
+
+
+def pyramid_goals(t: int, site: tuple[float, float]) -> list[Entity]:
+    """A 3-2-1 pyramid of six goals: each upper goal rests on two goals, half an edge apart."""
+    goals = []
+    for level, count in enumerate((3, 2, 1)):
+        for k in range(count):
+            x = site[0] + (k - (count - 1) / 2) * CUBE_EDGE_M
+            z = TEST.table_z + CUBE_EDGE_M * (level + 0.5)
+            goals.append(Entity(f"g{len(goals)}", "goal", t, (x, site[1], z)))
+    return goals
+
+
+def _stacks_of(
+    kind: str, t: int, sizes: list[int], sites: list[tuple[float, float]], first: int = 0
+) -> list[Entity]:
+    out = []
+    for site, size in zip(sites, sizes, strict=True):
+        for level in range(size):
+            z = TEST.table_z + CUBE_EDGE_M * (level + 0.5)
+            idx = first + len(out)
+            out.append(Entity(f"{kind[0]}{idx}", kind, t, (site[0], site[1], z)))  # type: ignore[arg-type]
+    return out
+
+
+def _pyramid6(slots: int) -> Callable[[np.random.Generator], Scene]:
+    def draw(rng: np.random.Generator) -> Scene:
+        t = _single_type(rng, slots)
+        n_stacks = int(rng.integers(1, 4))
+        sites = stack_sites(1 + n_stacks, replace(TEST, stack_spacing=0.08), rng)
+        goals = pyramid_goals(t, sites[0])
+        objects = _stacks_of("object", t, composition(6, n_stacks, rng), sites[1:])
+        return Scene(tuple(objects), tuple(goals))
+
+    return draw
+
+
+def _block_stacking(
+    n: int, goal_stacks: tuple[int, int], slots: int
+) -> Callable[[np.random.Generator], Scene]:
+    spec = replace(TEST, type_slots=slots, types=(1, 1), objects=(n, n), goal_stacks=goal_stacks)
+    return lambda rng: sample_task(spec, rng)
+
+
+def _stack3x3(slots: int) -> Callable[[np.random.Generator], Scene]:
+    def draw(rng: np.random.Generator) -> Scene:
+        t = _single_type(rng, slots)
+        n_stacks = int(rng.integers(1, 4))
+        sites = stack_sites(3 + n_stacks, TEST, rng)
+        goals = _stacks_of("goal", t, [3, 3, 3], sites[:3])
+        objects = _stacks_of("object", t, composition(9, n_stacks, rng), sites[3:])
+        return Scene(tuple(objects), tuple(goals))
+
+    return draw
+
+
+def scenario(name: str, type_slots: int) -> Scenario:
+    """The scenario ``name`` for a model with ``type_slots`` types."""
+    if name == "table1":
+        points: tuple[Point, ...] = (Point("18 objects, 4 types", 18, _typed(18, 4, type_slots), 4),)
+        return Scenario(name, "Table I: 18 objects of 4 types, object and goal stacks 1-4", "objects", points)
+    if name == "table2":
+        points = tuple(Point(f"{n} types", n, _typed(18, n, type_slots), n) for n in range(3, 9))
+        return Scenario(name, "Table II: 18 objects of N types, N = 3..8, stacks 1-4", "types", points)
+    if name == "fig4":
+        points = tuple(Point(f"{n} objects", n, _typed(n, 4, type_slots), 4) for n in range(4, 41, 4))
+        return Scenario(name, "Fig. 4: 4 types, 4..40 objects, stacks 1-4", "objects", points)
+    if name == "pyramid6":
+        points = (Point("6-pyramid", 6, _pyramid6(type_slots)),)
+        return Scenario(name, "Table III: one type, six goals in a 3-2-1 pyramid", "objects", points)
+    if name == "stack3x3":
+        points = (Point("3-block 3-stack", 9, _stack3x3(type_slots)),)
+        return Scenario(name, "Table III: one type, three goal stacks of three", "objects", points)
+    if name == "stack40":
+        points = (Point("40-block stacking", 40, _block_stacking(40, (1, 4), type_slots)),)
+        return Scenario(
+            name, "Table III: one type, 40 objects, object and goal stacks 1-4", "objects", points
+        )
+    raise KeyError(f"unknown scenario {name!r}; scenarios are {', '.join(SCENARIOS)}")
+
+
+SCENARIOS = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40")

@@ -1,0 +1,224 @@
+"""Training both GNNs on expert demonstrations with the paper's per-node BCE (IV-D, Eq. 1).
+
+Targets per state: ``P_y_obj`` is 1 at the expert's object o* and goal g*; ``P_y_goal`` is 1 at
+o* and at every open goal of o*'s type. GNN_goal is trained on the graph in which o* is the only
+reachable object (the expert's object, not GNN_obj's choice), so the two train independently.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from pickgraph.policy.features import encode, mark_chosen, reachable_column
+from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+
+
+class DataConfig(BaseModel):
+    """The synthetic demonstrations (paper V-A)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    demos: int = Field(1000, ge=1, description="training demonstrations (task instances)")
+    max_types: int = Field(5, ge=1, description="types per demonstration are drawn from 1..max_types")
+    max_objects: int = Field(12, ge=1, description="objects per demonstration are drawn from 1..max_objects")
+    max_stacks: int = Field(
+        4, ge=1, description="object stacks and goal stacks are each drawn from 1..max_stacks"
+    )
+    random_yaw: bool = True
+    validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+
+    def task_spec(self, type_slots: int) -> TaskSpec:
+        return TaskSpec(
+            type_slots=type_slots,
+            types=(1, self.max_types),
+            objects=(1, self.max_objects),
+            object_stacks=(1, self.max_stacks),
+            goal_stacks=(1, self.max_stacks),
+            region="train",
+            random_yaw=self.random_yaw,
+        )
+
+
+class TrainConfig(BaseModel):
+    """Everything that decides a training run; written into the model card."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    policy: PolicyConfig = PolicyConfig()
+    data: DataConfig = DataConfig()
+    seed: int = 0
+    epochs: int = Field(200, ge=1, description="upper bound on epochs")
+    min_epochs: int = Field(80, ge=0, description="no early stop before this (type matching 'clicks' late)")
+    patience: int = Field(30, ge=1, description="epochs without a better validation accuracy before stopping")
+    batch_size: int = Field(64, ge=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    threads: int = Field(1, ge=1, description="torch threads")
+
+
+@dataclass
+class Batchable:
+    """Padded tensors of many states: features [S, M, F], targets and node mask [S, M]."""
+
+    x_obj: torch.Tensor
+    x_goal: torch.Tensor
+    y_obj: torch.Tensor
+    y_goal: torch.Tensor
+    mask: torch.Tensor
+    is_object: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.x_obj.shape[0]
+
+    def take(self, index: torch.Tensor) -> Batchable:
+        return Batchable(*(t[index] for t in vars(self).values()))
+
+
+def encode_steps(steps: list[Step], n_types: int) -> Batchable:
+    """The training tensors of demonstration steps."""
+    size = max(len(s.scene.entities) for s in steps)
+    f = 2 * n_types + 9
+    x_obj = np.zeros((len(steps), size, f), np.float32)
+    x_goal = np.zeros_like(x_obj)
+    y_obj = np.zeros((len(steps), size), np.float32)
+    y_goal = np.zeros_like(y_obj)
+    mask = np.zeros_like(y_obj)
+    is_object = np.zeros_like(y_obj)
+    for k, step in enumerate(steps):
+        n_o, m = len(step.scene.objects), len(step.scene.entities)
+        features = encode(step.scene, step.state, n_types)
+        x_obj[k, :m] = features
+        x_goal[k, :m] = mark_chosen(features, n_o, step.object, n_types)
+        mask[k, :m] = 1.0
+        is_object[k, :n_o] = 1.0
+        y_obj[k, [step.object, n_o + step.goal]] = 1.0
+        obj_type = step.state.layout.object_types[step.object]
+        same_type = [g for g in step.state.open_goals() if step.state.layout.goal_types[g] == obj_type]
+        y_goal[k, [step.object, *(n_o + g for g in same_type)]] = 1.0
+    return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
+
+
+def node_bce(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Eq. 1: the mean over each graph's M real nodes of the BCE, averaged over the batch."""
+    loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    return ((loss * mask).sum(1) / mask.sum(1)).mean()
+
+
+def masked_argmax(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    return logits.masked_fill(allowed <= 0, float("-inf")).argmax(dim=1)
+
+
+@torch.no_grad()
+def decision_accuracy(policy: TwoGNNPolicy, data: Batchable, n_types: int) -> float:
+    """Share of states where the cascade's (o*, g*) is a valid move (both reachable, same type)."""
+    if len(data) == 0:
+        return float("nan")
+    obj_logits = policy.gnn_obj(data.x_obj, data.mask)
+    o_star = masked_argmax(obj_logits, data.is_object)
+    x_goal = data.x_obj.clone()
+    col = reachable_column(n_types)
+    rows = torch.arange(len(data))
+    x_goal[:, :, col] *= 1 - data.is_object
+    x_goal[rows, o_star, col] = 1.0
+    goal_logits = policy.gnn_goal(x_goal, data.mask)
+    g_star = masked_argmax(goal_logits, data.mask * (1 - data.is_object))
+    reach = data.x_obj[:, :, col]
+    obj_type = data.x_obj[rows, o_star, :n_types].argmax(1)
+    goal_type = data.x_obj[rows, g_star, n_types : 2 * n_types].argmax(1)
+    valid = (reach[rows, o_star] > 0) & (reach[rows, g_star] > 0) & (obj_type == goal_type)
+    return float(valid.float().mean())
+
+
+def make_demonstrations(config: DataConfig, type_slots: int, rng: np.random.Generator) -> list[list[Step]]:
+    spec = config.task_spec(type_slots)
+    return [demonstrate(sample_task(spec, rng), rng) for _ in range(config.demos)]
+
+
+@dataclass
+class EpochReport:
+    epoch: int
+    loss_obj: float
+    loss_goal: float
+    validation_accuracy: float
+    best_accuracy: float
+    seconds: float
+
+
+def train(
+    config: TrainConfig,
+    on_epoch: Callable[[EpochReport], None] | None = None,
+    on_best: Callable[[TwoGNNPolicy, dict[str, Any]], None] | None = None,
+) -> tuple[TwoGNNPolicy, dict[str, Any]]:
+    """Train both GNNs; returns the policy with the best validation accuracy and a history."""
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    torch.set_flush_denormal(True)  # denormals made some epochs ~20x slower
+    rng = np.random.default_rng(config.seed)
+    n_types = config.policy.n_types
+    demos = make_demonstrations(config.data, n_types, rng)
+    n_val = math.ceil(len(demos) * config.data.validation_fraction) if config.data.validation_fraction else 0
+    train_steps = [s for d in demos[n_val:] for s in d]
+    val_steps = [s for d in demos[:n_val] for s in d]
+    train_data = encode_steps(train_steps, n_types)
+    val_data = encode_steps(val_steps, n_types) if val_steps else None
+
+    policy = TwoGNNPolicy(config.policy)
+    optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    best_acc, best_epoch, best_state = -1.0, 0, None
+    history: list[dict[str, float]] = []
+    started = time.perf_counter()
+    for epoch in range(1, config.epochs + 1):
+        t0 = time.perf_counter()
+        policy.train()
+        order = torch.randperm(len(train_data))
+        sums = [0.0, 0.0]
+        for start in range(0, len(order), config.batch_size):
+            batch = train_data.take(order[start : start + config.batch_size])
+            loss_obj = node_bce(policy.gnn_obj(batch.x_obj, batch.mask), batch.y_obj, batch.mask)
+            loss_goal = node_bce(policy.gnn_goal(batch.x_goal, batch.mask), batch.y_goal, batch.mask)
+            optimiser.zero_grad()
+            (loss_obj + loss_goal).backward()  # disjoint parameters: the same as two separate steps
+            optimiser.step()
+            sums[0] += loss_obj.item() * len(batch)
+            sums[1] += loss_goal.item() * len(batch)
+        policy.eval()
+        acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
+        if acc > best_acc:
+            best_acc, best_epoch = acc, epoch
+            best_state = {k: v.clone() for k, v in policy.state_dict().items()}
+        report = EpochReport(
+            epoch,
+            sums[0] / len(train_data),
+            sums[1] / len(train_data),
+            acc,
+            best_acc,
+            time.perf_counter() - t0,
+        )
+        history.append(vars(report).copy())
+        if on_epoch:
+            on_epoch(report)
+        if epoch == best_epoch and on_best:
+            on_best(policy, {"epoch": epoch, "validation_accuracy": acc})
+        if epoch >= config.min_epochs and epoch - best_epoch >= config.patience:
+            break
+    assert best_state is not None
+    policy.load_state_dict(best_state)
+    policy.eval()
+    summary = {
+        "epochs_run": len(history),
+        "best_epoch": best_epoch,
+        "validation_accuracy": best_acc,
+        "train_states": len(train_data),
+        "validation_states": len(val_data) if val_data is not None else 0,
+        "seconds": round(time.perf_counter() - started, 1),
+        "history": history,
+    }
+    return policy, summary

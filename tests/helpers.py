@@ -1,0 +1,45 @@
+"""Hand-built scenes for the tests: stacks given bottom up as lists of types."""
+
+from __future__ import annotations
+
+from pickgraph.policy.scene import Entity, Scene
+from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
+
+
+def column(kind: str, types: list[int], x: float, y: float, first: int = 0) -> list[Entity]:
+    return [
+        Entity(f"{kind[0]}{first + level}", kind, t, (x, y, TABLE_Z_M + CUBE_EDGE_M * (level + 0.5)))  # type: ignore[arg-type]
+        for level, t in enumerate(types)
+    ]
+
+
+def stacks(object_stacks: list[list[int]], goal_stacks: list[list[int]]) -> Scene:
+    """Object stacks at y = -0.1, goal stacks at y = +0.1, 0.06 m apart along x."""
+    objects: list[Entity] = []
+    for k, types in enumerate(object_stacks):
+        objects += column("object", types, 0.35 + 0.06 * k, -0.1, len(objects))
+    goals: list[Entity] = []
+    for k, types in enumerate(goal_stacks):
+        goals += column("goal", types, 0.35 + 0.06 * k, 0.1, len(goals))
+    return Scene(tuple(objects), tuple(goals))
+
+
+class ScriptedPolicy:
+    """A planner stand-in whose moves are chosen by ``choose(state, scene) -> (object, goal)``."""
+
+    def __init__(self, choose):  # type: ignore[no-untyped-def]
+        self.choose = choose
+
+    def decide_batch(self, scenes, guard=None):  # type: ignore[no-untyped-def]
+        from pickgraph.policy.planner import Decision
+        from pickgraph.policy.scene import TaskState
+
+        out = []
+        for scene in scenes:
+            state = TaskState.of(scene)
+            if state.done or state.deadlocked:
+                out.append(Decision("done" if state.done else "deadlock", None, None, {}, {}))
+                continue
+            obj, goal = self.choose(state, scene)
+            out.append(Decision("ok", scene.objects[obj], scene.goals[goal], {}, {}))
+        return out

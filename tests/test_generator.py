@@ -1,0 +1,66 @@
+"""Synthetic demonstrations: distributions, completability, the held-out disc."""
+
+import math
+
+import numpy as np
+
+from pickgraph.policy.generator import TaskSpec, demonstrate, sample_task
+from pickgraph.policy.scene import Feasibility, TaskState
+from pickgraph.proto.world import CUBE_EDGE_M, TEST_DISC_CENTRE_M, TEST_DISC_RADIUS_M
+
+
+def test_training_tasks_cover_the_ranges_and_never_enter_the_test_disc():
+    rng = np.random.default_rng(0)
+    spec = TaskSpec(type_slots=5, types=(1, 5), objects=(1, 12))
+    counts, types, object_stacks, goal_stacks = set(), set(), set(), set()
+    for _ in range(400):
+        scene = sample_task(spec, rng)
+        counts.add(len(scene.objects))
+        types.add(len({o.type for o in scene.objects}))
+        object_stacks.add(len({o.position[:2] for o in scene.objects}))
+        goal_stacks.add(len({g.position[:2] for g in scene.goals}))
+        for e in scene.entities:
+            assert 0.3 < e.position[0] < 0.7 and -0.2 < e.position[1] < 0.2
+            assert math.dist(e.position[:2], TEST_DISC_CENTRE_M) >= TEST_DISC_RADIUS_M
+            assert abs(math.hypot(*e.orientation) - 1) < 1e-9
+            level = (e.position[2] - spec.table_z) / CUBE_EDGE_M - 0.5
+            assert abs(level - round(level)) < 1e-9
+        scene.validate(n_types=5)
+    assert counts == set(range(1, 13))
+    assert types == {1, 2, 3, 4, 5}
+    assert object_stacks == goal_stacks == {1, 2, 3, 4}
+
+
+def test_test_tasks_do_use_the_disc():
+    rng = np.random.default_rng(1)
+    spec = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
+    inside = sum(
+        math.dist(e.position[:2], TEST_DISC_CENTRE_M) < TEST_DISC_RADIUS_M
+        for _ in range(50)
+        for e in sample_task(spec, rng).entities
+    )
+    assert inside > 0
+
+
+def test_tasks_are_completable_and_the_expert_completes_them_with_valid_moves():
+    rng = np.random.default_rng(2)
+    spec = TaskSpec(type_slots=8, types=(8, 8), objects=(18, 18), region="anywhere")
+    for _ in range(30):
+        scene = sample_task(spec, rng)
+        state = TaskState.of(scene)
+        assert Feasibility(state.layout).completable(state)
+        steps = demonstrate(scene, rng)
+        assert len(steps) == 18
+        for step in steps:
+            assert step.state.is_valid(step.object, step.goal)
+            rederived = TaskState.of(step.scene)  # the abstract state agrees with the geometry
+            assert (rederived.remaining, rederived.occupied) == (step.state.remaining, step.state.occupied)
+        last = steps[-1]
+        assert TaskState.of(last.scene.move(last.object, last.goal)).done
+
+
+def test_the_generator_is_seeded():
+    spec = TaskSpec()
+    a = sample_task(spec, np.random.default_rng(7))
+    b = sample_task(spec, np.random.default_rng(7))
+    assert a == b

@@ -1,0 +1,98 @@
+"""A tiny training run learns, and model files round-trip and refuse tampering."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pickgraph.policy import checkpoint
+from pickgraph.policy.checkpoint import ModelFileError
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.policy.planner import Planner
+from pickgraph.policy.training import (
+    DataConfig,
+    TrainConfig,
+    decision_accuracy,
+    encode_steps,
+    make_demonstrations,
+    node_bce,
+    train,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_run():
+    config = TrainConfig(
+        policy=PolicyConfig(n_types=2, layers=2, hidden=32),
+        data=DataConfig(demos=150, max_types=2, max_objects=6, max_stacks=3),
+        epochs=12,
+        min_epochs=12,
+        batch_size=32,
+        learning_rate=3e-3,
+    )
+    return config, *train(config)
+
+
+def test_node_bce_is_the_mean_over_real_nodes_only():
+    logits = torch.tensor([[0.0, 0.0, 50.0]])
+    target = torch.tensor([[1.0, 0.0, 0.0]])
+    mask = torch.tensor([[1.0, 1.0, 0.0]])
+    assert torch.isclose(node_bce(logits, target, mask), torch.tensor(np.log(2.0), dtype=torch.float32))
+
+
+def test_a_tiny_training_run_learns(tiny_run):
+    config, policy, summary = tiny_run
+    history = summary["history"]
+    assert history[-1]["loss_obj"] < 0.7 * history[0]["loss_obj"]
+    assert history[-1]["loss_goal"] < 0.7 * history[0]["loss_goal"]
+    rng = np.random.default_rng(1234)
+    held_out = encode_steps([s for d in make_demonstrations(config.data, 2, rng) for s in d], 2)
+    torch.manual_seed(0)
+    untrained = decision_accuracy(TwoGNNPolicy(config.policy), held_out, 2)
+    trained = decision_accuracy(policy, held_out, 2)
+    assert trained > 0.9 and trained > untrained + 0.15, (trained, untrained)
+
+
+def test_save_and_load_round_trip(tiny_run, tmp_path):
+    config, policy, _ = tiny_run
+    path = checkpoint.save(tmp_path / "m", policy, {"train": config.model_dump()})
+    assert path.suffix == ".safetensors" and path.with_suffix(".json").is_file()
+    loaded = checkpoint.load(tmp_path / "m")
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert loaded.model_id == card["model_id"] == f"pg-{card['sha256'][:12]}"
+    assert card["config"] == config.policy.model_dump()
+    x, mask = torch.randn(3, 7, 13), torch.ones(3, 7)
+    assert torch.equal(loaded.policy.gnn_goal(x, mask), policy.gnn_goal(x, mask))
+    planner = Planner.load(tmp_path / "m.safetensors")
+    assert planner.model_id == loaded.model_id and planner.n_types == 2
+
+
+def test_a_corrupted_weights_file_is_refused(tiny_run, tmp_path):
+    _, policy, _ = tiny_run
+    path = checkpoint.save(tmp_path / "m", policy, {})
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ModelFileError, match="sha256"):
+        checkpoint.load(path)
+
+
+def test_a_card_that_does_not_fit_the_weights_is_refused(tiny_run, tmp_path):
+    _, policy, _ = tiny_run
+    path = checkpoint.save(tmp_path / "m", policy, {})
+    card_path = path.with_suffix(".json")
+    card = json.loads(card_path.read_text())
+    card["config"]["layers"] = 4
+    card_path.write_text(json.dumps(card))
+    with pytest.raises(ModelFileError, match="architecture"):
+        checkpoint.load(path)
+
+
+def test_missing_and_foreign_files_are_refused(tmp_path):
+    with pytest.raises(ModelFileError, match="does not exist"):
+        checkpoint.load(tmp_path / "absent")
+    (tmp_path / "x.safetensors").write_bytes(b"\0" * 16)
+    (tmp_path / "x.json").write_text("[1, 2]")
+    with pytest.raises(ModelFileError, match="card"):
+        checkpoint.load(tmp_path / "x")
