@@ -1,0 +1,131 @@
+"""Wire messages between the planner service and a motion backend (any robot).
+
+Conventions: metres, seconds, radians; world frame; quaternions are (w, x, y, z); cube poses are
+cube centres. A ``MotionRequest`` asks for one pick-and-place; the backend answers with a sampled
+``JointTrajectory`` or refuses with a ``MotionFailure`` carrying a stable ``code``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+PROTOCOL = "pickgraph/1"
+
+Vec3 = tuple[float, float, float]
+
+
+def _unit_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    norm = math.sqrt(sum(c * c for c in q))
+    if not 0.9 < norm < 1.1:  # a unit quaternion with rounding, not an arbitrary 4-vector
+        raise ValueError(f"quaternion must be unit length (w, x, y, z), got norm {norm:.3f}")
+    w, x, y, z = (c / norm for c in q)
+    return (w, x, y, z)
+
+
+QuaternionWXYZ = Annotated[tuple[float, float, float, float], AfterValidator(_unit_quaternion)]
+
+# Reasons a backend refuses a request; stable strings clients may switch on.
+FailureCode = Literal["unreachable", "joint_limits", "collision", "limits_exceeded", "invalid_request"]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    protocol: Literal["pickgraph/1"] = PROTOCOL
+
+
+class Pose(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    position: Vec3
+    orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
+
+
+class SpeedScales(BaseModel):
+    """Fractions of the robot's joint velocity and acceleration limits, per motion segment.
+
+    Slow segments are the ones near the cubes: a fast stop above a stack overshoots and knocks it.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    pre_grasp: float = Field(1.0, gt=0.0, le=1.0)
+    descend: float = Field(0.25, gt=0.0, le=1.0)
+    lift: float = Field(0.25, gt=0.0, le=1.0)
+    transfer: float = Field(1.0, gt=0.0, le=1.0)
+    descend_place: float = Field(0.25, gt=0.0, le=1.0)
+    retreat: float = Field(0.25, gt=0.0, le=1.0)
+
+
+class MotionRequest(_Message):
+    """Pick the cube at ``pick`` and put it down at ``place`` (both cube-centre poses).
+
+    ``obstacles`` are the centres of the other cubes in the scene (stacks included); the transfer
+    flies high enough to clear the tallest of them, and of ``clearance_z`` if given (a world z
+    the held cube's bottom must stay above, e.g. the tallest stack's top).
+    """
+
+    pick: Pose
+    place: Pose
+    joint_positions: list[float] = Field(min_length=1)
+    gripper_width: float = Field(ge=0.0)
+    obstacles: list[Vec3] = Field(default_factory=list)
+    clearance_z: float | None = None
+    base_pose: Pose = Field(default_factory=lambda: Pose(position=(0.0, 0.0, 0.0)))
+    speed: SpeedScales | None = None  # None: the backend's defaults
+
+
+class GripperCommand(BaseModel):
+    """At time ``t`` drive the fingers to ``width``; with ``force`` it is a grasp that squeezes."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    t: float = Field(ge=0.0)
+    width: float = Field(ge=0.0)
+    force: float | None = Field(None, gt=0.0)
+
+
+class Segment(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    t_start: float
+    t_end: float
+
+
+class JointTrajectory(_Message):
+    """A time-sampled joint trajectory, one row per sample in ``times``.
+
+    ``tcp_positions``/``tcp_quaternions`` are the fingertip (tool centre point) pose in the world
+    frame at each sample, for display and checking without the robot's kinematics.
+    """
+
+    joint_names: list[str]
+    times: list[float]
+    positions: list[list[float]]
+    velocities: list[list[float]]
+    accelerations: list[list[float]]
+    gripper: list[GripperCommand]
+    segments: list[Segment]
+    tcp_positions: list[Vec3]
+    tcp_quaternions: list[tuple[float, float, float, float]]
+
+    @property
+    def duration(self) -> float:
+        return self.times[-1] if self.times else 0.0
+
+    def segment(self, name: str) -> Segment:
+        for segment in self.segments:
+            if segment.name == name:
+                return segment
+        raise KeyError(name)
+
+
+class MotionFailure(_Message):
+    """The wire form of a refusal: ``code`` is stable, ``message`` is for people."""
+
+    code: FailureCode
+    message: str

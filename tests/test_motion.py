@@ -1,0 +1,421 @@
+"""Tests of the Panda motion backend: kinematics, IK, the pick-and-place primitive and its timing."""
+
+from __future__ import annotations
+
+import math
+import typing
+
+import numpy as np
+import pydantic
+import pytest
+
+from pickgraph.plugins.motion import MotionError, PandaPickAndPlace, SampledTrajectory, check_trajectory
+from pickgraph.plugins.motion.kinematics import (
+    ACCELERATION_LIMITS,
+    Q_MAX,
+    Q_MIN,
+    READY,
+    VELOCITY_LIMITS,
+    forward_kinematics,
+    jacobian,
+    solve_ik,
+)
+from pickgraph.plugins.motion.primitive import matrix_to_quaternion, quaternion_to_matrix
+from pickgraph.proto.motion import FailureCode, JointTrajectory, MotionFailure, MotionRequest
+
+TABLE_Z = 0.2
+CUBE = 0.02
+FAILURE_CODES = set(typing.get_args(FailureCode))
+
+
+# --- an independent Panda model, straight from Franka's modified DH table --------------------------
+
+DH_TABLE = [  # (a, d, alpha) of joints 1..7, then the flange
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -math.pi / 2),
+    (0.0, 0.316, math.pi / 2),
+    (0.0825, 0.0, math.pi / 2),
+    (-0.0825, 0.384, -math.pi / 2),
+    (0.0, 0.0, math.pi / 2),
+    (0.088, 0.0, math.pi / 2),
+    (0.0, 0.107, 0.0),
+]
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _translate(x: float = 0.0, z: float = 0.0) -> np.ndarray:
+    transform = np.eye(4)
+    transform[0, 3], transform[2, 3] = x, z
+    return transform
+
+
+def reference_tcp(q: np.ndarray) -> np.ndarray:
+    transform = np.eye(4)
+    for (a, d, alpha), theta in zip(DH_TABLE, [*q, 0.0], strict=True):
+        transform = transform @ _rot_x(alpha) @ _translate(x=a) @ _rot_z(theta) @ _translate(z=d)
+    return transform @ _rot_z(-math.pi / 4) @ _translate(z=0.1034)
+
+
+# --- helpers -------------------------------------------------------------------------------------
+
+
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def stack_z(cubes_below: int) -> float:
+    """Centre height of a cube resting on ``cubes_below`` others on the table."""
+    return TABLE_Z + CUBE / 2 + CUBE * cubes_below
+
+
+def random_request(rng: np.random.Generator, start: np.ndarray = READY) -> MotionRequest:
+    """A pick from the top of a 1-4 cube stack to the top of a 0-3 cube stack, other stacks around."""
+    pick_height = int(rng.integers(1, 5))
+    place_below = int(rng.integers(0, 4))
+    obstacles = []
+    for _ in range(int(rng.integers(0, 4))):
+        x, y = rng.uniform(0.3, 0.7), rng.uniform(-0.2, 0.2)
+        obstacles += [(x, y, stack_z(level)) for level in range(int(rng.integers(1, 5)))]
+    return MotionRequest(
+        pick={
+            "position": (rng.uniform(0.3, 0.7), rng.uniform(-0.2, 0.2), stack_z(pick_height - 1)),
+            "orientation": yaw_quaternion(rng.uniform(-math.pi, math.pi)),
+        },
+        place={
+            "position": (rng.uniform(0.3, 0.7), rng.uniform(-0.2, 0.2), stack_z(place_below)),
+            "orientation": yaw_quaternion(rng.uniform(-math.pi, math.pi)),
+        },
+        joint_positions=start.tolist(),
+        gripper_width=float(rng.uniform(0.0, 0.08)),
+        obstacles=obstacles,
+    )
+
+
+def quarter_turn_yaw_error(rotation: np.ndarray, yaw: float) -> float:
+    """How far the TCP's yaw is from ``yaw`` modulo 90° (the cube's symmetry), in rad."""
+    difference = math.atan2(rotation[1, 0], rotation[0, 0]) - yaw
+    return abs((difference + math.pi / 4) % (math.pi / 2) - math.pi / 4)
+
+
+def assert_within_limits(samples: SampledTrajectory) -> None:
+    tolerance = 1e-6
+    assert np.all(np.diff(samples.times) > 0)
+    assert np.max(np.diff(samples.times)) <= 1e-3 + 1e-9  # the checks below are dense: >= 1 kHz
+    assert np.all(samples.positions >= Q_MIN - tolerance) and np.all(samples.positions <= Q_MAX + tolerance)
+    assert np.max(np.abs(samples.velocities) / VELOCITY_LIMITS) <= 1 + tolerance
+    assert np.max(np.abs(samples.accelerations) / ACCELERATION_LIMITS) <= 1 + tolerance
+    assert np.min(samples.tcp_poses[:, 2, 3]) >= TABLE_Z - tolerance
+
+
+def tcp_during(samples: SampledTrajectory, name: str) -> np.ndarray:
+    segment = samples.segment(name)
+    mask = (samples.times >= segment.t_start) & (samples.times <= segment.t_end)
+    return samples.tcp_poses[mask]
+
+
+@pytest.fixture(scope="module")
+def planner() -> PandaPickAndPlace:
+    return PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE, sample_rate_hz=1000.0)
+
+
+# --- kinematics ----------------------------------------------------------------------------------
+
+
+def test_forward_kinematics_matches_the_dh_table() -> None:
+    rng = np.random.default_rng(0)
+    configurations = np.vstack([np.zeros(7), READY, rng.uniform(Q_MIN, Q_MAX, (20, 7))])
+    batched = forward_kinematics(configurations)
+    for q, pose in zip(configurations, batched, strict=True):
+        np.testing.assert_allclose(pose, reference_tcp(q), atol=1e-12)
+
+
+def test_ready_pose_points_the_fingers_down_in_front_of_the_robot() -> None:
+    pose = forward_kinematics(READY)
+    # Franka's documented end-effector position in the ready pose, with its hand.
+    np.testing.assert_allclose(pose[:3, 3], [0.3069, 0.0, 0.4869], atol=1e-4)
+    np.testing.assert_allclose(pose[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-9)
+    # q = 0: the arm straight up, the hand pointing down from the a7 = 0.088 m offset.
+    np.testing.assert_allclose(
+        forward_kinematics(np.zeros(7))[:3, 3], [0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.2104], atol=1e-12
+    )
+
+
+def test_jacobian_matches_finite_differences() -> None:
+    q = np.array([0.3, -0.5, 0.2, -2.0, 0.4, 1.8, -0.6])
+    _, jac = jacobian(q)
+    step = 1e-6
+    for joint in range(7):
+        dq = np.zeros(7)
+        dq[joint] = step
+        plus, minus = forward_kinematics(q + dq), forward_kinematics(q - dq)
+        np.testing.assert_allclose((plus[:3, 3] - minus[:3, 3]) / (2 * step), jac[:3, joint], atol=1e-6)
+        spin = (plus[:3, :3] - minus[:3, :3]) / (2 * step) @ forward_kinematics(q)[:3, :3].T  # [w]x
+        np.testing.assert_allclose([spin[2, 1], spin[0, 2], spin[1, 0]], jac[3:, joint], atol=1e-6)
+
+
+def test_inverse_kinematics_round_trips_random_reachable_poses() -> None:
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        q_true = rng.uniform(Q_MIN + 0.2, Q_MAX - 0.2)
+        target = forward_kinematics(q_true)
+        seed = np.clip(q_true + rng.normal(0.0, 0.3, 7), Q_MIN, Q_MAX)
+        q = solve_ik(target, seed)
+        assert np.all(q >= Q_MIN) and np.all(q <= Q_MAX)
+        np.testing.assert_allclose(forward_kinematics(q), target, atol=1e-4)
+
+
+def test_inverse_kinematics_refuses_an_unreachable_pose() -> None:
+    target = forward_kinematics(READY)
+    target[:3, 3] = [2.0, 0.0, 0.5]
+    with pytest.raises(MotionError) as refusal:
+        solve_ik(target, READY)
+    assert refusal.value.code == "unreachable"
+
+
+def test_quaternions_round_trip_through_matrices() -> None:
+    rng = np.random.default_rng(2)
+    quaternions = rng.normal(size=(200, 4))
+    quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
+    quaternions[:3] = [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]  # half turns: w = 0
+    back = matrix_to_quaternion(quaternion_to_matrix(quaternions))
+    same_rotation = np.abs(np.sum(back * quaternions, axis=1))
+    np.testing.assert_allclose(same_rotation, 1.0, atol=1e-9)
+
+
+# --- the primitive -------------------------------------------------------------------------------
+
+
+def test_1000_random_pick_and_places_stay_within_the_limits(planner: PandaPickAndPlace) -> None:
+    rng = np.random.default_rng(3)
+    refusals: dict[str, int] = {}
+    for _ in range(1000):
+        request = random_request(rng)
+        try:
+            samples = planner.plan_samples(request)
+        except MotionError as refusal:
+            assert refusal.code in FAILURE_CODES
+            refusals[refusal.code] = refusals.get(refusal.code, 0) + 1
+            continue
+        assert_within_limits(samples)
+        grasp = tcp_during(samples, "close")
+        np.testing.assert_allclose(
+            grasp[:, :3, 3], np.broadcast_to(request.pick.position, (len(grasp), 3)), atol=1e-3
+        )
+        release = tcp_during(samples, "open")
+        np.testing.assert_allclose(
+            release[:, :3, 3], np.broadcast_to(request.place.position, (len(release), 3)), atol=1e-3
+        )
+        # The held cube's bottom clears every stack during the transfer.
+        tallest = max([z + CUBE / 2 for *_, z in request.obstacles] + [request.place.position[2] - CUBE / 2])
+        assert (
+            np.min(tcp_during(samples, "transfer")[:, 2, 3]) - CUBE / 2 >= tallest + planner.clearance - 1e-3
+        )
+    # Everything in the workspace is reachable top-down; refusals would mean a planner bug.
+    assert sum(refusals.values()) <= 10, refusals
+
+
+def test_consecutive_plans_do_not_drift_into_the_joint_limits(planner: PandaPickAndPlace) -> None:
+    rng = np.random.default_rng(4)
+    q = READY
+    for _ in range(60):
+        samples = planner.plan_samples(random_request(rng, start=q))
+        np.testing.assert_allclose(samples.positions[0], q, atol=1e-9)  # starts where the arm is
+        q = samples.positions[-1]
+
+
+def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: PandaPickAndPlace) -> None:
+    request = MotionRequest(
+        pick={"position": (0.45, -0.12, stack_z(2)), "orientation": yaw_quaternion(0.7)},
+        place={"position": (0.62, 0.15, stack_z(1)), "orientation": yaw_quaternion(-2.2)},
+        joint_positions=READY.tolist(),
+        gripper_width=0.0,
+        obstacles=[(0.45, -0.12, stack_z(0)), (0.45, -0.12, stack_z(1)), (0.62, 0.15, stack_z(0))],
+    )
+    # Through the wire format and back, as a client would receive it.
+    trajectory = JointTrajectory.model_validate_json(planner.plan(request).model_dump_json())
+    times = np.asarray(trajectory.times)
+    positions, velocities = np.asarray(trajectory.positions), np.asarray(trajectory.velocities)
+    accelerations = np.asarray(trajectory.accelerations)
+    dt = np.diff(times)[:, None]
+    # Velocities integrate to the positions (the whole way, so errors would accumulate).
+    integrated = positions[0] + np.cumsum(0.5 * dt * (velocities[1:] + velocities[:-1]), axis=0)
+    np.testing.assert_allclose(integrated, positions[1:], atol=1e-4)
+    # Accelerations integrate to the velocities step by step. The timing has piecewise-constant path
+    # acceleration, so joint accelerations jump; a jump inside a step costs the trapezoid rule up to
+    # dt/2 · |jump|, and nothing more is allowed.
+    trapezoid_error = np.abs(
+        velocities[1:] - velocities[:-1] - 0.5 * dt * (accelerations[1:] + accelerations[:-1])
+    )
+    assert np.all(trapezoid_error <= 0.5 * dt * np.abs(accelerations[1:] - accelerations[:-1]) + 1e-4)
+    np.testing.assert_allclose(forward_kinematics(positions)[:, :3, 3], trajectory.tcp_positions, atol=1e-9)
+    assert check_trajectory(trajectory, TABLE_Z).ok
+
+    names = [segment.name for segment in trajectory.segments]
+    assert names == ["pre_grasp", "descend", "close", "lift", "transfer", "descend_place", "open", "retreat"]
+    assert all(
+        a.t_end == b.t_start for a, b in zip(trajectory.segments, trajectory.segments[1:], strict=False)
+    )
+    assert trajectory.segments[-1].t_end == pytest.approx(trajectory.duration)
+
+    def tcp_at(t: float) -> tuple[np.ndarray, np.ndarray]:
+        index = int(np.argmin(np.abs(times - t)))
+        rotation = quaternion_to_matrix(np.asarray(trajectory.tcp_quaternions[index]))
+        return np.asarray(trajectory.tcp_positions[index]), rotation
+
+    close = [command for command in trajectory.gripper if command.force is not None]
+    opens = [command for command in trajectory.gripper if command.force is None]
+    assert len(close) == 1 and close[0].width <= CUBE
+    assert close[0].t == pytest.approx(trajectory.segment("close").t_start)
+    assert opens[0].t == 0.0 and opens[0].width > CUBE  # open before reaching the cube
+    release = [command for command in opens if command.t > close[0].t]
+    assert len(release) == 1 and release[0].t == pytest.approx(trajectory.segment("open").t_start)
+
+    for t, pose, yaw in ((close[0].t, request.pick, 0.7), (release[0].t, request.place, -2.2)):
+        position, rotation = tcp_at(t)
+        np.testing.assert_allclose(position, pose.position, atol=1e-3)
+        np.testing.assert_allclose(rotation[:, 2], [0.0, 0.0, -1.0], atol=1e-3)  # top-down
+        assert quarter_turn_yaw_error(rotation, yaw) < 1e-3
+    # The arm holds still while the fingers work.
+    for name in ("close", "open"):
+        segment = trajectory.segment(name)
+        inside = (times > segment.t_start) & (times < segment.t_end)
+        assert np.all(velocities[inside] == 0.0)
+
+
+def test_cartesian_segments_are_straight(planner: PandaPickAndPlace) -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        request = random_request(rng)
+        samples = planner.plan_samples(request)
+        for name, pose in (
+            ("descend", request.pick),
+            ("lift", request.pick),
+            ("descend_place", request.place),
+            ("retreat", request.place),
+        ):
+            path = tcp_during(samples, name)
+            np.testing.assert_allclose(
+                path[:, :2, 3], np.broadcast_to(pose.position[:2], (len(path), 2)), atol=1e-3
+            )
+            np.testing.assert_allclose(
+                path[:, :3, 2], np.broadcast_to([0.0, 0.0, -1.0], (len(path), 3)), atol=1e-3
+            )
+        transfer = tcp_during(samples, "transfer")[:, :3, 3]
+        start, end = np.asarray(request.pick.position[:2]), np.asarray(request.place.position[:2])
+        direction = (end - start) / np.linalg.norm(end - start)
+        offsets = transfer[:, :2] - start
+        off_line = offsets[:, 0] * direction[1] - offsets[:, 1] * direction[0]
+        assert np.max(np.abs(off_line)) < 1e-3
+        assert np.ptp(transfer[:, 2]) < 1e-3
+
+
+def test_wrist_angle_is_the_one_farthest_from_the_joint_limits(planner: PandaPickAndPlace) -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        samples = planner.plan_samples(random_request(rng))
+        segment = samples.segment("descend")
+        inside = (samples.times >= segment.t_start) & (samples.times <= segment.t_end)
+        wrist = samples.positions[inside, 6]
+
+        def margin(path: np.ndarray) -> float:
+            return float(np.min(np.minimum(path - Q_MIN[6], Q_MAX[6] - path)))
+
+        chosen = margin(wrist)
+        for quarter_turns in (-3, -2, -1, 1, 2, 3):
+            assert chosen >= margin(wrist + quarter_turns * math.pi / 2) - 1e-9
+
+
+def test_a_moved_robot_base_still_grasps_in_the_world_frame() -> None:
+    planner = PandaPickAndPlace(sample_rate_hz=1000.0)
+    yaw = math.pi / 2  # the robot stands at y = -0.5 facing +y, the table in front of it
+    request = MotionRequest(
+        pick={"position": (0.1, -0.05, stack_z(0)), "orientation": yaw_quaternion(0.3)},
+        place={"position": (-0.1, 0.1, stack_z(0)), "orientation": yaw_quaternion(0.0)},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+        base_pose={"position": (0.0, -0.5, 0.0), "orientation": yaw_quaternion(yaw)},
+    )
+    samples = planner.plan_samples(request)
+    assert_within_limits(samples)
+    np.testing.assert_allclose(tcp_during(samples, "close")[0, :3, 3], request.pick.position, atol=1e-3)
+    np.testing.assert_allclose(tcp_during(samples, "open")[0, :3, 3], request.place.position, atol=1e-3)
+
+
+def test_the_slow_segments_are_slower() -> None:
+    request = MotionRequest(
+        pick={"position": (0.5, 0.0, stack_z(0))},
+        place={"position": (0.4, 0.1, stack_z(0))},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+    )
+    slow = PandaPickAndPlace().plan_samples(request)
+    fast = PandaPickAndPlace(speed={"descend": 1.0, "lift": 1.0}).plan_samples(request)
+    for name in ("descend", "lift"):
+        slow_span, fast_span = slow.segment(name), fast.segment(name)
+        assert slow_span.t_end - slow_span.t_start > 2.0 * (fast_span.t_end - fast_span.t_start)
+
+
+@pytest.mark.parametrize(
+    ("changes", "code"),
+    [
+        ({"joint_positions": [0.0] * 6}, "invalid_request"),
+        ({"joint_positions": [0.0, 0.0, 0.0, 0.5, 0.0, 1.0, 0.0]}, "joint_limits"),  # q4 must be < -0.07
+        ({"pick": {"position": (0.5, 0.0, 0.15)}}, "invalid_request"),  # below the table
+        ({"pick": {"position": (0.5, 0.0, 0.21), "orientation": (0.92, 0.38, 0.0, 0.0)}}, "invalid_request"),
+        ({"place": {"position": (1.5, 0.0, 0.21)}}, "unreachable"),
+    ],
+)
+def test_impossible_requests_are_refused_with_a_reason(changes: dict, code: str) -> None:
+    fields = {
+        "pick": {"position": (0.5, 0.0, stack_z(0))},
+        "place": {"position": (0.4, 0.1, stack_z(0))},
+        "joint_positions": READY.tolist(),
+        "gripper_width": 0.08,
+    }
+    with pytest.raises(MotionError) as refusal:
+        PandaPickAndPlace().plan(MotionRequest(**{**fields, **changes}))
+    assert refusal.value.code == code
+    failure = MotionFailure(code=refusal.value.code, message=refusal.value.message)
+    assert MotionFailure.model_validate_json(failure.model_dump_json()) == failure
+
+
+def test_check_trajectory_notices_a_violation(planner: PandaPickAndPlace) -> None:
+    trajectory = PandaPickAndPlace().plan(random_request(np.random.default_rng(7)))
+    assert check_trajectory(trajectory).ok
+    too_fast = trajectory.model_copy(
+        update={"velocities": (np.asarray(trajectory.velocities) * 1.1).tolist()}
+    )
+    assert not check_trajectory(too_fast).ok
+    too_low = trajectory.model_copy(
+        update={"tcp_positions": [(x, y, z - 0.2) for x, y, z in trajectory.tcp_positions]}
+    )
+    assert not check_trajectory(too_low).ok
+
+
+def test_messages_are_strict() -> None:
+    fields = {
+        "pick": {"position": (0.5, 0.0, 0.21)},
+        "place": {"position": (0.4, 0.1, 0.21)},
+        "joint_positions": READY.tolist(),
+        "gripper_width": 0.08,
+    }
+    request = MotionRequest(**fields)
+    assert request.protocol == "pickgraph/1"
+    assert MotionRequest.model_validate_json(request.model_dump_json()) == request
+    with pytest.raises(pydantic.ValidationError):
+        MotionRequest(**fields, colour="red")
+    with pytest.raises(pydantic.ValidationError):
+        MotionRequest(**fields, protocol="pickgraph/0")
+    with pytest.raises(pydantic.ValidationError):
+        MotionRequest(
+            **{**fields, "pick": {"position": (0.5, 0.0, 0.21), "orientation": (2.0, 0.0, 0.0, 0.0)}}
+        )
