@@ -12,6 +12,10 @@ COMMANDS = {
     "train": "pickgraph.policy.commands.train",
     "eval": "pickgraph.policy.commands.evaluate",
     "demo": "pickgraph.demo",
+    "serve": "pickgraph.service.commands.serve",
+    "decide": "pickgraph.clients.commands.decide",
+    "perceive": "pickgraph.clients.commands.perceive",
+    "info": "pickgraph.clients.commands.info",
 }
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -35,6 +35,12 @@ class DataConfig(BaseModel):
     )
     random_yaw: bool = True
     validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+    validation_objects: int | None = Field(
+        None,
+        ge=1,
+        description="validate on extra demonstrations of exactly this many objects, drawn from the "
+        "whole workspace (a generalisation check), instead of a held-out share of the training ones",
+    )
 
     def task_spec(self, type_slots: int) -> TaskSpec:
         return TaskSpec(
@@ -62,6 +68,7 @@ class TrainConfig(BaseModel):
     batch_size: int = Field(64, ge=1)
     learning_rate: float = Field(1e-3, gt=0)
     threads: int = Field(1, ge=1, description="torch threads")
+    init: str | None = Field(None, description="start from this model's weights (same architecture)")
 
 
 @dataclass
@@ -164,13 +171,26 @@ def train(
     rng = np.random.default_rng(config.seed)
     n_types = config.policy.n_types
     demos = make_demonstrations(config.data, n_types, rng)
-    n_val = math.ceil(len(demos) * config.data.validation_fraction) if config.data.validation_fraction else 0
-    train_steps = [s for d in demos[n_val:] for s in d]
-    val_steps = [s for d in demos[:n_val] for s in d]
+    n_val = math.ceil(len(demos) * config.data.validation_fraction)
+    if config.data.validation_objects is None:
+        train_steps = [s for d in demos[n_val:] for s in d]
+        val_steps = [s for d in demos[:n_val] for s in d]
+    else:
+        n = config.data.validation_objects
+        spec = replace(config.data.task_spec(n_types), objects=(n, n), region="anywhere")
+        train_steps = [s for d in demos for s in d]
+        val_steps = [s for _ in range(n_val) for s in demonstrate(sample_task(spec, rng), rng)]
     train_data = encode_steps(train_steps, n_types)
     val_data = encode_steps(val_steps, n_types) if val_steps else None
 
     policy = TwoGNNPolicy(config.policy)
+    if config.init is not None:
+        from pickgraph.policy import checkpoint
+
+        start = checkpoint.load(config.init)
+        if start.policy.config != config.policy:
+            raise ValueError(f"--init model has architecture {start.policy.config}, not {config.policy}")
+        policy.load_state_dict(start.policy.state_dict())
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     best_acc, best_epoch, best_state = -1.0, 0, None
     history: list[dict[str, float]] = []

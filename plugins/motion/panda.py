@@ -52,6 +52,7 @@ from pickgraph.plugins.motion.primitive import (
     yaw_of,
 )
 from pickgraph.proto.motion import GripperCommand, JointTrajectory, MotionRequest, Segment, SpeedScales
+from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
 QUARTER_TURN = math.pi / 2
 DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
@@ -89,7 +90,7 @@ class SampledTrajectory:
         )
 
 
-def check_trajectory(trajectory: JointTrajectory, table_z: float = 0.2) -> LimitReport:
+def check_trajectory(trajectory: JointTrajectory, table_z: float = TABLE_Z_M) -> LimitReport:
     """Joint position, velocity and acceleration limits and fingertip height, on every sample."""
     return check_samples(
         np.asarray(trajectory.positions),
@@ -141,8 +142,8 @@ class PandaPickAndPlace:
 
     def __init__(
         self,
-        table_z: float = 0.2,
-        cube_size: float = 0.02,
+        table_z: float = TABLE_Z_M,
+        cube_size: float = CUBE_EDGE_M,
         clearance: float = 0.05,
         sample_rate_hz: float = 250.0,
         open_width: float = GRIPPER_MAX_WIDTH,

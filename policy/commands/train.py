@@ -39,6 +39,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     parser.add_argument("--no-yaw", action="store_true", help="train on unrotated cubes only")
+    parser.add_argument(
+        "--val-objects",
+        type=int,
+        default=None,
+        help="validate (and early-stop) on tasks of exactly this many objects from the whole "
+        "workspace, instead of held-out training demonstrations",
+    )
+    parser.add_argument(
+        "--init", type=Path, default=None, help="fine-tune from this model (same architecture)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -59,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
             max_objects=args.max_objects,
             max_stacks=args.max_stacks,
             random_yaw=not args.no_yaw,
+            validation_objects=args.val_objects,
         ),
         seed=args.seed,
         epochs=args.epochs,
@@ -67,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         learning_rate=args.lr,
         threads=args.threads,
+        init=str(args.init) if args.init else None,
     )
     bar = tqdm(total=config.epochs, desc="training", unit="epoch", disable=args.quiet)
 

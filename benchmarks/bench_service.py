@@ -1,0 +1,289 @@
+"""Planner service benchmark: every figure side by side in one run, printed, never asserted.
+
+1. the planner in process: ``decide`` on an 18-object scene graph (p50/p99);
+2. the same through ``pickgraph serve`` on loopback zenoh (p50/p99, and the service's overhead);
+3. throughput of 16 concurrent clients against one client (batching at work);
+4. the same policy built from PyTorch Geometric's SAGEConv on the fully connected graph, with our
+   weights copied in and the same inputs, against our dense layers (needs torch_geometric);
+5. with ``--frames``: raw vs PNG encoding of a 640x480 RGB-D frame.
+
+Targets (not checked here): zenoh p50 <= 1 ms and p99 <= 3 ms, overhead <= 0.5 ms p50, 16 clients
+>= 5x one client's throughput.
+
+    .venv/bin/python benchmarks/bench_service.py [--model PATH] [--requests 500] [--frames]
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pickgraph.clients.client import PickgraphClient
+from pickgraph.policy import checkpoint
+from pickgraph.policy.features import encode
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.policy.planner import Planner
+from pickgraph.policy.scene import TaskState
+from pickgraph.proto.messages import SceneGraph
+from pickgraph.service.convert import scene_of
+
+REPO = Path(__file__).resolve().parents[1]
+SCENE_FILE = REPO / "pickgraph" / "examples" / "stacks_18.json"
+
+
+def percentiles(samples_s: list[float]) -> str:
+    p50, p99 = np.percentile(np.asarray(samples_s) * 1e3, [50, 99])
+    return f"p50 {p50:7.3f} ms   p99 {p99:7.3f} ms"
+
+
+def p50_ms(samples_s: list[float]) -> float:
+    return float(np.median(samples_s) * 1e3)
+
+
+def timed(fn, repeats: int, warmup: int = 20) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - start)
+    return out
+
+
+def model_file(path: Path | None, scratch: Path) -> tuple[Path | None, str]:
+    if path is not None or checkpoint.default_model_exists():
+        return path, "shipped default" if path is None else str(path)
+    torch.manual_seed(0)
+    untrained = scratch / "untrained.safetensors"
+    checkpoint.save(untrained, TwoGNNPolicy(PolicyConfig(n_types=5)), {"note": "benchmark stand-in"})
+    return untrained, "UNTRAINED stand-in (no default model shipped yet)"
+
+
+class Server:
+    """``pickgraph serve`` in a subprocess on a free loopback port."""
+
+    def __init__(self, model: Path | None, guard: bool):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        command = [sys.executable, "-m", "pickgraph", "serve", "--listen", self.endpoint, "--fleet", "bench"]
+        command += ["--model", str(model)] if model else []
+        command += [] if guard else ["--no-guard"]
+        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            if line.startswith("pickgraph serve: ready"):
+                return
+        raise SystemExit("pickgraph serve did not start")
+
+    def stop(self) -> None:
+        self.process.terminate()
+        self.process.wait(10)
+
+
+def bench_throughput(endpoint: str, graph: SceneGraph, clients: int, seconds: float) -> tuple[float, float]:
+    """Requests per second with ``clients`` threads, each with its own session; and mean batch size."""
+    done = [0] * clients
+    batch_sizes: list[int] = []
+    stop = threading.Event()
+    ready = threading.Barrier(clients + 1)
+
+    def worker(k: int) -> None:
+        with PickgraphClient(fleet="bench", connect=[endpoint], timeout=10.0) as client:
+            client.decide(graph, scores=False)
+            ready.wait()
+            while not stop.is_set():
+                reply = client.decide(graph, scores=False)
+                done[k] += 1
+                batch_sizes.append(reply.batch_size)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(clients)]
+    for thread in threads:
+        thread.start()
+    ready.wait()
+    start = time.perf_counter()
+    time.sleep(seconds)
+    stop.set()
+    for thread in threads:
+        thread.join()
+    return sum(done) / (time.perf_counter() - start), float(np.mean(batch_sizes))
+
+
+def pyg_policy(policy: TwoGNNPolicy):
+    """GNN_obj rebuilt from torch_geometric's SAGEConv (mean aggregation, root weight), same weights."""
+    from torch_geometric.nn import SAGEConv
+
+    class PygClassifier(torch.nn.Module):
+        def __init__(self, dense) -> None:
+            super().__init__()
+            self.convs = torch.nn.ModuleList()
+            for layer in dense.convs:
+                conv = SAGEConv(
+                    layer.root.in_features, layer.root.out_features, aggr="mean", root_weight=True
+                )
+                # PyG: lin_l(mean of neighbours) + lin_r(x), bias on lin_l; ours: root(x) + neighbours(mean).
+                conv.lin_l.weight.data.copy_(layer.neighbours.weight.data)
+                conv.lin_l.bias.data.copy_(layer.root.bias.data)
+                conv.lin_r.weight.data.copy_(layer.root.weight.data)
+                self.convs.append(conv)
+            self.readout = dense.readout
+
+        def forward(self, x, edge_index):
+            for conv in self.convs:
+                x = torch.relu(conv(x, edge_index))
+            return self.readout(x).squeeze(-1)
+
+    return PygClassifier(policy.gnn_obj).eval()
+
+
+def fully_connected(sizes: list[int]) -> torch.Tensor:
+    """Edges of a batch of fully connected graphs (no self loops), PyG's disjoint-union layout."""
+    edges, offset = [], 0
+    for n in sizes:
+        src, dst = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        keep = src != dst
+        edges.append(np.stack([src[keep], dst[keep]]) + offset)
+        offset += n
+    return torch.from_numpy(np.concatenate(edges, axis=1)).long()
+
+
+def bench_pyg(planner: Planner, features: np.ndarray, repeats: int) -> None:
+    try:
+        pyg = pyg_policy(planner.policy)
+    except ImportError:
+        print("4. PyG comparison skipped: pip install torch_geometric")
+        return
+    dense = planner.policy.gnn_obj
+    print("4. GNN_obj forward, ours (dense) vs PyTorch Geometric SAGEConv (edge list), same weights")
+    for batch in (1, 16):
+        x_dense = torch.from_numpy(np.repeat(features[None], batch, axis=0))
+        mask = torch.ones(x_dense.shape[:2])
+        x_flat = x_dense.reshape(-1, x_dense.shape[-1])
+        edge_index = fully_connected([len(features)] * batch)
+        with torch.no_grad():
+            ours_out = dense(x_dense, mask).reshape(-1)
+            pyg_out = pyg(x_flat, edge_index)
+            ours = timed(lambda x=x_dense, mask=mask: dense(x, mask), repeats)
+            theirs = timed(lambda x=x_flat, edges=edge_index: pyg(x, edges), repeats)
+        diff = float((ours_out - pyg_out).abs().max())
+        print(f"   batch {batch:2d}: ours {percentiles(ours)} | PyG {percentiles(theirs)}")
+        ratio = p50_ms(theirs) / p50_ms(ours)
+        print(f"             PyG / ours p50 = {ratio:.2f}x, max |logit diff| = {diff:.1e}")
+
+
+def bench_frames() -> None:
+    import cv2
+
+    from pickgraph.proto.frames import FrameWriter, RgbdFrame, decode_frames
+    from pickgraph.proto.messages import CameraInfo, Intrinsics, PerceiveRequest, Pose
+
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:480, 0:640]
+    colour = np.stack([120 + 20 * np.sin(xx / 50), 110 + 15 * np.cos(yy / 40), 100 + 0 * xx], -1)
+    colour = colour + rng.normal(0, 3, colour.shape)
+    depth = 800 + 0.2 * yy + rng.normal(0, 1.5, yy.shape)
+    for _ in range(12):  # cubes: flat patches, a little nearer
+        x, y = rng.integers(50, 560), rng.integers(50, 400)
+        colour[y : y + 30, x : x + 30] = rng.integers(0, 255, 3)
+        depth[y : y + 30, x : x + 30] -= 20
+    colour, depth = np.clip(colour, 0, 255).astype(np.uint8), depth.astype(np.uint16)
+    camera = CameraInfo(
+        intrinsics=Intrinsics(fx=600, fy=600, cx=320, cy=240), pose=Pose(position=(0.5, 0, 0.8))
+    )
+    frame = RgbdFrame(colour, depth, camera)
+
+    def raw_encode() -> bytes:
+        writer = FrameWriter()
+        return writer.encode(PerceiveRequest(frame=writer.add(frame)))
+
+    payload = raw_encode()
+
+    def raw_decode() -> None:
+        message, frames = decode_frames(PerceiveRequest, payload)
+        frames.frame(message.frame)
+
+    print("5. 640x480 RGB-D frame codecs (medians)")
+    enc, dec = timed(raw_encode, 20, 3), timed(raw_decode, 20, 3)
+    size = len(payload) / 1e6
+    print(f"   raw layout: encode {p50_ms(enc):6.2f} ms  decode {p50_ms(dec):6.3f} ms  {size:.2f} MB")
+    bgr = cv2.cvtColor(colour, cv2.COLOR_RGB2BGR)
+    for level in (1, 3):
+        flags = [cv2.IMWRITE_PNG_COMPRESSION, level]
+        parts = [cv2.imencode(".png", a, flags)[1] for a in (bgr, depth)]
+        enc = timed(lambda flags=flags: [cv2.imencode(".png", a, flags) for a in (bgr, depth)], 10, 2)
+        dec = timed(lambda parts=parts: [cv2.imdecode(p, cv2.IMREAD_UNCHANGED) for p in parts], 10, 2)
+        size = sum(p.nbytes for p in parts) / 1e6
+        print(
+            f"   PNG level {level}: encode {p50_ms(enc):6.2f} ms  decode {p50_ms(dec):6.3f} ms  {size:.2f} MB"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--model", type=Path, help="model weights (default: the shipped model)")
+    parser.add_argument("--requests", type=int, default=500, help="sequential requests per latency figure")
+    parser.add_argument("--seconds", type=float, default=3.0, help="duration of each throughput run")
+    parser.add_argument("--clients", type=int, default=16, help="concurrent clients (default %(default)s)")
+    parser.add_argument("--no-guard", action="store_true", help="measure without the guard")
+    parser.add_argument("--frames", action="store_true", help="also compare raw and PNG frame encoding")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    guard = not args.no_guard
+
+    with tempfile.TemporaryDirectory() as scratch:
+        model, label = model_file(args.model, Path(scratch))
+        planner = Planner.load(model, guard=guard, threads=1)
+        graph = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
+        scene = scene_of(graph)
+        print(
+            f"model {planner.model_id} ({label}); guard {'on' if guard else 'off'}; scene {SCENE_FILE.name}"
+        )
+        print(f"{len(scene.objects)} objects + {len(scene.goals)} goals; torch threads 1\n")
+
+        in_process = timed(lambda: planner.decide(scene), args.requests)
+        print(f"1. in-process planner.decide        {percentiles(in_process)}")
+        batched = timed(lambda: planner.decide_batch([scene] * args.clients), max(20, args.requests // 10))
+        ceiling = args.clients * p50_ms(in_process) / p50_ms(batched)
+        print(f"   planner.decide_batch of {args.clients}: p50 {p50_ms(batched):.3f} ms", end="")
+        print(f" -> batching can at best make {args.clients} requests {ceiling:.2f}x cheaper than one by one")
+
+        server = Server(model, guard)
+        try:
+            with PickgraphClient(fleet="bench", connect=[server.endpoint], timeout=10.0) as client:
+                replies = []
+                over_zenoh = timed(lambda: replies.append(client.decide(graph)), args.requests)
+            policy_ms = np.median([r.timings_ms.policy for r in replies[-args.requests :]])
+            print(f"2. through zenoh (loopback)         {percentiles(over_zenoh)}")
+            overhead = p50_ms(over_zenoh) - p50_ms(in_process)
+            print(f"   service overhead p50 = zenoh - in-process = {overhead:.3f} ms")
+            print(f"   (the service's own decide_batch p50 was {policy_ms:.3f} ms of it)")
+            one, one_batch = bench_throughput(server.endpoint, graph, 1, args.seconds)
+            many, many_batch = bench_throughput(server.endpoint, graph, args.clients, args.seconds)
+            print(f"3. throughput: 1 client {one:7.0f} req/s (mean batch {one_batch:.1f}); ", end="")
+            print(f"{args.clients} clients {many:7.0f} req/s (mean batch {many_batch:.1f})")
+            print(f"   ratio {args.clients} clients / 1 client = {many / one:.2f}x")
+        finally:
+            server.stop()
+
+        features = encode(scene, TaskState.of(scene), planner.n_types)
+        bench_pyg(planner, features, args.requests)
+    if args.frames:
+        bench_frames()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

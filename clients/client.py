@@ -1,0 +1,258 @@
+"""A synchronous client for the planner service (zenoh and pickgraph.proto only: imports fast).
+
+    with PickgraphClient() as client:
+        reply = client.decide(scene)            # a SceneGraph
+        reply = client.decide(goal=goal_graph, current=frame)   # the one-shot form, frames allowed
+
+Requests go to the fleet's shared key (exactly one live instance answers). When that instance
+vanishes, times out or refuses with ``overloaded``/``shutting_down``, the client retries on another
+live instance, found through the instances' liveliness tokens, by its own key.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import TypeVar
+
+import zenoh
+from pydantic import BaseModel, ValidationError
+
+from pickgraph.proto import messages as m
+from pickgraph.proto.frames import FrameWriter, RgbdFrame
+from pickgraph.proto.transport import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_FLEET,
+    DEFAULT_NAMESPACE,
+    FRAMES_ENCODING,
+    JSON_ENCODING,
+    Keys,
+    session_entries,
+)
+
+R = TypeVar("R", bound=BaseModel)
+
+RETRY_ELSEWHERE = frozenset({"overloaded", "shutting_down"})
+_NO_REPLY_BACKOFF_S = 0.02
+
+
+class PickgraphError(RuntimeError):
+    """The service refused a request (``code`` is one of pickgraph.proto.messages.ErrorCode), or the
+    client found no instance to answer (``unavailable``) or none answered in time (``timeout``)."""
+
+    def __init__(self, code: str, message: str, field: str | None = None, entity: str | None = None):
+        super().__init__(f"{message} ({code})")
+        self.code = code
+        self.message = message
+        self.field = field
+        self.entity = entity
+
+    @staticmethod
+    def of(reply: m.ErrorReply) -> PickgraphError:
+        return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
+
+
+class PickgraphClient:
+    """One zenoh session to a fleet of planner instances; close it (or use ``with``)."""
+
+    def __init__(
+        self,
+        *,
+        fleet: str = DEFAULT_FLEET,
+        namespace: str = DEFAULT_NAMESPACE,
+        instance: str | None = None,
+        mode: str | None = None,
+        connect: list[str] | None = None,
+        listen: list[str] | None = None,
+        zenoh_config: str | Path | None = None,
+        timeout: float = 2.0,
+        retries: int = 2,
+        wait: float = 2.0,
+    ):
+        """``instance`` pins every request to one instance (no failover). ``timeout`` bounds one
+        attempt, ``retries`` the attempts after a timeout, ``wait`` how long to wait for an instance
+        to appear when none answers. Without ``zenoh_config`` the client is a peer that connects to
+        the embedded default (tcp/127.0.0.1:7447) with multicast scouting off."""
+        self.keys = Keys(namespace, fleet)
+        self.instance = instance
+        self.timeout = timeout
+        self.retries = retries
+        self.wait = wait
+        self._config = self._zenoh_config(mode, connect, listen, zenoh_config)
+        self._session: zenoh.Session | None = None
+        self._watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
+        self._live: set[str] = set()
+        self._live_lock = threading.Lock()
+        self._last_replier: str | None = None
+
+    @staticmethod
+    def _zenoh_config(
+        mode: str | None, connect: list[str] | None, listen: list[str] | None, path: str | Path | None
+    ) -> zenoh.Config:
+        config = zenoh.Config.from_file(str(path)) if path is not None else zenoh.Config()
+        if path is None:
+            connect = connect if connect is not None else [DEFAULT_ENDPOINT]
+            # A peer listens only on loopback unless told otherwise (zenoh's default is every interface).
+            if listen is None and (mode or "peer") == "peer":
+                listen = ["tcp/127.0.0.1:0"]
+        for key, value in session_entries(mode, listen, connect, defaults=path is None).items():
+            config.insert_json5(key, value)
+        return config
+
+    # Lifecycle ------------------------------------------------------------------------------------
+
+    def open(self) -> PickgraphClient:
+        if self._session is None:
+            self._session = zenoh.open(self._config)
+            try:
+                self._watcher = self._session.liveliness().declare_subscriber(
+                    self.keys.alive_pattern, self._on_liveliness, history=True
+                )
+            except BaseException:
+                self.close()
+                raise
+        return self
+
+    def close(self) -> None:
+        if self._session is not None:
+            if self._watcher is not None:
+                self._watcher.undeclare()
+                self._watcher = None
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> PickgraphClient:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        name = self.keys.instance_of_alive(str(sample.key_expr))
+        if name is None:
+            return
+        with self._live_lock:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._live.discard(name)
+            else:
+                self._live.add(name)
+
+    def instances(self) -> list[str]:
+        """The instances of the fleet that are alive now (by their liveliness tokens)."""
+        with self._live_lock:
+            return sorted(self._live)
+
+    # Requests ---------------------------------------------------------------------------------------
+
+    def decide(
+        self,
+        scene: m.SceneGraph | None = None,
+        *,
+        goal: m.SceneGraph | RgbdFrame | None = None,
+        current: m.SceneGraph | RgbdFrame | None = None,
+        guard: bool | None = None,
+        scores: bool = True,
+        request_id: str | None = None,
+    ) -> m.DecideReply:
+        """Which object to pick and where to place it: ``scene`` alone, or ``goal`` with ``current``."""
+        writer = FrameWriter()
+        sources = [writer.add(s) if isinstance(s, RgbdFrame) else s for s in (goal, current)]
+        request = m.DecideRequest(
+            scene=scene,
+            goal=sources[0],
+            current=sources[1],
+            options=m.DecideOptions(guard=guard, scores=scores),
+            request_id=request_id,
+        )
+        if any(isinstance(s, RgbdFrame) for s in (goal, current)):
+            return self._call("decide", writer.encode(request), FRAMES_ENCODING, m.DecideReply)
+        return self._call("decide", request.model_dump_json().encode(), JSON_ENCODING, m.DecideReply)
+
+    def perceive(self, frame: RgbdFrame, request_id: str | None = None) -> m.PerceiveReply:
+        """The scene graph the service's perception plugin sees in ``frame``."""
+        writer = FrameWriter()
+        request = m.PerceiveRequest(frame=writer.add(frame), request_id=request_id)
+        return self._call("perceive", writer.encode(request), FRAMES_ENCODING, m.PerceiveReply)
+
+    def info(self, instance: str | None = None) -> m.InfoReply:
+        """An instance's state and statistics (``instance``, else the pinned one, else any live one)."""
+        target = instance or self.instance or self._any_instance()
+        return self._call("info", b"", JSON_ENCODING, m.InfoReply, pinned=target)
+
+    def _any_instance(self) -> str:
+        give_up = time.monotonic() + self.wait
+        while True:
+            live = self.instances()
+            if self._last_replier in live:
+                return self._last_replier  # type: ignore[return-value]
+            if live:
+                return live[0]
+            if time.monotonic() >= give_up:
+                raise PickgraphError("unavailable", f"no live instance in fleet {self.keys.fleet!r}")
+            time.sleep(_NO_REPLY_BACKOFF_S)
+
+    def _choose(self, suspects: set[str]) -> str | None:
+        """The next target: the shared key first (None), then live instances not yet suspected."""
+        if not suspects:
+            return None
+        candidates = [name for name in self.instances() if name not in suspects]
+        return candidates[0] if candidates else None
+
+    def _call(
+        self, endpoint: str, payload: bytes, encoding: str, reply_model: type[R], pinned: str | None = None
+    ) -> R:
+        session = self._session
+        if session is None:
+            raise RuntimeError("the client is not open: use `with PickgraphClient() as client:`")
+        pinned = pinned or self.instance
+        give_up = time.monotonic() + self.wait
+        suspects: set[str] = set()
+        timeouts = 0
+        while True:
+            target = pinned or self._choose(suspects)
+            key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
+            outcome, body = self._get(session, key, payload, encoding)
+            if outcome == "ok":
+                try:
+                    reply = reply_model.model_validate_json(body)
+                except ValidationError as exc:
+                    raise PickgraphError(
+                        "invalid_request", f"the service's reply does not parse: {exc}"
+                    ) from None
+                self._last_replier = getattr(reply, "instance", target)
+                return reply
+            if outcome == "error":
+                error = m.ErrorReply.model_validate_json(body)
+                if error.code not in RETRY_ELSEWHERE or pinned:
+                    raise PickgraphError.of(error)
+                suspects.add(error.instance or target or "")
+                if not self._choose(suspects):
+                    raise PickgraphError.of(error)
+                continue
+            if outcome == "timeout":
+                timeouts += 1
+                if timeouts > self.retries:
+                    raise PickgraphError("timeout", f"no reply on {key} within {self.timeout} s")
+            # Timeout or no reply: the target (or whoever answered the shared key last) is suspect.
+            suspect = target or self._last_replier
+            if suspect is not None and suspect not in suspects:
+                suspects.add(suspect)
+                continue
+            if time.monotonic() >= give_up:
+                raise PickgraphError("unavailable", f"no instance answers {key}")
+            suspects.clear()  # everyone was tried: start again from the shared key
+            time.sleep(_NO_REPLY_BACKOFF_S)
+
+    def _get(self, session: zenoh.Session, key: str, payload: bytes, encoding: str) -> tuple[str, bytes]:
+        """One query: ("ok", body), ("error", ErrorReply JSON), ("timeout", b"") or ("none", b"")."""
+        for reply in session.get(
+            key, payload=payload, encoding=zenoh.Encoding(encoding), timeout=self.timeout
+        ):
+            if reply.ok is not None:
+                return "ok", reply.ok.payload.to_bytes()
+            body = reply.err.payload.to_bytes()
+            if body.startswith(b"{"):
+                return "error", body
+            return "timeout", body  # zenoh's own error reply: b"Timeout"
+        return "none", b""

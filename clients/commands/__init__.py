@@ -1,0 +1,1 @@
+"""pickgraph.clients.commands: the ``decide``, ``perceive`` and ``info`` subcommands."""

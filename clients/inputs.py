@@ -1,0 +1,63 @@
+"""Reading client inputs from files: scene graphs (JSON) and RGB-D frames (PNG/NPY + camera JSON).
+
+A camera file is a CameraInfo (``{"intrinsics": {"fx", "fy", "cx", "cy"}, "pose": {"position",
+"orientation"}}``) with an optional ``depth_unit_m`` (default 0.001 for integer depth, 1 for float).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from pydantic import ValidationError
+
+from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.messages import CameraInfo, SceneGraph
+
+
+class InputError(ValueError):
+    """An input file that cannot be used; the message names the file."""
+
+
+def load_scene(path: str | Path) -> SceneGraph:
+    try:
+        return SceneGraph.model_validate_json(Path(path).read_bytes())
+    except OSError as exc:
+        raise InputError(f"{path}: {exc.strerror}") from None
+    except ValidationError as exc:
+        raise InputError(f"{path} is not a scene graph: {exc}") from None
+
+
+def _read_image(path: Path, flags: int) -> np.ndarray:
+    import cv2  # only the RGB-D inputs need opencv
+
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise InputError(f"{path}: not a readable image")
+    return image
+
+
+def load_frame(colour: str | Path, depth: str | Path, camera: str | Path) -> RgbdFrame:
+    """A frame from a colour image (PNG, JPEG...), a depth image (16-bit PNG, or NPY) and a camera."""
+    import cv2
+
+    colour_bgr = _read_image(Path(colour), cv2.IMREAD_COLOR)
+    depth_path = Path(depth)
+    depth_array = (
+        np.load(depth_path) if depth_path.suffix == ".npy" else _read_image(depth_path, cv2.IMREAD_UNCHANGED)
+    )
+    if depth_array.dtype not in (np.uint16, np.float32):
+        depth_array = (
+            depth_array.astype(np.float32) if depth_array.dtype.kind == "f" else depth_array.astype(np.uint16)
+        )
+    try:
+        raw = json.loads(Path(camera).read_text())
+        unit = float(raw.pop("depth_unit_m", 0.001 if depth_array.dtype == np.uint16 else 1.0))
+        info = CameraInfo.model_validate(raw)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{camera} is not a camera file: {exc}") from None
+    try:
+        return RgbdFrame(cv2.cvtColor(colour_bgr, cv2.COLOR_BGR2RGB), depth_array, info, unit)
+    except ValueError as exc:
+        raise InputError(f"{colour} and {depth} do not make one frame: {exc}") from None

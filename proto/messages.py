@@ -1,0 +1,320 @@
+"""The planner service's wire messages (protocol ``pickgraph/1``), as pydantic models.
+
+Every top-level message carries ``protocol: "pickgraph/1"`` and refuses unknown fields. Poses follow
+``pickgraph.proto.world``: cube centres in the world frame in metres, unit quaternions (w, x, y, z).
+Requests and replies are JSON (``application/json``) except when they carry RGB-D frames: then the
+JSON message is the header of the binary layout of ``pickgraph.proto.frames``. PROTOCOL.md is the
+reference for other languages.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    StrictInt,
+    Tag,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+PROTOCOL = "pickgraph/1"
+
+# Limits. Each one refused gets its own error code (see ErrorCode).
+MAX_ENTITIES = 256
+"""Entities (objects + goals) in one scene graph: ``too_many_entities``."""
+MAX_ID_CHARS = 64
+MAX_JSON_BYTES = 1 << 20
+"""A JSON request (application/json): ``payload_too_large``."""
+MAX_FRAMES_BYTES = 128 << 20
+"""A request with frames (application/x-pickgraph-frames): ``payload_too_large``."""
+MAX_IMAGE_SIDE = 4096
+MAX_IMAGE_PIXELS = 3840 * 2160
+"""Width x height of one frame (4K UHD): ``image_too_large``."""
+
+ErrorCode = Literal[
+    "malformed_json",  # not UTF-8 JSON, or a frames payload whose layout is broken
+    "invalid_request",  # valid JSON of the wrong shape: missing/extra fields, wrong types
+    "unsupported_protocol",  # a protocol other than pickgraph/1
+    "unsupported_encoding",  # a zenoh encoding the endpoint does not take
+    "payload_too_large",
+    "too_many_entities",
+    "image_too_large",
+    "bad_frame",  # frame header inconsistent with its arrays, or a frame sent as plain JSON
+    "non_finite",  # NaN or infinity in a pose
+    "duplicate_id",  # the rest are the policy's scene checks (pickgraph.policy.scene)
+    "bad_orientation",
+    "type_out_of_range",
+    "count_mismatch",
+    "overlap",
+    "no_perception_plugin",
+    "perception_failed",
+    "overloaded",  # the service's queue is full: retry later or on another instance
+    "shutting_down",
+    "internal",
+]
+ERROR_CODES: tuple[str, ...] = ErrorCode.__args__  # type: ignore[attr-defined]
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+QuaternionWXYZ = tuple[Finite, Finite, Finite, Finite]
+EntityId = Annotated[str, Field(strict=True, min_length=1, max_length=MAX_ID_CHARS)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _Message(_Model):
+    protocol: Literal["pickgraph/1"] = PROTOCOL
+
+
+# --- scene graph ---------------------------------------------------------------------------------
+
+
+class EntityMsg(_Model):
+    """One cube: an object to move or a goal to fill (``kind``), of a ``type`` (0, 1, ...)."""
+
+    id: EntityId
+    kind: Literal["object", "goal"]
+    type: StrictInt = Field(ge=0, le=1023)
+    position: Vec3
+    orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
+
+
+class SceneGraph(_Message):
+    """The entities of one instant; the service derives stacks and occupancy from the poses."""
+
+    entities: list[EntityMsg] = Field(max_length=MAX_ENTITIES)
+
+
+# --- RGB-D frames --------------------------------------------------------------------------------
+
+
+class Intrinsics(_Model):
+    """Pinhole intrinsics in pixels (no distortion: undistort before sending)."""
+
+    fx: Finite = Field(gt=0)
+    fy: Finite = Field(gt=0)
+    cx: Finite
+    cy: Finite
+
+
+class Pose(_Model):
+    position: Vec3
+    orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
+
+
+class CameraInfo(_Model):
+    """The camera of a frame: intrinsics, and its pose in the world (camera-to-world).
+
+    Camera axes are OpenCV's: x right, y down, z forward (the optical axis).
+    """
+
+    intrinsics: Intrinsics
+    pose: Pose
+
+
+class BlobRef(_Model):
+    """Where an array lies in the data section of a frames payload (bytes)."""
+
+    offset: StrictInt = Field(ge=0)
+    length: StrictInt = Field(ge=0)
+
+
+class FrameHeader(_Model):
+    """One RGB-D frame's metadata; its arrays follow the JSON header (pickgraph.proto.frames).
+
+    ``colour`` is uint8 [height, width, 3] RGB; ``depth`` is [height, width] little-endian uint16
+    (``depth_unit_m`` metres per count, 0.001 for millimetres) or float32 (``depth_unit_m`` = 1 for
+    metres); 0 (or NaN in float32) means no measurement. Both row-major, depth registered to colour.
+    """
+
+    width: StrictInt = Field(ge=1, le=MAX_IMAGE_SIDE)
+    height: StrictInt = Field(ge=1, le=MAX_IMAGE_SIDE)
+    camera: CameraInfo
+    colour_format: Literal["rgb8"] = "rgb8"
+    depth_format: Literal["uint16", "float32"] = "uint16"
+    depth_unit_m: Finite = Field(0.001, gt=0)
+    colour: BlobRef
+    depth: BlobRef
+
+    @model_validator(mode="after")
+    def _size(self) -> FrameHeader:
+        if self.width * self.height > MAX_IMAGE_PIXELS:
+            raise PydanticCustomError(
+                "image_too_large",
+                "a frame of {width}x{height} has more than {limit} pixels",
+                {"width": self.width, "height": self.height, "limit": MAX_IMAGE_PIXELS},
+            )
+        return self
+
+
+def _source_tag(value: Any) -> str:
+    """A scene source is a frame when it looks like one (``width`` or ``colour``), else a graph."""
+    if isinstance(value, dict):
+        return "frame" if "width" in value or "colour" in value else "graph"
+    return "frame" if isinstance(value, FrameHeader) else "graph"
+
+
+SceneSource = Annotated[
+    Annotated[SceneGraph, Tag("graph")] | Annotated[FrameHeader, Tag("frame")], Discriminator(_source_tag)
+]
+
+
+# --- decide --------------------------------------------------------------------------------------
+
+
+class DecideOptions(_Model):
+    guard: bool | None = Field(
+        None, description="check the network's choice against the rules and correct it; null: service default"
+    )
+    scores: bool = Field(True, description="include every node's score in the reply")
+
+
+class DecideRequest(_Message):
+    """Which object to pick and in which goal to place it.
+
+    Either ``scene`` (objects and goals in one graph), or ``goal`` (the goal configuration, shown once:
+    its cubes become the goals, ids prefixed with ``goal/``) with ``current`` (the cubes to move: all
+    become objects). ``goal`` and ``current`` may each be a scene graph or an RGB-D frame.
+    """
+
+    scene: SceneGraph | None = None
+    goal: SceneSource | None = None
+    current: SceneSource | None = None
+    options: DecideOptions = Field(default_factory=DecideOptions)
+    request_id: str | None = Field(None, max_length=128, description="echoed in the reply")
+
+    @model_validator(mode="after")
+    def _one_form(self) -> DecideRequest:
+        if (self.scene is None) == (self.goal is None and self.current is None):
+            raise PydanticCustomError("invalid_request", "give either scene, or goal and current")
+        if self.scene is None and (self.goal is None or self.current is None):
+            raise PydanticCustomError("invalid_request", "goal and current go together")
+        return self
+
+
+class ChosenEntity(_Model):
+    id: str
+    type: int
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+class DecideTimings(_Model):
+    """Milliseconds: waiting in the queue, parsing and checking, perception, the batched forward pass,
+    and from arrival to the reply."""
+
+    queue: float = 0.0
+    parse: float = 0.0
+    perceive: float = 0.0
+    policy: float = 0.0
+    total: float = 0.0
+
+
+class DecideReply(_Message):
+    """``ok``: pick ``object`` and place it in ``goal``; ``done``: every goal is filled; ``deadlock``:
+    no valid move is left. ``corrected``: the guard replaced the network's choice (``correction`` says
+    why)."""
+
+    status: Literal["ok", "done", "deadlock"]
+    object: ChosenEntity | None = None
+    goal: ChosenEntity | None = None
+    object_scores: dict[str, float] = Field(default_factory=dict)
+    goal_scores: dict[str, float] = Field(default_factory=dict)
+    corrected: bool = False
+    correction: str | None = None
+    model_id: str
+    instance: str
+    batch_size: int = Field(1, description="requests answered by the same forward pass")
+    request_id: str | None = None
+    timings_ms: DecideTimings = Field(default_factory=DecideTimings)
+
+
+# --- perceive ------------------------------------------------------------------------------------
+
+
+class PerceiveRequest(_Message):
+    """Turn one RGB-D frame into a scene graph (how a client memorises a goal configuration)."""
+
+    frame: FrameHeader
+    request_id: str | None = Field(None, max_length=128)
+
+
+class PerceiveTimings(_Model):
+    queue: float = 0.0
+    decode: float = 0.0
+    perceive: float = 0.0
+    total: float = 0.0
+
+
+class PerceiveReply(_Message):
+    scene: SceneGraph
+    plugin: str
+    instance: str
+    request_id: str | None = None
+    timings_ms: PerceiveTimings = Field(default_factory=PerceiveTimings)
+
+
+# --- info and errors -----------------------------------------------------------------------------
+
+
+class LatencyStats(_Model):
+    """Milliseconds from arrival to reply, over the most recent requests (``count`` of them)."""
+
+    count: int
+    p50: float
+    p90: float
+    p99: float
+    max: float
+
+
+class InfoReply(_Message):
+    instance: str
+    fleet: str
+    version: str
+    model_id: str
+    model_card: dict[str, Any]
+    n_types: int
+    guard_default: bool
+    perception: str | None = Field(description="the perception plugin in use, or null")
+    perception_available: list[str] = Field(description="perception plugins installed")
+    keys: dict[str, str] = Field(description="the key expressions this instance answers")
+    limits: dict[str, int]
+    batching: dict[str, float]
+    uptime_s: float
+    requests: dict[str, int] = Field(description="requests received, per endpoint")
+    errors: dict[str, int] = Field(description="error replies, per code")
+    latency_ms: dict[str, LatencyStats] = Field(description="per endpoint")
+    batches: dict[str, float] = Field(description="count, mean_size, max_size of decide batches")
+
+
+class ErrorReply(_Message):
+    """Sent as a zenoh error reply. ``code`` is stable (clients switch on it); ``message`` is for
+    people; ``field`` is the dotted path of the offending field, ``entity`` the offending entity id;
+    ``instance`` the instance that refused (a client retries ``overloaded`` and ``shutting_down`` on
+    another one)."""
+
+    code: ErrorCode
+    message: str
+    field: str | None = None
+    entity: str | None = None
+    instance: str | None = None
+
+
+MESSAGES: tuple[type[BaseModel], ...] = (
+    SceneGraph,
+    FrameHeader,
+    DecideRequest,
+    DecideReply,
+    PerceiveRequest,
+    PerceiveReply,
+    InfoReply,
+    ErrorReply,
+)
+"""Every top-level message and the frame header, in the order PROTOCOL.md lists them."""

@@ -1,0 +1,26 @@
+"""Interfaces that backends implement (structural: no base class to inherit, no pickgraph import
+beyond pickgraph.proto). Backends are found by entry point, see pickgraph.plugins.registry."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.messages import SceneGraph
+
+
+@runtime_checkable
+class PerceptionPlugin(Protocol):
+    """Turns one RGB-D frame into a scene graph of the cubes it sees.
+
+    Conventions are those of ``pickgraph.proto.world``: positions are cube centres in the world
+    frame in metres (use ``frame.camera.pose``, camera-to-world, OpenCV camera axes), orientations
+    unit quaternions (w, x, y, z), ``type`` the integer class the policy was trained with. Entities
+    may be of either kind: the service decides which become objects and which goals. Raise any
+    exception to refuse a frame; the client gets ``perception_failed`` with its message.
+
+    Registered under the entry-point group ``pickgraph.perception``; the entry point is a factory
+    called with the plugin's options. ``perceive`` is called from one service thread at a time.
+    """
+
+    def perceive(self, frame: RgbdFrame) -> SceneGraph: ...

@@ -1,0 +1,97 @@
+"""How the messages travel over zenoh: key expressions, encodings and session defaults.
+
+Zenoh-free on purpose (the service and the clients both build their zenoh config from these), so
+that this package stays importable without zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+JSON_ENCODING = "application/json"
+FRAMES_ENCODING = "application/x-pickgraph-frames"
+"""A JSON header followed by raw arrays: see pickgraph.proto.frames."""
+
+DEFAULT_NAMESPACE = "pickgraph"
+DEFAULT_FLEET = "default"
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+"""The embedded default: the service listens here, clients connect here (one machine, no router)."""
+
+ENDPOINTS = ("decide", "perceive", "info")
+SHARED_ENDPOINTS = ("decide", "perceive")
+"""Also declared fleet-wide (complete queryables: exactly one live instance answers)."""
+
+_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+def check_chunk(name: str, what: str) -> str:
+    """A fleet or instance name must be one plain key-expression chunk (no ``/``, ``*``, ``$``...)."""
+    if not _CHUNK.match(name):
+        raise ValueError(f"{what} {name!r} must be letters, digits, '_', '.' or '-'")
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """The key expressions of one fleet, and of one instance in it."""
+
+    namespace: str = DEFAULT_NAMESPACE
+    fleet: str = DEFAULT_FLEET
+
+    def __post_init__(self) -> None:
+        for part in self.namespace.split("/"):
+            check_chunk(part, "namespace part")
+        check_chunk(self.fleet, "fleet")
+
+    @property
+    def prefix(self) -> str:
+        return f"{self.namespace}/{self.fleet}"
+
+    def shared(self, endpoint: str) -> str:
+        """``<namespace>/<fleet>/<endpoint>``: any one live instance answers."""
+        return f"{self.prefix}/{endpoint}"
+
+    def instance(self, instance: str, endpoint: str) -> str:
+        """``<namespace>/<fleet>/<instance>/<endpoint>``: that instance answers."""
+        return f"{self.prefix}/{check_chunk(instance, 'instance')}/{endpoint}"
+
+    def alive(self, instance: str) -> str:
+        """The liveliness token of a running instance."""
+        return self.instance(instance, "alive")
+
+    @property
+    def alive_pattern(self) -> str:
+        return f"{self.prefix}/*/alive"
+
+    def instance_of_alive(self, key: str) -> str | None:
+        """The instance named by a liveliness key, or None for a key of another layout."""
+        head, tail = f"{self.prefix}/", "/alive"
+        if key.startswith(head) and key.endswith(tail):
+            name = key[len(head) : -len(tail)]
+            return name if _CHUNK.match(name) else None
+        return None
+
+
+def session_entries(
+    mode: str | None, listen: list[str] | None, connect: list[str] | None, *, defaults: bool
+) -> dict[str, str]:
+    """Zenoh config entries (key -> JSON5 value) for ``zenoh.Config.insert_json5``.
+
+    With ``defaults`` (no config file given) the embedded default fills what was not given: peer
+    mode, multicast scouting off, and nothing else. Without, only what was given is set, so a config
+    file passes through untouched.
+    """
+    entries: dict[str, str] = {}
+    if defaults:
+        entries["mode"] = json.dumps("peer")
+        entries["scouting/multicast/enabled"] = "false"
+    if mode is not None:
+        entries["mode"] = json.dumps(mode)
+    if listen is not None:
+        entries["listen/endpoints"] = json.dumps(list(listen))
+    if connect is not None:
+        entries["connect/endpoints"] = json.dumps(list(connect))
+    return entries

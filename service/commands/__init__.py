@@ -1,0 +1,1 @@
+"""pickgraph.service.commands: the ``pickgraph serve`` subcommand."""
