@@ -21,9 +21,9 @@ and ``occupied`` (goals holding an object), over the fixed precedence of one sce
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -81,35 +81,50 @@ class Scene:
     def entities(self) -> tuple[Entity, ...]:
         return self.objects + self.goals
 
+    @cached_property
+    def positions(self) -> np.ndarray:
+        """Positions of all nodes, objects then goals, as float [n, 3]."""
+        return np.array([e.position for e in self.entities], dtype=float).reshape(-1, 3)
+
+    @cached_property
+    def orientations(self) -> np.ndarray:
+        return np.array([e.orientation for e in self.entities], dtype=float).reshape(-1, 4)
+
     def validate(self, n_types: int | None = None) -> None:
         """Raise ``SceneError`` for a scene no policy can plan on."""
-        seen: set[str] = set()
-        for e in self.entities:
-            if e.id in seen:
-                raise SceneError("duplicate_id", f"two entities have the id {e.id!r}", e.id)
-            seen.add(e.id)
-            if not all(math.isfinite(v) for v in (*e.position, *e.orientation)):
-                raise SceneError("non_finite", f"{e.kind} {e.id!r} has a non-finite pose", e.id)
-            if math.hypot(*e.orientation) < 1e-6:
-                raise SceneError("bad_orientation", f"{e.kind} {e.id!r} has a zero quaternion", e.id)
+        entities = self.entities
+        ids = [e.id for e in entities]
+        if len(set(ids)) != len(ids):
+            seen: set[str] = set()
+            dup = next(i for i in ids if i in seen or seen.add(i))  # type: ignore[func-returns-value]
+            raise SceneError("duplicate_id", f"two entities have the id {dup!r}", dup)
+        bad = ~np.isfinite(np.hstack([self.positions, self.orientations])).all(axis=1)
+        if bad.any():
+            e = entities[int(np.argmax(bad))]
+            raise SceneError("non_finite", f"{e.kind} {e.id!r} has a non-finite pose", e.id)
+        zero = np.linalg.norm(self.orientations, axis=1) < 1e-6
+        if zero.any():
+            e = entities[int(np.argmax(zero))]
+            raise SceneError("bad_orientation", f"{e.kind} {e.id!r} has a zero quaternion", e.id)
+        for e in entities:
             if e.type < 0 or (n_types is not None and e.type >= n_types):
                 limit = f"0..{n_types - 1}" if n_types is not None else "0 or more"
                 raise SceneError(
                     "type_out_of_range", f"{e.kind} {e.id!r} has type {e.type}; the model knows {limit}", e.id
                 )
         objects, goals = Counter(o.type for o in self.objects), Counter(g.type for g in self.goals)
-        for t in sorted(objects.keys() | goals.keys()):
-            if objects[t] != goals[t]:
-                example = next(e for e in self.entities if e.type == t)
-                raise SceneError(
-                    "count_mismatch",
-                    f"type {t} has {objects[t]} objects but {goals[t]} goals; they must be equal",
-                    example.id,
-                )
-        for group in (self.objects, self.goals):
+        if objects != goals:
+            t = min(t for t in objects.keys() | goals.keys() if objects[t] != goals[t])
+            example = next(e for e in entities if e.type == t)
+            raise SceneError(
+                "count_mismatch",
+                f"type {t} has {objects[t]} objects but {goals[t]} goals; they must be equal",
+                example.id,
+            )
+        n_o = len(self.objects)
+        for group, p in ((self.objects, self.positions[:n_o]), (self.goals, self.positions[n_o:])):
             if len(group) < 2:
                 continue
-            p = np.array([e.position for e in group])
             dist = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(group)) * 1e9
             i, j = np.unravel_index(np.argmin(dist), dist.shape)
             if dist[i, j] < COINCIDE_TOL_M:
@@ -158,8 +173,7 @@ class Layout:
 
     @staticmethod
     def of(scene: Scene) -> Layout:
-        o = np.array([e.position for e in scene.objects], dtype=float).reshape(-1, 3)
-        g = np.array([e.position for e in scene.goals], dtype=float).reshape(-1, 3)
+        o, g = scene.positions[: len(scene.objects)], scene.positions[len(scene.objects) :]
         obj_on_obj = _rests_on(o, o)
         goal_on_goal = _rests_on(g, g)
         if len(o) and len(g):
@@ -214,7 +228,7 @@ class TaskState:
         return [
             g
             for g, supports in enumerate(self.layout.goal_supports)
-            if not occ >> g & 1 and supports & ~occ == 0
+            if not occ >> g & 1 and not supports & ~occ
         ]
 
     def moves(self) -> list[tuple[int, int]]:
@@ -282,14 +296,33 @@ class Feasibility:
     _memo: dict[tuple[int, int], bool] = field(default_factory=dict)
 
     def completable(self, state: TaskState) -> bool:
-        key = (state.remaining, state.occupied)
+        return self._search(state.remaining, state.occupied)
+
+    def _search(self, remaining: int, occupied: int) -> bool:
+        key = (remaining, occupied)
         known = self._memo.get(key)
         if known is not None:
             return known
         self.visited += 1
         if self.budget is not None and self.visited > self.budget:
             raise SearchBudgetExceeded(f"feasibility search exceeded {self.budget} states")
-        result = state.done or any(self.completable(state.apply(o, g)) for o, g in state.moves())
+        layout = self.layout
+        if not remaining:
+            result = occupied == (1 << len(layout.goal_types)) - 1 and not layout.misplaced_objects
+        else:
+            # The same rule as TaskState.moves, over bits, with the open goals grouped by type.
+            open_by_type: dict[int, list[int]] = {}
+            for g, (t, supports) in enumerate(zip(layout.goal_types, layout.goal_supports, strict=True)):
+                if not occupied >> g & 1 and not supports & ~occupied:
+                    open_by_type.setdefault(t, []).append(g)
+            result = any(
+                self._search(remaining & ~(1 << o), occupied | (1 << g))
+                for o, (t, blockers) in enumerate(
+                    zip(layout.object_types, layout.object_blockers, strict=True)
+                )
+                if remaining >> o & 1 and not blockers & remaining
+                for g in open_by_type.get(t, ())
+            )
         self._memo[key] = result
         return result
 

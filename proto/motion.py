@@ -8,40 +8,27 @@ cube centres. A ``MotionRequest`` asks for one pick-and-place; the backend answe
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PROTOCOL = "pickgraph/1"
-
-Vec3 = tuple[float, float, float]
-
-
-def _unit_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    norm = math.sqrt(sum(c * c for c in q))
-    if not 0.9 < norm < 1.1:  # a unit quaternion with rounding, not an arbitrary 4-vector
-        raise ValueError(f"quaternion must be unit length (w, x, y, z), got norm {norm:.3f}")
-    w, x, y, z = (c / norm for c in q)
-    return (w, x, y, z)
-
-
-QuaternionWXYZ = Annotated[tuple[float, float, float, float], AfterValidator(_unit_quaternion)]
+from pickgraph.proto.messages import Pose, Vec3, _Message
 
 # Reasons a backend refuses a request; stable strings clients may switch on.
 FailureCode = Literal["unreachable", "joint_limits", "collision", "limits_exceeded", "invalid_request"]
 
 
-class _Message(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class MotionPose(Pose):
+    """A pose whose quaternion must be of unit length (rounding aside); it is normalised."""
 
-    protocol: Literal["pickgraph/1"] = PROTOCOL
-
-
-class Pose(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    position: Vec3
-    orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
+    @field_validator("orientation")
+    @classmethod
+    def _unit_quaternion(cls, q: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        norm = math.sqrt(sum(c * c for c in q))
+        if not 0.9 < norm < 1.1:  # a unit quaternion with rounding, not an arbitrary 4-vector
+            raise ValueError(f"quaternion must be unit length (w, x, y, z), got norm {norm:.3f}")
+        w, x, y, z = (c / norm for c in q)
+        return (w, x, y, z)
 
 
 class SpeedScales(BaseModel):
@@ -68,13 +55,13 @@ class MotionRequest(_Message):
     the held cube's bottom must stay above, e.g. the tallest stack's top).
     """
 
-    pick: Pose
-    place: Pose
+    pick: MotionPose
+    place: MotionPose
     joint_positions: list[float] = Field(min_length=1)
     gripper_width: float = Field(ge=0.0)
     obstacles: list[Vec3] = Field(default_factory=list)
     clearance_z: float | None = None
-    base_pose: Pose = Field(default_factory=lambda: Pose(position=(0.0, 0.0, 0.0)))
+    base_pose: MotionPose = Field(default_factory=lambda: MotionPose(position=(0.0, 0.0, 0.0)))
     speed: SpeedScales | None = None  # None: the backend's defaults
 
 
