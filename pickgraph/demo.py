@@ -1,73 +1,119 @@
-"""Run the main job end to end: train a small policy, evaluate it, and plan one task with it.
+"""Run the main job: one pick-and-place task in closed loop through the decision service.
 
-This is the stand-in for the closed-loop demo until the simulator exists: it trains a small
-two-GNN policy (3 types, 300 demonstrations, 4 layers; about a minute on two cores), scores it
-on 18-object test tasks with the paper's metrics, and walks one task to completion with the
-guarded planner, printing each decision.
+Starts a planner service (the shipped model, guard on) on a loopback port, with zenoh's multicast
+scouting off; opens a client; lays out a task in a robot cell (the ``kinematic`` cell by default,
+any ``pickgraph.sim`` plugin by name); shows the service the goal configuration once; then, until
+every goal is filled, asks the service which cube to pick and where to place it, plans the
+pick-and-place with the ``panda`` motion plugin, and executes it in the cell, which reports what
+it carried where. Each step is printed; the end compares the cell with the goal configuration.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
+import socket
+import time
 from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=int, default=100, help="test tasks for the evaluation (default 100)")
-    parser.add_argument("--epochs", type=int, default=60, help="training epochs (default 60)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--objects", type=int, default=12, help="cubes in the task (default 12)")
+    parser.add_argument("--types", type=int, default=4, help="cube types (colours) in the task (default 4)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the task layout")
+    parser.add_argument(
+        "--cell", default="kinematic", help="robot cell: a pickgraph.sim plugin (default kinematic)"
+    )
+    parser.add_argument("--motion", default="panda", help="motion backend: a pickgraph.motion plugin")
+    parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
+    parser.add_argument("--no-guard", action="store_true", help="execute the raw GNN's decisions")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    from tqdm import tqdm
 
-    from pickgraph.policy import checkpoint
-    from pickgraph.policy.evaluation import evaluate_point
+    from pickgraph.clients.client import PickgraphClient
+    from pickgraph.plugins import registry
     from pickgraph.policy.generator import TaskSpec, sample_task
-    from pickgraph.policy.network import PolicyConfig
     from pickgraph.policy.planner import Planner
-    from pickgraph.policy.training import DataConfig, TrainConfig, train
+    from pickgraph.proto.messages import EntityMsg, SceneGraph
+    from pickgraph.proto.motion import MotionRequest
+    from pickgraph.proto.world import CUBE_EDGE_M
+    from pickgraph.service.server import PlannerService
+    from pickgraph.service.settings import ServiceSettings
 
-    config = TrainConfig(
-        policy=PolicyConfig(n_types=3, layers=4),
-        data=DataConfig(demos=300, max_types=3, max_objects=10),
-        seed=args.seed,
-        epochs=args.epochs,
-        min_epochs=args.epochs,
+    planner = Planner.load(args.model)
+    if args.types > planner.n_types:
+        print(f"error: the model knows {planner.n_types} types, the task asks for {args.types}")
+        return 2
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    spec = TaskSpec(
+        type_slots=planner.n_types, types=(args.types,) * 2, objects=(args.objects,) * 2, region="anywhere"
     )
-    bar = tqdm(total=config.epochs, desc="training a small policy", unit="epoch")
-
-    def on_epoch(report) -> None:  # type: ignore[no-untyped-def]
-        bar.update(1)
-        bar.set_postfix(val_acc=f"{report.validation_accuracy:.3f}", loss_goal=f"{report.loss_goal:.4f}")
-
-    policy, _ = train(config, on_epoch=on_epoch)
-    bar.close()
-    with tempfile.TemporaryDirectory() as tmp:
-        path = checkpoint.save(Path(tmp) / "demo", policy, {"train": config.model_dump()})
-        planner = Planner.load(path)
-    rng = np.random.default_rng(args.seed + 1)
-    spec = TaskSpec(type_slots=3, types=(3, 3), objects=(18, 18), region="anywhere")
-    tasks = [sample_task(spec, rng) for _ in range(args.runs)]
-    r = evaluate_point(planner, "18 objects, 3 types", 18, tasks, rng)
-    print(f"\n{planner.model_id}: {args.runs} test tasks of 18 objects and 3 types")
-    for name, s in (
-        ("accuracy with replay", r.accuracy_replay),
-        ("accuracy end-of-episode", r.accuracy_end_of_episode),
-        ("strict accuracy", r.strict_accuracy),
-    ):
-        print(f"  {name:<26}{s.mean:.3f} ± {s.std:.3f}")
-    print(f"  task completion  raw GNN {r.completion_raw:.3f}, with the guard {r.completion_guarded:.3f}")
-    scene = tasks[0]
-    print("\none task, decision by decision (guard on):")
-    for step in range(1, len(scene.objects) + 2):
-        d = planner.decide(scene)
-        if d.status != "ok":
-            print(f"  {d.status}")
-            break
-        note = f"  (corrected: {d.correction})" if d.corrected else ""
-        print(f"  {step:2d}. pick {d.object.id} (type {d.object.type}) -> place in {d.goal.id}{note}")
-        scene = scene.move(scene.objects.index(d.object), scene.goals.index(d.goal))
-    return 0
+    task = sample_task(spec, np.random.default_rng(args.seed))
+    graph = SceneGraph(
+        entities=[
+            EntityMsg(id=e.id, kind=e.kind, type=e.type, position=e.position, orientation=e.orientation)
+            for e in task.entities
+        ]
+    )
+    cell = registry.load("sim", args.cell)
+    motion = registry.load("motion", args.motion)
+    settings = ServiceSettings(listen=(endpoint,), instance="demo")
+    print(f"service on {endpoint} with model {planner.model_id}; cell {args.cell!r}, motion {args.motion!r}")
+    decide_ms, plan_ms, robot_s = [], [], 0.0
+    with PlannerService(planner, settings) as _, PickgraphClient(connect=[endpoint], timeout=5.0) as client:
+        cell.reset(graph)
+        goal = cell.goal_configuration()  # the one-shot picture of the goal configuration
+        print(f"task: {args.objects} cubes of {args.types} types, {len(goal.entities)} goals shown once")
+        for step in range(1, 2 * args.objects + 2):
+            current = cell.observe()
+            t0 = time.perf_counter()
+            reply = client.decide(goal=goal, current=current, guard=not args.no_guard, scores=False)
+            decide_ms.append((time.perf_counter() - t0) * 1e3)
+            if reply.status != "ok":
+                print(f"  service: {reply.status}")
+                break
+            assert reply.object is not None and reply.goal is not None
+            request = MotionRequest(
+                pick={"position": reply.object.position, "orientation": reply.object.orientation},
+                place={"position": reply.goal.position, "orientation": reply.goal.orientation},
+                joint_positions=cell.joint_positions,
+                gripper_width=0.08,
+                obstacles=[e.position for e in current.entities],
+            )
+            t0 = time.perf_counter()
+            try:
+                trajectory = motion.plan(request)
+            except Exception as exc:  # a refusal carries a code; the loop cannot go on without a motion
+                print(
+                    f"  motion refused {reply.object.id} -> {reply.goal.id}: {getattr(exc, 'code', '')} {exc}"
+                )
+                return 1
+            plan_ms.append((time.perf_counter() - t0) * 1e3)
+            done = cell.execute(trajectory)
+            robot_s += done.duration_s
+            note = f"  [corrected: {reply.correction}]" if reply.corrected else ""
+            print(
+                f"  {step:2d}. {reply.object.id} (type {reply.object.type}) -> {reply.goal.id}: "
+                f"decide {decide_ms[-1]:.1f} ms, plan {plan_ms[-1]:.0f} ms, robot {done.duration_s:.1f} s"
+                f"{'  ' + done.message if done.message else ''}{note}"
+            )
+        final = cell.observe()
+    cell.close()
+    cubes = [(np.array(e.position), e.type) for e in final.entities]
+    filled = sum(
+        any(t == g.type and np.linalg.norm(p - np.array(g.position)) < CUBE_EDGE_M / 2 for p, t in cubes)
+        for g in goal.entities
+    )
+    print(
+        f"goal configuration reached: {filled}/{len(goal.entities)} goals filled by a cube of their type; "
+        f"decide p50 {np.median(decide_ms):.1f} ms (client round trip), motion planning p50 "
+        f"{np.median(plan_ms) if plan_ms else float('nan'):.0f} ms, robot time {robot_s:.1f} s"
+    )
+    return 0 if filled == len(goal.entities) else 1

@@ -116,3 +116,12 @@ class MotionFailure(_Message):
 
     code: FailureCode
     message: str
+
+
+class ExecutionReport(_Message):
+    """What a cell did with a trajectory: which cube it carried from where to where."""
+
+    carried: str | None = Field(None, description="id of the cube that was picked up, if any")
+    released_at: Vec3 | None = Field(None, description="where the carried cube came to rest")
+    duration_s: float = Field(0.0, ge=0.0)
+    message: str = ""

@@ -7,6 +7,7 @@ from typing import Protocol, runtime_checkable
 
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import SceneGraph
+from pickgraph.proto.motion import ExecutionReport, JointTrajectory, MotionRequest
 
 
 @runtime_checkable
@@ -24,3 +25,38 @@ class PerceptionPlugin(Protocol):
     """
 
     def perceive(self, frame: RgbdFrame) -> SceneGraph: ...
+
+
+@runtime_checkable
+class MotionPlugin(Protocol):
+    """Plans one pick-and-place: a timed joint trajectory with gripper commands, or a refusal.
+
+    Registered under ``pickgraph.motion``. Raise an exception with a ``code`` attribute (one of
+    ``pickgraph.proto.motion.FailureCode``) to refuse a request.
+    """
+
+    def plan(self, request: MotionRequest) -> JointTrajectory: ...
+
+
+@runtime_checkable
+class CellPlugin(Protocol):
+    """A robot cell (a simulator, or the hardware behind a driver) that runs a closed loop.
+
+    Registered under ``pickgraph.sim``. ``reset`` lays out a task: its objects are the cubes to
+    move and its goals the goal configuration, which ``goal_configuration`` shows once (the
+    one-shot picture); ``observe`` returns the cubes as they are now (kind ``object``);
+    ``execute`` runs a trajectory and returns what happened.
+    """
+
+    def reset(self, task: SceneGraph) -> None: ...
+
+    def goal_configuration(self) -> SceneGraph: ...
+
+    def observe(self) -> SceneGraph: ...
+
+    @property
+    def joint_positions(self) -> list[float]: ...
+
+    def execute(self, trajectory: JointTrajectory) -> ExecutionReport: ...
+
+    def close(self) -> None: ...
