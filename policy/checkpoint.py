@@ -114,3 +114,12 @@ def load(path: str | Path | None = None) -> LoadedModel:
 
 def default_model_exists() -> bool:
     return DEFAULT_MODEL.is_file() and DEFAULT_MODEL.with_suffix(".json").is_file()
+
+
+def record_metrics(path: str | Path | None, name: str, metrics: Any) -> Path:
+    """Store evaluation results in a model's card under ``metrics[name]`` (the weights are untouched)."""
+    _, card_path = _paths(path or DEFAULT_MODEL)
+    card = json.loads(card_path.read_text())
+    card.setdefault("metrics", {})[name] = metrics
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    return card_path

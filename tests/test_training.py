@@ -96,3 +96,27 @@ def test_missing_and_foreign_files_are_refused(tmp_path):
     (tmp_path / "x.json").write_text("[1, 2]")
     with pytest.raises(ModelFileError, match="card"):
         checkpoint.load(tmp_path / "x")
+
+
+@pytest.mark.parametrize("conv", ["sage", "gat"])
+def test_both_convolutions_are_permutation_equivariant_and_ignore_padding(conv):
+    torch.manual_seed(0)
+    net = TwoGNNPolicy(PolicyConfig(n_types=2, conv=conv, layers=2, hidden=16)).gnn_obj.eval()
+    x = torch.randn(1, 5, 13)
+    mask = torch.ones(1, 5)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    out = net(x, mask)
+    assert torch.allclose(net(x[:, perm], mask), out[:, perm], atol=1e-5)
+    padded = torch.cat([x, torch.randn(1, 3, 13)], dim=1)
+    assert torch.allclose(net(padded, torch.tensor([[1.0] * 5 + [0.0] * 3]))[:, :5], out, atol=1e-5)
+
+
+def test_a_gat_planner_decides(tmp_path):
+    torch.manual_seed(0)
+    policy = TwoGNNPolicy(PolicyConfig(n_types=3, conv="gat", layers=2, hidden=16))
+    path = checkpoint.save(tmp_path / "gat", policy, {})
+    planner = Planner.load(path)
+    from tests.helpers import stacks
+
+    d = planner.decide(stacks([[0, 1]], [[1], [0]]))
+    assert d.status == "ok" and (d.object.id, d.goal.id) == ("o1", "g0")  # the guard keeps it valid
