@@ -163,6 +163,7 @@ def train(
     config: TrainConfig,
     on_epoch: Callable[[EpochReport], None] | None = None,
     on_best: Callable[[TwoGNNPolicy, dict[str, Any]], None] | None = None,
+    initial: TwoGNNPolicy | None = None,
 ) -> tuple[TwoGNNPolicy, dict[str, Any]]:
     """Train both GNNs; returns the policy with the best validation accuracy and a history."""
     torch.manual_seed(config.seed)
@@ -184,7 +185,9 @@ def train(
     val_data = encode_steps(val_steps, n_types) if val_steps else None
 
     policy = TwoGNNPolicy(config.policy)
-    if config.init is not None:
+    if initial is not None:
+        policy.load_state_dict(initial.state_dict())
+    elif config.init is not None:
         from pickgraph.policy import checkpoint
 
         start = checkpoint.load(config.init)
@@ -193,6 +196,10 @@ def train(
         policy.load_state_dict(start.policy.state_dict())
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     best_acc, best_epoch, best_state = -1.0, 0, None
+    if initial is not None or config.init is not None:  # fine-tuning must not end worse than it began
+        policy.eval()
+        best_acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
+        best_state = {k: v.clone() for k, v in policy.state_dict().items()}
     history: list[dict[str, float]] = []
     started = time.perf_counter()
     for epoch in range(1, config.epochs + 1):

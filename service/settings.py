@@ -36,6 +36,9 @@ class ServiceSettings:
     connect: tuple[str, ...] | None = None
     zenoh_config: Path | None = None
     """A zenoh JSON5 config passed straight through (TLS, authentication, access control)."""
+    lease_ms: int | None = None
+    """Zenoh's transport lease: how soon peers give up on this instance when it hangs (None: zenoh's
+    10 s, or the config file's). It is this side's lease that counts: a hung process cannot renew it."""
     max_batch: int = 32
     batch_wait_ms: float = 1.0
     """How long a batch may wait for more requests once requests arrive concurrently."""
@@ -44,6 +47,10 @@ class ServiceSettings:
     perceive_queue_size: int = 16
     threads: int = 1
     """Torch threads of the decide worker (one is the safe default when other processes share the cores)."""
+
+    def __post_init__(self) -> None:
+        if self.lease_ms is not None and self.lease_ms <= 0:
+            raise ValueError(f"the lease must be a positive number of milliseconds, not {self.lease_ms}")
 
     @property
     def keys(self) -> Keys:
@@ -61,6 +68,8 @@ class ServiceSettings:
             list(self.connect) if self.connect is not None else None,
             defaults=not from_file,
         )
+        if self.lease_ms is not None:
+            entries["transport/link/tx/lease"] = str(self.lease_ms)
         for key, value in entries.items():
             config.insert_json5(key, value)
         return config

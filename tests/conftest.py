@@ -192,11 +192,11 @@ def router() -> Iterator[str]:
 class ServeProcess:
     """``pickgraph serve`` in a subprocess; ``ready`` when it printed its ready line."""
 
-    def __init__(self, args: list[str], model_path: Path | None):
+    def __init__(self, args: list[str], model_path: Path | None, env: dict[str, str] | None = None):
         command = [sys.executable, "-m", "pickgraph", "serve", *args]
         if model_path is not None:
             command += ["--model", str(model_path)]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
         self.process = subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO
         )
@@ -231,11 +231,13 @@ class ServeProcess:
 
 @pytest.fixture
 def serve_process(model_path) -> Iterator:
-    """Start ``pickgraph serve`` subprocesses: ``serve_process(*args)``; all are stopped afterwards."""
+    """Start ``pickgraph serve`` subprocesses: ``serve_process(*args, env=...)``; all are killed afterwards.
+
+    ``env`` adds environment variables to the test's own (PYTHONPATH for a plugin, say)."""
     processes: list[ServeProcess] = []
 
-    def start(*args: str) -> ServeProcess:
-        process = ServeProcess(list(args), model_path)
+    def start(*args: str, env: dict[str, str] | None = None) -> ServeProcess:
+        process = ServeProcess(list(args), model_path, env)
         processes.append(process)
         return process
 

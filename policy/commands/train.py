@@ -37,6 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--patience", type=int, default=30, help="early-stopping patience in epochs (default 30)"
     )
     parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument(
+        "--grow-objects",
+        type=int,
+        default=None,
+        help="a second stage (curriculum): go on training on tasks of up to this many objects, "
+        "validating on tasks of exactly this many",
+    )
+    parser.add_argument("--grow-epochs", type=int, default=30, help="epochs of the second stage (default 30)")
+    parser.add_argument("--grow-lr", type=float, default=3e-4, help="learning rate of the second stage")
     parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
     parser.add_argument("--no-yaw", action="store_true", help="train on unrotated cubes only")
     parser.add_argument(
@@ -80,27 +89,39 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         init=str(args.init) if args.init else None,
     )
-    bar = tqdm(total=config.epochs, desc="training", unit="epoch", disable=args.quiet)
-
-    def on_epoch(report) -> None:  # type: ignore[no-untyped-def]
-        bar.update(1)
-        bar.set_postfix(
-            loss_obj=f"{report.loss_obj:.4f}",
-            loss_goal=f"{report.loss_goal:.4f}",
-            val_acc=f"{report.validation_accuracy:.4f}",
-            best=f"{report.best_accuracy:.4f}",
+    stages = [config]
+    if args.grow_objects:
+        data = config.data.model_copy(
+            update={"max_objects": args.grow_objects, "validation_objects": args.grow_objects}
         )
+        update = {"data": data, "epochs": args.grow_epochs, "min_epochs": 0, "learning_rate": args.grow_lr}
+        stages.append(config.model_copy(update={**update, "seed": config.seed + 1, "init": None}))
+    plan = [stage.model_dump() for stage in stages]
+    policy = None
+    for number, stage in enumerate(stages, 1):
+        bar = tqdm(total=stage.epochs, desc=f"stage {number}/{len(stages)}", unit="epoch", disable=args.quiet)
 
-    def on_best(policy, info) -> None:  # type: ignore[no-untyped-def]
-        checkpoint.save(args.out, policy, {"train": config.model_dump(), "training": info})
+        def on_epoch(report, bar=bar) -> None:  # type: ignore[no-untyped-def]
+            bar.update(1)
+            bar.set_postfix(
+                loss_obj=f"{report.loss_obj:.4f}",
+                loss_goal=f"{report.loss_goal:.4f}",
+                val_acc=f"{report.validation_accuracy:.4f}",
+                best=f"{report.best_accuracy:.4f}",
+            )
 
-    policy, summary = train(config, on_epoch=on_epoch, on_best=on_best)
-    bar.close()
-    history = summary.pop("history")
-    weights = checkpoint.save(args.out, policy, {"train": config.model_dump(), "training": summary})
-    Path(args.out).with_suffix(".history.json").write_text(json.dumps(history, indent=1) + "\n")
-    print(
-        f"best validation accuracy {summary['validation_accuracy']:.4f} at epoch {summary['best_epoch']} "
-        f"({summary['epochs_run']} epochs, {summary['seconds']} s); wrote {weights}"
-    )
+        def on_best(best, info, number=number) -> None:  # type: ignore[no-untyped-def]
+            checkpoint.save(args.out, best, {"train": plan, "training": {"stage": number, **info}})
+
+        policy, summary = train(stage, on_epoch=on_epoch, on_best=on_best, initial=policy)
+        bar.close()
+        history = summary.pop("history")
+        Path(args.out).with_suffix(f".history{number}.json").write_text(json.dumps(history, indent=1) + "\n")
+        print(
+            f"stage {number}: best validation accuracy {summary['validation_accuracy']:.4f} at epoch "
+            f"{summary['best_epoch']} ({summary['epochs_run']} epochs, {summary['seconds']} s)"
+        )
+    assert policy is not None
+    weights = checkpoint.save(args.out, policy, {"train": plan, "training": summary})
+    print(f"wrote {weights}")
     return 0

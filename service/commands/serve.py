@@ -38,6 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     net.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to")
     net.add_argument("--zenoh-config", type=Path, metavar="FILE", help="zenoh JSON5 config, passed through")
+    net.add_argument(
+        "--lease-ms",
+        type=int,
+        metavar="MS",
+        help="zenoh lease: a hung instance is dropped by its peers after this long (zenoh default 10000)",
+    )
     policy = parser.add_argument_group("policy")
     policy.add_argument("--model", type=Path, help="model weights (default: the shipped model)")
     policy.add_argument(
@@ -96,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             listen=tuple(args.listen) if args.listen else None,
             connect=tuple(args.connect) if args.connect else None,
             zenoh_config=args.zenoh_config,
+            lease_ms=args.lease_ms,
             max_batch=args.max_batch,
             batch_wait_ms=args.batch_wait_ms,
             queue_size=args.queue_size,

@@ -1,0 +1,187 @@
+"""``pickgraph serve`` as deployed: zenoh config files, authentication, entry-point perception plugins
+and a hung instance. Each test runs real ``pickgraph serve`` subprocesses on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from pickgraph.clients.client import PickgraphClient, PickgraphError
+from pickgraph.proto import messages as m
+from tests.conftest import endpoint, example_scene, free_port, render_markers, unique_fleet
+
+
+def _json5(path: Path, body: str) -> Path:
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+def _service_config(path: Path, port: int, extra: str = "") -> Path:
+    """A peer on one loopback port, scouting off; comments and trailing commas: JSON5, not JSON."""
+    return _json5(
+        path,
+        f"""\
+        {{
+          // written by hand, as an operator would
+          mode: "peer",
+          listen: {{ endpoints: ["{endpoint(port)}"] }},
+          scouting: {{ multicast: {{ enabled: false }} }},
+          {extra}
+        }}
+        """,
+    )
+
+
+def _client_config(path: Path, port: int, extra: str = "") -> Path:
+    return _json5(
+        path,
+        f"""\
+        {{
+          mode: "peer",
+          connect: {{ endpoints: ["{endpoint(port)}"] }},
+          listen: {{ endpoints: ["tcp/127.0.0.1:0"] }},
+          scouting: {{ multicast: {{ enabled: false }} }},
+          {extra}
+        }}
+        """,
+    )
+
+
+def test_zenoh_config_file_is_passed_through(serve_process, tmp_path):
+    port, fleet = free_port(), unique_fleet()
+    config = _service_config(tmp_path / "service.json5", port)
+    process = serve_process("--zenoh-config", str(config), "--fleet", fleet, "--instance", "from-file")
+    process.wait_ready()
+    # The only way in is the port the file names: the client's own file connects there.
+    client_config = _client_config(tmp_path / "client.json5", port)
+    with PickgraphClient(fleet=fleet, zenoh_config=client_config, wait=5.0) as client:
+        reply = client.decide(example_scene())
+    assert reply.status == "ok" and reply.instance == "from-file"
+
+
+def _usrpwd(user: str, password: str, dictionary: Path | None = None) -> str:
+    entry = {"user": user, "password": password}
+    if dictionary is not None:
+        entry["dictionary_file"] = str(dictionary)
+    return f"transport: {{ auth: {{ usrpwd: {json.dumps(entry)} }} }},"
+
+
+def test_user_password_authentication(serve_process, tmp_path):
+    port, fleet = free_port(), unique_fleet()
+    dictionary = tmp_path / "credentials.txt"
+    dictionary.write_text("service:service-secret\nrobot:robot-secret\n")
+    config = _service_config(
+        tmp_path / "service.json5", port, _usrpwd("service", "service-secret", dictionary)
+    )
+    process = serve_process("--zenoh-config", str(config), "--fleet", fleet, "--instance", "guarded")
+    process.wait_ready()
+
+    good = _client_config(tmp_path / "good.json5", port, _usrpwd("robot", "robot-secret"))
+    with PickgraphClient(fleet=fleet, zenoh_config=good, wait=5.0) as client:
+        assert client.decide(example_scene()).instance == "guarded"
+
+    # A peer with the wrong password is refused at the handshake: no instance ever answers it.
+    bad = _client_config(tmp_path / "bad.json5", port, _usrpwd("robot", "guess"))
+    started = time.monotonic()
+    with PickgraphClient(fleet=fleet, zenoh_config=bad, wait=0.5) as client:
+        with pytest.raises(PickgraphError) as caught:
+            client.decide(example_scene())
+    assert caught.value.code == "unavailable"
+    assert time.monotonic() - started < 3.0
+
+
+_FAKECAM = '''\
+"""A perception plugin that sees the same two cubes in every frame."""
+
+from pickgraph.proto.messages import EntityMsg, SceneGraph
+
+
+class FixedCam:
+    def __init__(self, prefix: str = "cube") -> None:
+        self.prefix = prefix
+
+    def perceive(self, frame) -> SceneGraph:
+        return SceneGraph(entities=[
+            EntityMsg(id=f"{self.prefix}-a", kind="object", type=0, position=(0.4, 0.0, 0.21)),
+            EntityMsg(id=f"{self.prefix}-b", kind="object", type=1, position=(0.5, 0.1, 0.21)),
+        ])
+'''
+
+
+@pytest.fixture
+def fakecam_path(tmp_path) -> str:
+    """PYTHONPATH of a distribution ``fakecam`` that registers ``testcam`` in pickgraph.perception,
+    installed only for the subprocesses that get it (the tests' own interpreter never sees it)."""
+    root = tmp_path / "site"
+    info = root / "fakecam-0.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fakecam\nVersion: 0.0\n")
+    (info / "entry_points.txt").write_text("[pickgraph.perception]\ntestcam = fakecam_plugin:FixedCam\n")
+    (root / "fakecam_plugin.py").write_text(_FAKECAM)
+    return os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
+
+
+def test_perception_plugin_found_by_entry_point(serve_process, fakecam_path):
+    port, fleet = free_port(), unique_fleet()
+    process = serve_process(
+        "--listen", endpoint(port), "--fleet", fleet, "--instance", "cam",
+        "--perception", "testcam", "--perception-option", "prefix=seen",
+        env={"PYTHONPATH": fakecam_path},
+    )  # fmt: skip
+    process.wait_ready()
+    with PickgraphClient(fleet=fleet, connect=[endpoint(port)], wait=5.0) as client:
+        perceived = client.perceive(render_markers(example_scene("small_4")), request_id="p-1")
+        info = client.info()
+    assert perceived.plugin == "testcam" and perceived.instance == "cam" and perceived.request_id == "p-1"
+    assert [(e.id, e.type) for e in perceived.scene.entities] == [("seen-a", 0), ("seen-b", 1)]
+    assert info.perception == "testcam" and "testcam" in info.perception_available
+
+
+def test_unknown_perception_plugin_fails_at_start(serve_process, fakecam_path):
+    process = serve_process(
+        "--listen", endpoint(free_port()), "--fleet", unique_fleet(), "--perception", "nosuch",
+        env={"PYTHONPATH": fakecam_path},
+    )  # fmt: skip
+    assert process.process.wait(30) == 2
+    output = "\n".join(process.lines)
+    assert "no perception plugin named 'nosuch'" in output and "installed: testcam" in output, output
+    assert "Traceback" not in output
+
+
+def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
+    """SIGSTOP: the process keeps its sockets, so zenoh still routes to it until its lease expires.
+
+    Meanwhile the client times out once per request and retries on the other instance's own key;
+    once the lease (``--lease-ms``, the hung side's) has expired, the shared key reaches the survivor.
+    """
+    fleet, lease_s, timeout_s = unique_fleet(), 1.0, 1.0
+    common = ("--mode", "client", "--connect", router, "--fleet", fleet, "--lease-ms", str(int(lease_s * 1e3)))
+    instances = {name: serve_process(*common, "--instance", name) for name in ("alpha", "beta")}
+    for process in instances.values():
+        process.wait_ready()
+    with PickgraphClient(fleet=fleet, mode="client", connect=[router], timeout=timeout_s, wait=5.0) as client:
+        hung = client.decide(example_scene()).instance
+        deadline = time.monotonic() + 5
+        while len(client.instances()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert client.instances() == ["alpha", "beta"]
+        instances[hung].process.send_signal(signal.SIGSTOP)
+        stopped = time.monotonic()
+
+        failover = client.decide(example_scene())
+        took = time.monotonic() - stopped
+        assert failover.instance != hung
+        assert timeout_s <= took < timeout_s + 1.0, f"{took:.2f} s"
+
+        while hung in client.instances() and time.monotonic() - stopped < lease_s + 3:
+            time.sleep(0.02)
+        assert client.instances() == [failover.instance], "the hung instance's token outlived its lease"
+        asked = time.monotonic()
+        assert client.decide(example_scene()).instance == failover.instance
+        assert time.monotonic() - asked < 0.5 * timeout_s  # the shared key: no timeout any more
