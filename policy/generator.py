@@ -61,8 +61,8 @@ class Step:
 
 def composition(total: int, parts: int, rng: np.random.Generator) -> list[int]:
     """A uniformly random split of ``total`` into ``parts`` positive sizes."""
-    cuts = np.sort(rng.choice(np.arange(1, total), size=parts - 1, replace=False)) if parts > 1 else []
-    edges = [0, *cuts, total]
+    cuts = rng.choice(np.arange(1, total), size=parts - 1, replace=False) if parts > 1 else np.zeros(0)
+    edges: list[int] = [0, *np.sort(cuts).astype(int).tolist(), total]
     return [int(b - a) for a, b in itertools.pairwise(edges)]
 
 

@@ -48,7 +48,7 @@ def _single_type(rng: np.random.Generator, slots: int) -> int:
 
 def pyramid_goals(t: int, site: tuple[float, float]) -> list[Entity]:
     """A 3-2-1 pyramid of six goals: each upper goal rests on two goals, half an edge apart."""
-    goals = []
+    goals: list[Entity] = []
     for level, count in enumerate((3, 2, 1)):
         for k in range(count):
             x = site[0] + (k - (count - 1) / 2) * CUBE_EDGE_M
@@ -60,7 +60,7 @@ def pyramid_goals(t: int, site: tuple[float, float]) -> list[Entity]:
 def _stacks_of(
     kind: str, t: int, sizes: list[int], sites: list[tuple[float, float]], first: int = 0
 ) -> list[Entity]:
-    out = []
+    out: list[Entity] = []
     for site, size in zip(sites, sizes, strict=True):
         for level in range(size):
             z = TEST.table_z + CUBE_EDGE_M * (level + 0.5)
