@@ -185,7 +185,11 @@ class PlannerService:
 
     # Replies ----------------------------------------------------------------------------------------
 
+    # Statistics are counted before the reply leaves: a client that asks ``info`` right after its
+    # answer must find that answer counted.
+
     def _send(self, job: _Job, reply: BaseModel) -> None:
+        self.stats.answered(job.endpoint, job.elapsed_ms())
         try:
             job.query.reply(job.query.key_expr, reply.model_dump_json().encode(), encoding=_JSON)
         except Exception:  # the querier is gone or the session closing: nobody to tell
@@ -193,9 +197,9 @@ class PlannerService:
         finally:
             job.query.drop()
             job.answered = True
-        self.stats.answered(job.endpoint, job.elapsed_ms())
 
     def _fail(self, job: _Job, error: ProtocolError) -> None:
+        self.stats.answered(job.endpoint, job.elapsed_ms(), error.code)
         try:
             payload = error.reply(self.settings.instance).model_dump_json().encode()
             job.query.reply_err(payload, encoding=_JSON)
@@ -204,7 +208,6 @@ class PlannerService:
         finally:
             job.query.drop()
             job.answered = True
-        self.stats.answered(job.endpoint, job.elapsed_ms(), error.code)
 
     # Decide -------------------------------------------------------------------------------------------
 

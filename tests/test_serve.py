@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 
 from pickgraph.clients.client import PickgraphClient, PickgraphError
-from pickgraph.proto import messages as m
 from tests.conftest import endpoint, example_scene, free_port, render_markers, unique_fleet
 
 
@@ -89,9 +88,11 @@ def test_user_password_authentication(serve_process, tmp_path):
     # A peer with the wrong password is refused at the handshake: no instance ever answers it.
     bad = _client_config(tmp_path / "bad.json5", port, _usrpwd("robot", "guess"))
     started = time.monotonic()
-    with PickgraphClient(fleet=fleet, zenoh_config=bad, wait=0.5) as client:
-        with pytest.raises(PickgraphError) as caught:
-            client.decide(example_scene())
+    with (
+        PickgraphClient(fleet=fleet, zenoh_config=bad, wait=0.5) as client,
+        pytest.raises(PickgraphError) as caught,
+    ):
+        client.decide(example_scene())
     assert caught.value.code == "unavailable"
     assert time.monotonic() - started < 3.0
 
@@ -160,8 +161,8 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
     Meanwhile the client times out once per request and retries on the other instance's own key;
     once the lease (``--lease-ms``, the hung side's) has expired, the shared key reaches the survivor.
     """
-    fleet, lease_s, timeout_s = unique_fleet(), 1.0, 1.0
-    common = ("--mode", "client", "--connect", router, "--fleet", fleet, "--lease-ms", str(int(lease_s * 1e3)))
+    fleet, lease_ms, timeout_s = unique_fleet(), 1000, 1.0
+    common = ("--mode", "client", "--connect", router, "--fleet", fleet, "--lease-ms", str(lease_ms))
     instances = {name: serve_process(*common, "--instance", name) for name in ("alpha", "beta")}
     for process in instances.values():
         process.wait_ready()
@@ -179,7 +180,7 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
         assert failover.instance != hung
         assert timeout_s <= took < timeout_s + 1.0, f"{took:.2f} s"
 
-        while hung in client.instances() and time.monotonic() - stopped < lease_s + 3:
+        while hung in client.instances() and time.monotonic() - stopped < lease_ms / 1e3 + 3:
             time.sleep(0.02)
         assert client.instances() == [failover.instance], "the hung instance's token outlived its lease"
         asked = time.monotonic()

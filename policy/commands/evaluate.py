@@ -93,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
             "sweep": sc.sweep,
             "points": [asdict(r) for r in results],
         }
+        if args.record:
+            from pickgraph.policy.checkpoint import record_metrics
+
+            entry = {"runs": args.runs, "seed": args.seed, "points": [asdict(r) for r in results]}
+            print(f"recorded in {record_metrics(args.model, name, entry)}")
         if args.plot and len(sc.points) > 1:
             from pickgraph.policy.plots import plot_sweep
 

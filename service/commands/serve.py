@@ -3,7 +3,8 @@
 The default needs nothing else: peer mode, listening on tcp/127.0.0.1:7447, multicast scouting off,
 so clients on the same machine connect to it directly. Across machines use --listen/--connect or
 --mode client with a router; --zenoh-config FILE passes a zenoh JSON5 config through (TLS,
-authentication, access control). SIGTERM or SIGINT stops it within 2 s.
+authentication, access control); --lease-ms bounds how long peers keep routing to a hung instance.
+SIGTERM or SIGINT stops it within 2 s.
 """
 
 from __future__ import annotations
