@@ -18,7 +18,7 @@ The means and standard deviations are over episodes. Decisions are batched acros
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
@@ -54,7 +54,12 @@ class PointResult:
     corrected_share: float
     """Share of the guarded run's decisions that the guard changed."""
     skipped: str | None = None
-    extra: dict[str, float] = field(default_factory=dict)
+
+    @staticmethod
+    def skip(label: str, x: float, why: str) -> PointResult:
+        """A point the model cannot be scored on (e.g. more types than it knows)."""
+        nothing = Summary(float("nan"), float("nan"))
+        return PointResult(label, x, 0, nothing, nothing, nothing, float("nan"), float("nan"), 0.0, why)
 
 
 def _indices(scene: Scene, object_id: str, goal_id: str) -> tuple[int, int]:

@@ -11,9 +11,9 @@ exists, it is replaced by the best-scoring good pair and the decision says so an
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -22,7 +22,7 @@ import torch
 
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode, feature_size, mark_chosen
-from pickgraph.policy.layers import DenseSAGEConv
+from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.scene import Entity, Feasibility, Scene, SearchBudgetExceeded, TaskState
 
@@ -54,16 +54,27 @@ class _Pending:
     p_goal: np.ndarray | None = None
     obj: int = -1
     goal: int = -1
+    good: list[tuple[int, int]] | None = None
+    """The guard's good moves, once computed."""
+
+    @cached_property
+    def search(self) -> Feasibility:
+        """One search per decision: its memo and its budget serve every question the guard asks."""
+        return Feasibility(self.state.layout, budget=GUARD_SEARCH_BUDGET)
 
 
-def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
     size = max(len(a) for a in arrays)
     x = np.zeros((len(arrays), size, width), np.float32)
     mask = np.zeros((len(arrays), size), np.float32)
     for k, a in enumerate(arrays):
         x[k, : len(a)] = a
         mask[k, : len(a)] = 1.0
-    return torch.from_numpy(x), torch.from_numpy(mask)
+    return x, mask
+
+
+def _sigmoid(logits: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * logits))  # no overflow for large |logits|
 
 
 def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
@@ -78,21 +89,6 @@ def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
     return None
 
 
-def _compiled(net: torch.nn.Module, width: int) -> torch.nn.Module:
-    """A traced, frozen copy for inference: half the per-call overhead of eager mode.
-
-    Only the SAGE layers are traced (their ops do not depend on the graph size); GAT stays eager.
-    """
-    if not all(isinstance(c, DenseSAGEConv) for c in net.convs):  # type: ignore[union-attr]
-        return net
-    example = (torch.zeros(1, 2, width), torch.ones(1, 2))
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter(
-            "ignore", DeprecationWarning
-        )  # TorchScript still works; nothing replaces it on CPU yet
-        return torch.jit.freeze(torch.jit.trace(net.eval(), example))
-
-
 class Planner:
     """Holds a trained two-GNN policy and answers decisions."""
 
@@ -104,8 +100,8 @@ class Planner:
         self._width = feature_size(self.n_types)
         torch.set_num_threads(threads)
         torch.set_flush_denormal(True)
-        self._gnn_obj = _compiled(policy.gnn_obj, self._width)
-        self._gnn_goal = _compiled(policy.gnn_goal, self._width)
+        self._gnn_obj = inference(policy.gnn_obj)
+        self._gnn_goal = inference(policy.gnn_goal)
 
     @classmethod
     def load(cls, path: str | Path | None = None, guard: bool = True, threads: int = 1) -> Planner:
@@ -136,18 +132,16 @@ class Planner:
         states = [TaskState.of(s) for s in scenes]
         return self._decide(scenes, states, self.guard if guard is None else guard)
 
-    @torch.no_grad()
     def _goal_scores(self, pending: Sequence[_Pending]) -> None:
         """Run GNN_goal with each scene's chosen object marked as the only reachable one."""
         inputs = [mark_chosen(p.features, len(p.scene.objects), p.obj, self.n_types) for p in pending]
         x, mask = _batch(inputs, self._width)
-        probs = torch.sigmoid(self._gnn_goal(x, mask)).numpy()
+        probs = _sigmoid(self._gnn_goal(x, mask))
         for k, p in enumerate(pending):
             n_o = len(p.scene.objects)
             p.p_goal = probs[k, n_o : len(p.features)]
             p.goal = int(p.p_goal.argmax())
 
-    @torch.no_grad()
     def _decide(self, scenes: Sequence[Scene], states: Sequence[TaskState], guard: bool) -> list[Decision]:
         decisions: list[Decision | None] = [None] * len(scenes)
         pending: dict[int, _Pending] = {}
@@ -158,7 +152,7 @@ class Planner:
                 pending[k] = _Pending(scene, state, encode(scene, state, self.n_types))
         if pending:
             x, mask = _batch([p.features for p in pending.values()], self._width)
-            probs = torch.sigmoid(self._gnn_obj(x, mask)).numpy()
+            probs = _sigmoid(self._gnn_obj(x, mask))
             for row, p in enumerate(pending.values()):
                 p.p_obj = probs[row, : len(p.scene.objects)]
                 p.obj = int(p.p_obj.argmax())
@@ -186,20 +180,22 @@ class Planner:
     # The guard -----------------------------------------------------------------------------------
 
     @staticmethod
-    def _good_moves(state: TaskState) -> list[tuple[int, int]]:
+    def _good_moves(p: _Pending) -> list[tuple[int, int]]:
         """Valid moves that keep the task completable; all valid moves if the search runs out."""
-        try:
-            return Feasibility(state.layout, budget=GUARD_SEARCH_BUDGET).good_moves(state) or state.moves()
-        except SearchBudgetExceeded:
-            return state.moves()
+        if p.good is None:
+            try:
+                p.good = p.search.good_moves(p.state) or p.state.moves()
+            except SearchBudgetExceeded:
+                p.good = p.state.moves()
+        return p.good
 
-    def _guard_reason(self, p: _Pending) -> str | None:
+    @staticmethod
+    def _guard_reason(p: _Pending) -> str | None:
         why = _why_not(p.state, p.obj, p.goal)
         if why is not None:
             return why
-        search = Feasibility(p.state.layout, budget=GUARD_SEARCH_BUDGET)
         try:
-            if search.completable(p.state.apply(p.obj, p.goal)) or not search.completable(p.state):
+            if p.search.completable(p.state.apply(p.obj, p.goal)) or not p.search.completable(p.state):
                 return None
         except SearchBudgetExceeded:
             return None
@@ -208,7 +204,7 @@ class Planner:
     def _correct(self, p: _Pending) -> bool:
         """Switch to the best-scoring object of a good move; True when GNN_goal must run again."""
         assert p.p_obj is not None
-        good = self._good_moves(p.state)
+        good = self._good_moves(p)
         objects = {o for o, _ in good}
         best = max(objects, key=lambda o: p.p_obj[o])  # type: ignore[index]
         changed = best != p.obj
@@ -217,5 +213,5 @@ class Planner:
 
     def _best_goal(self, p: _Pending) -> int:
         assert p.p_goal is not None
-        goals = [g for o, g in self._good_moves(p.state) if o == p.obj]
+        goals = [g for o, g in self._good_moves(p) if o == p.obj]
         return max(goals, key=lambda g: p.p_goal[g])  # type: ignore[index]

@@ -295,6 +295,16 @@ class Feasibility:
     visited: int = 0
     _memo: dict[tuple[int, int], bool] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        layout = self.layout
+        self._objects = [
+            (o, t, b)
+            for o, (t, b) in enumerate(zip(layout.object_types, layout.object_blockers, strict=True))
+        ]
+        self._goals = [
+            (g, t, s) for g, (t, s) in enumerate(zip(layout.goal_types, layout.goal_supports, strict=True))
+        ]
+
     def completable(self, state: TaskState) -> bool:
         return self._search(state.remaining, state.occupied)
 

@@ -65,3 +65,20 @@ def test_a_type_beyond_the_model_is_refused(untrained):
     with pytest.raises(SceneError) as info:
         untrained.decide(stacks([[4]], [[4]]))
     assert info.value.code == "type_out_of_range"
+
+
+def test_the_numpy_inference_equals_the_torch_network():
+    import torch
+
+    from pickgraph.policy.inference import numpy_sage
+
+    planner = Planner.load()
+    x = np.random.default_rng(0).normal(size=(3, 9, planner._width)).astype(np.float32)
+    mask = np.ones((3, 9), np.float32)
+    mask[1, 6:] = 0.0
+    mask[2, 1:] = 0.0  # a graph of one node: no neighbour
+    for net in (planner.policy.gnn_obj, planner.policy.gnn_goal):
+        with torch.no_grad():
+            expected = net(torch.from_numpy(x), torch.from_numpy(mask)).numpy()
+        got = numpy_sage(net)(x, mask)
+        assert np.allclose(got * mask, expected * mask, atol=1e-4)

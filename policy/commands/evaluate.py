@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         for point in tqdm(sc.points, desc=name, unit="point", disable=len(sc.points) == 1):
             if point.needs_types > planner.n_types:
                 skipped = f"needs {point.needs_types} types; the model has {planner.n_types}"
-                results.append(PointResult(point.label, point.x, 0, *(None,) * 7, skipped=skipped))  # type: ignore[arg-type]
+                results.append(PointResult.skip(point.label, point.x, skipped))
                 continue
             tasks = draw_tasks(point.draw, args.runs, rng, progress=True)
             results.append(evaluate_point(planner, point.label, point.x, tasks, rng))

@@ -1,0 +1,40 @@
+"""The policy's subcommands, run as a user would."""
+
+import json
+import subprocess
+import sys
+
+from pickgraph.cli import build_parser, main
+
+
+def test_every_subcommand_has_help():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, sub_parser in sub.choices.items():
+        text = sub_parser.format_help()
+        assert name in text and len(text) > 200, name
+
+
+def test_eval_reports_both_metrics_and_skips_what_the_model_cannot_do(tmp_path, capsys):
+    out = tmp_path / "table2.json"
+    assert main(["eval", "--scenario", "table2", "--runs", "3", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "acc. replay" in printed and "acc. end-of-ep." in printed
+    points = json.loads(out.read_text())["table2"]["points"]
+    assert [p["label"] for p in points] == [f"{n} types" for n in range(3, 9)]
+    assert all(p["skipped"] is None and p["runs"] == 3 for p in points[:3])
+    assert all("needs" in p["skipped"] for p in points[3:])  # the default model knows 5 types
+    assert 0.0 <= points[0]["accuracy_replay"]["mean"] <= 1.0
+
+
+def test_eval_refuses_a_broken_model_file_with_a_message(tmp_path):
+    (tmp_path / "m.safetensors").write_bytes(b"junk")
+    (tmp_path / "m.json").write_text("{}")
+    done = subprocess.run(
+        [sys.executable, "-m", "pickgraph", "eval", "--model", str(tmp_path / "m"), "--scenario", "table1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "error:" in done.stderr and "Traceback" not in done.stderr
