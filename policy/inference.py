@@ -36,20 +36,37 @@ def numpy_sage(net: NodeClassifier) -> Forward:
     readout_w = net.readout.weight.detach().numpy()[0].copy()
     readout_b = float(net.readout.bias.detach()[0])
 
+    folded: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+    def fold(n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per layer, for graphs of n nodes: (Theta_0 - Theta_1/(n-1))^T, Theta_1^T/(n-1), b."""
+        if n not in folded:
+            inv = 1.0 / max(n - 1, 1)
+            folded[n] = [
+                (np.ascontiguousarray((w0 - inv * w1).T), np.ascontiguousarray(w1.T * inv), b)
+                for w0, w1, b in layers
+            ]
+        return folded[n]
+
     def forward(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        if len(x) == 1 and mask.all():  # one unpadded graph: the folded weights, cached per size
+            h = x[0]
+            for own, neighbours, bias in fold(len(h)):
+                h = h @ own + (h.sum(axis=0) @ neighbours + bias)
+                np.maximum(h, 0.0, out=h)
+            return (h @ readout_w + readout_b)[None]
         m = mask[..., None]
         inv_degree = 1.0 / np.maximum(m.sum(axis=1) - 1.0, 1.0)  # [B, 1]
-        h = x
+        batch, size = x.shape[:2]
+        h = x.reshape(batch * size, -1)  # one large product per weight, not one per graph
         for w_root, w_neigh, bias in layers:
-            total = (h * m).sum(axis=1)  # [B, F]
+            total = (h.reshape(batch, size, -1) * m).sum(axis=1)  # [B, F]
             shared = (total @ w_neigh.T) * inv_degree + bias  # [B, H]
-            if len(h) == 1:  # one graph: one product with the folded weight
-                own = h[0] @ (w_root - inv_degree[0, 0] * w_neigh).T
-                h = np.maximum(own + shared, 0.0)[None]
-            else:  # many graphs: two large products beat one small product per graph
-                own = h @ w_root.T - (h @ w_neigh.T) * inv_degree[:, :, None]
-                h = np.maximum(own + shared[:, None, :], 0.0)
-        return h @ readout_w + readout_b
+            own = (h @ w_root.T).reshape(batch, size, -1) - (h @ w_neigh.T).reshape(
+                batch, size, -1
+            ) * inv_degree[:, :, None]
+            h = np.maximum(own + shared[:, None, :], 0.0).reshape(batch * size, -1)
+        return (h @ readout_w + readout_b).reshape(batch, size)
 
     return forward
 

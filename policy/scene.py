@@ -154,6 +154,12 @@ def _bits(flags: np.ndarray) -> int:
     return int.from_bytes(np.packbits(np.asarray(flags, dtype=bool), bitorder="little").tobytes(), "little")
 
 
+def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
+    """The bitmask of each row of a boolean matrix."""
+    packed = np.packbits(flags, axis=1, bitorder="little")
+    return tuple(int.from_bytes(row.tobytes(), "little") for row in packed)
+
+
 @dataclass(frozen=True)
 class Layout:
     """The precedence structure of one scene, fixed while the task runs."""
@@ -191,8 +197,8 @@ class Layout:
         return Layout(
             object_types=tuple(e.type for e in scene.objects),
             goal_types=tuple(e.type for e in scene.goals),
-            object_blockers=tuple(_bits(column) for column in obj_on_obj.T),
-            goal_supports=tuple(_bits(row) for row in goal_on_goal),
+            object_blockers=_row_bits(obj_on_obj.T),
+            goal_supports=_row_bits(goal_on_goal),
             object_goal=object_goal,
             misplaced_objects=sum(1 << i for i, g in wrong),
             misfilled_goals=sum(1 << g for _, g in wrong),

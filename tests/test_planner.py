@@ -80,5 +80,6 @@ def test_the_numpy_inference_equals_the_torch_network():
     for net in (planner.policy.gnn_obj, planner.policy.gnn_goal):
         with torch.no_grad():
             expected = net(torch.from_numpy(x), torch.from_numpy(mask)).numpy()
-        got = numpy_sage(net)(x, mask)
-        assert np.allclose(got * mask, expected * mask, atol=1e-4)
+        forward = numpy_sage(net)
+        assert np.allclose(forward(x, mask) * mask, expected * mask, atol=1e-4)
+        assert np.allclose(forward(x[:1], mask[:1]), expected[:1], atol=1e-4)  # the single-graph path
