@@ -1,9 +1,9 @@
 """Inference without autograd: the trained GNNs as plain numpy, for the planner's hot path.
 
 A decision is two forward passes over one small graph (18 objects: 36 nodes, 8 layers of 100
-units); at that size torch's per-call overhead outweighs the arithmetic, and numpy runs the same
-SAGE layer (see ``layers.DenseSAGEConv``) in about two thirds of a traced torch module's time.
-GAT layers are left to torch.
+units); at that size torch's per-call overhead outweighs the arithmetic. numpy runs the SAGE layer
+(see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
+size, so graphs of one size share one matrix product per layer. GAT layers are left to torch.
 """
 
 from __future__ import annotations
@@ -48,25 +48,27 @@ def numpy_sage(net: NodeClassifier) -> Forward:
             ]
         return folded[n]
 
+    def same_size(h: np.ndarray) -> np.ndarray:
+        """Logits [b, n] of b unpadded graphs of n nodes each, ``h`` [b, n, F]."""
+        b, n = h.shape[:2]
+        flat = h.reshape(b * n, -1)
+        for own, neighbours, bias in fold(n):
+            shared = h.sum(axis=1) @ neighbours + bias  # [b, H]
+            h = (flat @ own).reshape(b, n, -1) + shared[:, None, :]
+            np.maximum(h, 0.0, out=h)
+            flat = h.reshape(b * n, -1)
+        return (flat @ readout_w + readout_b).reshape(b, n)
+
     def forward(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        if len(x) == 1 and mask.all():  # one unpadded graph: the folded weights, cached per size
-            h = x[0]
-            for own, neighbours, bias in fold(len(h)):
-                h = h @ own + (h.sum(axis=0) @ neighbours + bias)
-                np.maximum(h, 0.0, out=h)
-            return (h @ readout_w + readout_b)[None]
-        m = mask[..., None]
-        inv_degree = 1.0 / np.maximum(m.sum(axis=1) - 1.0, 1.0)  # [B, 1]
-        batch, size = x.shape[:2]
-        h = x.reshape(batch * size, -1)  # one large product per weight, not one per graph
-        for w_root, w_neigh, bias in layers:
-            total = (h.reshape(batch, size, -1) * m).sum(axis=1)  # [B, F]
-            shared = (total @ w_neigh.T) * inv_degree + bias  # [B, H]
-            own = (h @ w_root.T).reshape(batch, size, -1) - (h @ w_neigh.T).reshape(
-                batch, size, -1
-            ) * inv_degree[:, :, None]
-            h = np.maximum(own + shared[:, None, :], 0.0).reshape(batch * size, -1)
-        return (h @ readout_w + readout_b).reshape(batch, size)
+        """Real nodes come first in each row of ``x``; graphs are grouped by size."""
+        if mask.all():  # no padding: every graph has the same size
+            return same_size(x)
+        sizes = mask.sum(axis=1).astype(int)
+        out = np.zeros(mask.shape, dtype=np.float32)
+        for n in np.unique(sizes):
+            rows = np.flatnonzero(sizes == n)
+            out[rows, :n] = same_size(x[rows, :n])
+        return out
 
     return forward
 
