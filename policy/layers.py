@@ -17,14 +17,11 @@ class DenseSAGEConv(nn.Module):
         h_i' = \Theta_0 h_i + \Theta_1 \frac{1}{|\mathcal{N}_i|} \sum_{j \in \mathcal{N}_i} h_j,
         \qquad \mathcal{N}_i = \{ j \ne i \}
 
-    On a fully connected graph of n nodes the neighbour mean is ``(s - h_i) / (n - 1)`` with
-    ``s = sum_j h_j``, so the layer is
-
-    .. math::
-        h_i' = \big(\Theta_0 - \tfrac{1}{n-1}\Theta_1\big) h_i + \tfrac{1}{n-1}\Theta_1 s
-
-    one matrix product per node instead of two, and one reduction per graph instead of an edge
-    list. The weights are stored as PyG's ``SAGEConv`` stores them (``root``, ``neighbours``).
+    On a fully connected graph the neighbour mean is ``(s - h_i) / (n - 1)`` with ``s = sum_j h_j``:
+    one reduction per graph instead of an edge list. Since Theta_1 is linear it is applied before
+    the mean, on the real nodes: ``Theta_1 mean_j h_j = (sum_j Theta_1 h_j - Theta_1 h_i) / (n - 1)``.
+    (``inference.numpy_sage`` folds the two weights into one per graph size for inference.)
+    The weights are stored as PyG's ``SAGEConv`` stores them (``root``, ``neighbours``).
     """
 
     def __init__(self, in_features: int, out_features: int):
@@ -34,12 +31,9 @@ class DenseSAGEConv(nn.Module):
 
     def forward(self, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         m = mask.unsqueeze(-1)
-        inv_degree = 1.0 / (m.sum(dim=1) - 1.0).clamp(min=1.0)  # [B, 1]
-        total = (h * m).sum(dim=1)  # [B, F]
-        w = self.neighbours.weight
-        own = self.root.weight - inv_degree.unsqueeze(-1) * w  # [B, H, F]
-        shared = self.neighbours(total) * inv_degree + self.root.bias  # [B, H]
-        return torch.matmul(h, own.transpose(1, 2)) + shared.unsqueeze(1)
+        degree = (m.sum(dim=1, keepdim=True) - 1.0).clamp(min=1.0)
+        messages = self.neighbours(h) * m
+        return self.root(h) + (messages.sum(dim=1, keepdim=True) - messages) / degree
 
 
 class DenseGATConv(nn.Module):
