@@ -20,6 +20,7 @@ import zenoh
 from pydantic import BaseModel, ValidationError
 
 from pickgraph.proto import messages as m
+from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.frames import FrameWriter, RgbdFrame
 from pickgraph.proto.transport import (
     DEFAULT_ENDPOINT,
@@ -37,16 +38,9 @@ RETRY_ELSEWHERE = frozenset({"overloaded", "shutting_down"})
 _NO_REPLY_BACKOFF_S = 0.02
 
 
-class PickgraphError(RuntimeError):
+class PickgraphError(ProtocolError, RuntimeError):
     """The service refused a request (``code`` is one of pickgraph.proto.messages.ErrorCode), or the
     client found no instance to answer (``unavailable``) or none answered in time (``timeout``)."""
-
-    def __init__(self, code: str, message: str, field: str | None = None, entity: str | None = None):
-        super().__init__(f"{message} ({code})")
-        self.code = code
-        self.message = message
-        self.field = field
-        self.entity = entity
 
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:

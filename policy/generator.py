@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 
-from pickgraph.policy.scene import Entity, Feasibility, Scene, TaskState
+from pickgraph.policy.scene import Entity, Feasibility, Kind, Scene, TaskState
 from pickgraph.proto.world import (
     CUBE_EDGE_M,
     TABLE_Z_M,
@@ -90,20 +90,19 @@ def _yaw_quaternion(rng: np.random.Generator, random_yaw: bool) -> tuple[float, 
     return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
 
-def _stack(
+def stack(
     site: tuple[float, float],
     types: list[int],
-    kind: str,
+    kind: Kind,
     first_id: int,
     spec: TaskSpec,
     rng: np.random.Generator,
 ) -> list[Entity]:
-    """Cubes bottom up on one site."""
-    prefix = "o" if kind == "object" else "g"
+    """Cubes of ``types``, bottom up on one site, with ids ``o<n>`` or ``g<n>`` from ``first_id``."""
     return [
         Entity(
-            id=f"{prefix}{first_id + level}",
-            kind="object" if kind == "object" else "goal",
+            id=f"{kind[0]}{first_id + level}",
+            kind=kind,
             type=t,
             position=(site[0], site[1], spec.table_z + CUBE_EDGE_M * (level + 0.5)),
             orientation=_yaw_quaternion(rng, spec.random_yaw),
@@ -148,10 +147,10 @@ def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None 
     sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
     goals: list[Entity] = []
     for site, column in zip(sites, goal_columns, strict=False):
-        goals += _stack(site, column, "goal", len(goals), spec, rng)
+        goals += stack(site, column, "goal", len(goals), spec, rng)
     objects: list[Entity] = []
     for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
-        objects += _stack(site, column, "object", len(objects), spec, rng)
+        objects += stack(site, column, "object", len(objects), spec, rng)
     return Scene(tuple(objects), tuple(goals))
 
 

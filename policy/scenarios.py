@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pickgraph.policy.generator import TaskSpec, composition, sample_task, stack_sites
-from pickgraph.policy.scene import Entity, Scene
+from pickgraph.policy.generator import TaskSpec, composition, sample_task, stack, stack_sites
+from pickgraph.policy.scene import Entity, Kind, Scene
 from pickgraph.proto.world import CUBE_EDGE_M
 
 TEST = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
@@ -58,14 +58,11 @@ def pyramid_goals(t: int, site: tuple[float, float]) -> list[Entity]:
 
 
 def _stacks_of(
-    kind: str, t: int, sizes: list[int], sites: list[tuple[float, float]], first: int = 0
+    kind: Kind, t: int, sizes: list[int], sites: list[tuple[float, float]], rng: np.random.Generator
 ) -> list[Entity]:
     out: list[Entity] = []
     for site, size in zip(sites, sizes, strict=True):
-        for level in range(size):
-            z = TEST.table_z + CUBE_EDGE_M * (level + 0.5)
-            idx = first + len(out)
-            out.append(Entity(f"{kind[0]}{idx}", kind, t, (site[0], site[1], z)))  # type: ignore[arg-type]
+        out += stack(site, [t] * size, kind, len(out), TEST, rng)
     return out
 
 
@@ -75,7 +72,7 @@ def _pyramid6(slots: int) -> Callable[[np.random.Generator], Scene]:
         n_stacks = int(rng.integers(1, 4))
         sites = stack_sites(1 + n_stacks, replace(TEST, stack_spacing=0.08), rng)
         goals = pyramid_goals(t, sites[0])
-        objects = _stacks_of("object", t, composition(6, n_stacks, rng), sites[1:])
+        objects = _stacks_of("object", t, composition(6, n_stacks, rng), sites[1:], rng)
         return Scene(tuple(objects), tuple(goals))
 
     return draw
@@ -93,8 +90,8 @@ def _stack3x3(slots: int) -> Callable[[np.random.Generator], Scene]:
         t = _single_type(rng, slots)
         n_stacks = int(rng.integers(1, 4))
         sites = stack_sites(3 + n_stacks, TEST, rng)
-        goals = _stacks_of("goal", t, [3, 3, 3], sites[:3])
-        objects = _stacks_of("object", t, composition(9, n_stacks, rng), sites[3:])
+        goals = _stacks_of("goal", t, [3, 3, 3], sites[:3], rng)
+        objects = _stacks_of("object", t, composition(9, n_stacks, rng), sites[3:], rng)
         return Scene(tuple(objects), tuple(goals))
 
     return draw
