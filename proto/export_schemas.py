@@ -10,7 +10,9 @@ import json
 import sys
 from pathlib import Path
 
-from pickgraph.proto.messages import MESSAGES
+from pickgraph.proto import messages, motion
+
+MESSAGES = (*messages.MESSAGES, *motion.MESSAGES)
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
 

@@ -125,3 +125,7 @@ class ExecutionReport(_Message):
     released_at: Vec3 | None = Field(None, description="where the carried cube came to rest")
     duration_s: float = Field(0.0, ge=0.0)
     message: str = ""
+
+
+MESSAGES: tuple[type[BaseModel], ...] = (MotionRequest, JointTrajectory, MotionFailure, ExecutionReport)
+"""The messages between a planner and a robot backend, for the JSON Schema export."""
