@@ -245,6 +245,7 @@ class PickgraphClient:
         ):
             if reply.ok is not None:
                 return "ok", reply.ok.payload.to_bytes()
+            assert reply.err is not None  # a reply is either ok or err
             body = reply.err.payload.to_bytes()
             if body.startswith(b"{"):
                 return "error", body

@@ -39,7 +39,7 @@ from pickgraph.proto.messages import MAX_FRAMES_BYTES, MAX_IMAGE_PIXELS, BlobRef
 MAGIC = b"PGF1"
 _PREFIX = struct.Struct("<4sI")
 _ALIGN = 8
-_DEPTH_DTYPES = {"uint16": np.dtype("<u2"), "float32": np.dtype("<f4")}
+_DEPTH_DTYPES: dict[str, np.dtype] = {"uint16": np.dtype("<u2"), "float32": np.dtype("<f4")}
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -118,7 +118,7 @@ class FrameWriter:
         view = memoryview(out)
         position = start
         for array in self._arrays:
-            view[position : position + array.nbytes] = array.reshape(-1).view(np.uint8)
+            view[position : position + array.nbytes] = array.reshape(-1).view(np.uint8).data
             position += array.nbytes + _pad(array.nbytes)
         return bytes(out)
 

@@ -22,7 +22,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-PROTOCOL = "pickgraph/1"
+PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
 MAX_ENTITIES = 256

@@ -39,6 +39,7 @@ def decide(scene_json: str, endpoint: str = "tcp/127.0.0.1:7447", fleet: str = "
                 reply = replies[0]
                 if reply.ok is not None:
                     return json.loads(reply.ok.payload.to_string())
+                assert reply.err is not None  # a reply is either ok or err
                 return {"error": json.loads(reply.err.payload.to_string())}
             time.sleep(0.02)
     return {"error": {"code": "unavailable", "message": "no planner instance answered"}}
