@@ -30,6 +30,7 @@ import torch
 from pickgraph.clients.client import PickgraphClient
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode
+from pickgraph.policy.inference import numpy_sage
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scene import TaskState
@@ -164,7 +165,8 @@ def bench_pyg(planner: Planner, features: np.ndarray, repeats: int) -> None:
         print("4. PyG comparison skipped: pip install torch_geometric")
         return
     dense = planner.policy.gnn_obj
-    print("4. GNN_obj forward, ours (dense) vs PyTorch Geometric SAGEConv (edge list), same weights")
+    served = numpy_sage(dense)  # what the planner runs
+    print("4. GNN_obj forward, ours (dense torch; the planner's numpy) vs PyTorch Geometric SAGEConv")
     for batch in (1, 16):
         x_dense = torch.from_numpy(np.repeat(features[None], batch, axis=0))
         mask = torch.ones(x_dense.shape[:2])
@@ -175,10 +177,17 @@ def bench_pyg(planner: Planner, features: np.ndarray, repeats: int) -> None:
             pyg_out = pyg(x_flat, edge_index)
             ours = timed(lambda x=x_dense, mask=mask: dense(x, mask), repeats)
             theirs = timed(lambda x=x_flat, edges=edge_index: pyg(x, edges), repeats)
-        diff = float((ours_out - pyg_out).abs().max())
+        x_np, mask_np = x_dense.numpy(), mask.numpy()
+        served_out = torch.from_numpy(served(x_np, mask_np)).reshape(-1)
+        numpy_times = timed(lambda x=x_np, mask=mask_np: served(x, mask), repeats)
+        diff = float(max((ours_out - pyg_out).abs().max(), (served_out - pyg_out).abs().max()))
         print(f"   batch {batch:2d}: ours {percentiles(ours)} | PyG {percentiles(theirs)}")
-        ratio = p50_ms(theirs) / p50_ms(ours)
-        print(f"             PyG / ours p50 = {ratio:.2f}x, max |logit diff| = {diff:.1e}")
+        print(f"             planner's numpy {percentiles(numpy_times)}")
+        print(
+            f"             PyG / ours p50 = {p50_ms(theirs) / p50_ms(ours):.2f}x, "
+            f"PyG / planner's numpy p50 = {p50_ms(theirs) / p50_ms(numpy_times):.2f}x, "
+            f"max |logit diff| = {diff:.1e}"
+        )
 
 
 def bench_frames() -> None:
