@@ -6,34 +6,29 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
+matplotlib.use("Agg")  # files only: no display, no GUI toolkit
 import matplotlib.pyplot as plt
 
-from pickgraph.policy.evaluation import PointResult
+from pickgraph.policy.evaluation import PointResult, Summary
 
 
 def plot_sweep(results: Sequence[PointResult], sweep: str, title: str, path: Path) -> None:
     """Left: accuracy with replay (and strict); right: end-of-episode and task completion."""
     x = [r.x for r in results]
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
-    left.errorbar(
-        x,
-        [r.accuracy_replay.mean for r in results],
-        [r.accuracy_replay.std for r in results],
-        marker="o",
-        capsize=3,
-        label="accuracy with replay",
-    )
+    for ax, metric, label in (
+        (left, "accuracy_replay", "accuracy with replay"),
+        (right, "accuracy_end_of_episode", "accuracy end-of-episode"),
+    ):
+        summaries: list[Summary] = [getattr(r, metric) for r in results]
+        means = np.array([s.mean for s in summaries])
+        stds = np.array([s.std for s in summaries])
+        # mean ± std, cut at the bounds an accuracy can take
+        spread = [np.minimum(stds, means), np.minimum(stds, 1.0 - means)]
+        ax.errorbar(x, means, spread, marker="o", capsize=3, label=label)
     left.plot(x, [r.strict_accuracy.mean for r in results], marker="s", ls="--", label="strict accuracy")
-    right.errorbar(
-        x,
-        [r.accuracy_end_of_episode.mean for r in results],
-        [r.accuracy_end_of_episode.std for r in results],
-        marker="o",
-        capsize=3,
-        label="accuracy end-of-episode",
-    )
     right.plot(x, [r.completion_raw for r in results], marker="^", ls="--", label="task completion (raw GNN)")
     right.plot(
         x, [r.completion_guarded for r in results], marker="v", ls=":", label="task completion (guard)"

@@ -38,3 +38,9 @@ def test_eval_refuses_a_broken_model_file_with_a_message(tmp_path):
     )
     assert done.returncode == 2
     assert "error:" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_eval_plots_the_fig4_sweep(tmp_path):
+    png = tmp_path / "fig4.png"
+    assert main(["eval", "--scenario", "fig4", "--runs", "2", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
