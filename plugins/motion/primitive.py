@@ -7,7 +7,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import toppra
@@ -209,30 +209,10 @@ class TimedSegment:
         return positions, velocities / self.stretch, accelerations / self.stretch**2
 
     def stretched(self, factor: float) -> TimedSegment:
-        return TimedSegment(
-            self.name,
-            self.path,
-            self.hold,
-            self.gridpoints,
-            self.path_velocities,
-            self.grid_times,
-            self.path_accelerations,
-            self.stretch * factor,
-            self.reverse,
-        )
+        return replace(self, stretch=self.stretch * factor)
 
     def reversed(self, name: str) -> TimedSegment:
-        return TimedSegment(
-            name,
-            self.path,
-            self.hold,
-            self.gridpoints,
-            self.path_velocities,
-            self.grid_times,
-            self.path_accelerations,
-            self.stretch,
-            not self.reverse,
-        )
+        return replace(self, name=name, reverse=not self.reverse)
 
 
 def dwell(name: str, q: FloatArray, duration: float) -> TimedSegment:
