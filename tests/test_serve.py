@@ -178,7 +178,8 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
         failover = client.decide(example_scene())
         took = time.monotonic() - stopped
         assert failover.instance != hung
-        assert timeout_s <= took < timeout_s + 1.0, f"{took:.2f} s"
+        # one timed-out attempt first (zenoh's timer may fire a millisecond early), then the other instance
+        assert timeout_s - 0.05 <= took < timeout_s + 1.0, f"{took:.3f} s"
 
         while hung in client.instances() and time.monotonic() - stopped < lease_ms / 1e3 + 3:
             time.sleep(0.02)
