@@ -95,8 +95,7 @@ class Scene:
         entities = self.entities
         ids = [e.id for e in entities]
         if len(set(ids)) != len(ids):
-            seen: set[str] = set()
-            dup = next(i for i in ids if i in seen or seen.add(i))  # type: ignore[func-returns-value]
+            dup = next(i for i, count in Counter(ids).items() if count > 1)
             raise SceneError("duplicate_id", f"two entities have the id {dup!r}", dup)
         bad = ~np.isfinite(np.hstack([self.positions, self.orientations])).all(axis=1)
         if bad.any():

@@ -130,6 +130,7 @@ def decision_accuracy(policy: TwoGNNPolicy, data: Batchable, n_types: int) -> fl
         return float("nan")
     obj_logits = policy.gnn_obj(data.x_obj, data.mask)
     o_star = masked_argmax(obj_logits, data.is_object)
+    # features.mark_chosen, batched on tensors: o* is the only reachable object for GNN_goal
     x_goal = data.x_obj.clone()
     col = reachable_column(n_types)
     rows = torch.arange(len(data))
