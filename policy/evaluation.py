@@ -63,9 +63,7 @@ class PointResult:
 
 
 def _indices(scene: Scene, object_id: str, goal_id: str) -> tuple[int, int]:
-    obj = next(i for i, e in enumerate(scene.objects) if e.id == object_id)
-    goal = next(i for i, e in enumerate(scene.goals) if e.id == goal_id)
-    return obj, goal
+    return scene.ids.index(object_id), scene.ids.index(goal_id) - scene.n_objects
 
 
 def _decide_all(planner: Planner, scenes: list[Scene], guard: bool, chunk: int = 512) -> list:

@@ -31,16 +31,12 @@ def reachable_column(n_types: int) -> int:
 
 def encode(scene: Scene, state: TaskState, n_types: int) -> np.ndarray:
     """Features of every node of ``scene`` as float32 [n_objects + n_goals, 2N+9]."""
-    n_o, n_g = len(scene.objects), len(scene.goals)
-    out = np.zeros((n_o + n_g, feature_size(n_types)), dtype=np.float32)
-    entities = scene.entities
-    types = np.array([e.type for e in entities], dtype=np.int64)
-    out[np.arange(n_o), types[:n_o]] = 1.0
-    out[n_o + np.arange(n_g), n_types + types[n_o:]] = 1.0
-    quat = np.array([e.orientation for e in entities], dtype=np.float32).reshape(-1, 4)
-    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    n_o, types = scene.n_objects, scene.types
+    out = np.zeros((len(scene), feature_size(n_types)), dtype=np.float32)
+    out[np.arange(len(scene)), types + np.where(np.arange(len(scene)) < n_o, 0, n_types)] = 1.0
+    quat = scene.orientations / np.linalg.norm(scene.orientations, axis=1, keepdims=True)
     quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
-    out[:, 2 * n_types : 2 * n_types + 3] = np.array([e.position for e in entities]).reshape(-1, 3)
+    out[:, 2 * n_types : 2 * n_types + 3] = scene.positions
     out[:, 2 * n_types + 3 : 2 * n_types + 7] = quat
     obj_reach, goal_reach = state.reachability()
     out[:, reachable_column(n_types)] = obj_reach + goal_reach

@@ -11,7 +11,7 @@ exists, it is replaced by the best-scoring good pair and the decision says so an
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -32,13 +32,34 @@ GUARD_SEARCH_BUDGET = 20_000
 """States the guard's feasibility search may visit per decision before it settles for validity."""
 
 
+class Scores(Mapping[str, float]):
+    """Node id -> probability, read from the network's output array when asked (most callers never do)."""
+
+    def __init__(self, ids: Sequence[str], probabilities: np.ndarray):
+        self._ids = ids
+        self._probabilities = probabilities
+
+    @cached_property
+    def _table(self) -> dict[str, float]:
+        return dict(zip(self._ids, self._probabilities.tolist(), strict=True))
+
+    def __getitem__(self, node_id: str) -> float:
+        return self._table[node_id]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+
 @dataclass(frozen=True)
 class Decision:
     status: Status
     object: Entity | None
     goal: Entity | None
-    object_scores: dict[str, float]
-    goal_scores: dict[str, float]
+    object_scores: Mapping[str, float]
+    goal_scores: Mapping[str, float]
     corrected: bool = False
     correction: str | None = None
 
@@ -134,11 +155,11 @@ class Planner:
 
     def _goal_scores(self, pending: Sequence[_Pending]) -> None:
         """Run GNN_goal with each scene's chosen object marked as the only reachable one."""
-        inputs = [mark_chosen(p.features, len(p.scene.objects), p.obj, self.n_types) for p in pending]
+        inputs = [mark_chosen(p.features, p.scene.n_objects, p.obj, self.n_types) for p in pending]
         x, mask = _batch(inputs, self._width)
         probs = _sigmoid(self._gnn_goal(x, mask))
         for k, p in enumerate(pending):
-            n_o = len(p.scene.objects)
+            n_o = p.scene.n_objects
             p.p_goal = probs[k, n_o : len(p.features)]
             p.goal = int(p.p_goal.argmax())
 
@@ -154,7 +175,7 @@ class Planner:
             x, mask = _batch([p.features for p in pending.values()], self._width)
             probs = _sigmoid(self._gnn_obj(x, mask))
             for row, p in enumerate(pending.values()):
-                p.p_obj = probs[row, : len(p.scene.objects)]
+                p.p_obj = probs[row, : p.scene.n_objects]
                 p.obj = int(p.p_obj.argmax())
             self._goal_scores(list(pending.values()))
         reasons = {k: self._guard_reason(p) for k, p in pending.items()} if guard else {}
@@ -168,10 +189,10 @@ class Planner:
             assert p.p_obj is not None and p.p_goal is not None
             decisions[k] = Decision(
                 "ok",
-                p.scene.objects[p.obj],
-                p.scene.goals[p.goal],
-                {e.id: float(v) for e, v in zip(p.scene.objects, p.p_obj, strict=True)},
-                {e.id: float(v) for e, v in zip(p.scene.goals, p.p_goal, strict=True)},
+                p.scene.object(p.obj),
+                p.scene.goal(p.goal),
+                Scores(p.scene.ids[: p.scene.n_objects], p.p_obj),
+                Scores(p.scene.ids[p.scene.n_objects :], p.p_goal),
                 corrected=k in corrected,
                 correction=reasons.get(k),
             )

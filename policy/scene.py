@@ -22,7 +22,8 @@ and ``occupied`` (goals holding an object), over the fixed precedence of one sce
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal
 
@@ -64,99 +65,196 @@ class Entity:
     orientation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
 class Scene:
-    """Objects and goals of one instant; node order everywhere is objects, then goals."""
+    """Objects and goals of one instant; node order everywhere is objects, then goals.
 
-    objects: tuple[Entity, ...]
-    goals: tuple[Entity, ...]
+    A scene is held as arrays (ids, types, positions, orientations), which is what planning reads;
+    the ``Entity`` views are built on first use. ``Scene(objects, goals)`` builds one from entities,
+    ``Scene.from_arrays`` from columns without making any.
+    """
+
+    def __init__(self, objects: Sequence[Entity], goals: Sequence[Entity]):
+        entities = (*objects, *goals)
+        self._init(
+            tuple(e.id for e in entities),
+            len(objects),
+            np.array([e.type for e in entities], dtype=np.int64),
+            np.array([e.position for e in entities], dtype=float).reshape(-1, 3),
+            np.array([e.orientation for e in entities], dtype=float).reshape(-1, 4),
+        )
+        self.__dict__["objects"] = tuple(objects)
+        self.__dict__["goals"] = tuple(goals)
+
+    @classmethod
+    def from_arrays(
+        cls,
+        ids: Sequence[str],
+        n_objects: int,
+        types: np.ndarray,
+        positions: np.ndarray,
+        orientations: np.ndarray,
+    ) -> Scene:
+        """Nodes ``[0, n_objects)`` are the objects, the rest the goals."""
+        scene = cls.__new__(cls)
+        scene._init(
+            tuple(ids),
+            n_objects,
+            np.asarray(types, dtype=np.int64).reshape(-1),
+            np.asarray(positions, dtype=float).reshape(-1, 3),
+            np.asarray(orientations, dtype=float).reshape(-1, 4),
+        )
+        return scene
+
+    def _init(
+        self,
+        ids: tuple[str, ...],
+        n_objects: int,
+        types: np.ndarray,
+        positions: np.ndarray,
+        orientations: np.ndarray,
+    ) -> None:
+        rows = {len(ids), len(types), len(positions), len(orientations)}
+        if len(rows) != 1 or not 0 <= n_objects <= len(ids):
+            raise ValueError("a scene needs one id, type, position and orientation per node")
+        self.ids = ids
+        self.n_objects = n_objects
+        self.types = types
+        self.positions = positions
+        self.orientations = orientations
 
     @staticmethod
-    def of(entities: list[Entity] | tuple[Entity, ...]) -> Scene:
-        return Scene(
-            tuple(e for e in entities if e.kind == "object"), tuple(e for e in entities if e.kind == "goal")
+    def of(entities: Sequence[Entity]) -> Scene:
+        return Scene([e for e in entities if e.kind == "object"], [e for e in entities if e.kind == "goal"])
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scene):
+            return NotImplemented
+        return (
+            self.ids == other.ids
+            and self.n_objects == other.n_objects
+            and np.array_equal(self.types, other.types)
+            and np.array_equal(self.positions, other.positions)
+            and np.array_equal(self.orientations, other.orientations)
         )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable arrays inside
+
+    def __repr__(self) -> str:
+        return f"Scene({self.n_objects} objects, {self.n_goals} goals: {', '.join(self.ids)})"
+
+    @property
+    def n_goals(self) -> int:
+        return len(self.ids) - self.n_objects
+
+    def entity(self, node: int) -> Entity:
+        """The object or goal at node index ``node``."""
+        return Entity(
+            self.ids[node],
+            "object" if node < self.n_objects else "goal",
+            int(self.types[node]),
+            tuple(self.positions[node].tolist()),  # type: ignore[arg-type]
+            tuple(self.orientations[node].tolist()),  # type: ignore[arg-type]
+        )
+
+    def object(self, index: int) -> Entity:
+        return self.objects[index] if "objects" in self.__dict__ else self.entity(index)
+
+    def goal(self, index: int) -> Entity:
+        return self.goals[index] if "goals" in self.__dict__ else self.entity(self.n_objects + index)
+
+    @cached_property
+    def objects(self) -> tuple[Entity, ...]:
+        return tuple(self.entity(i) for i in range(self.n_objects))
+
+    @cached_property
+    def goals(self) -> tuple[Entity, ...]:
+        return tuple(self.entity(i) for i in range(self.n_objects, len(self.ids)))
 
     @property
     def entities(self) -> tuple[Entity, ...]:
         return self.objects + self.goals
 
     @cached_property
-    def positions(self) -> np.ndarray:
-        """Positions of all nodes, objects then goals, as float [n, 3]."""
-        return np.array([e.position for e in self.entities], dtype=float).reshape(-1, 3)
+    def _pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centre distance, horizontal distance and height difference (row minus column) of every pair."""
+        delta = self.positions[:, None, :] - self.positions[None, :, :]
+        dxy = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)
+        return np.sqrt(dxy**2 + delta[..., 2] ** 2), dxy, delta[..., 2]
 
-    @cached_property
-    def orientations(self) -> np.ndarray:
-        return np.array([e.orientation for e in self.entities], dtype=float).reshape(-1, 4)
+    def rests_on(self) -> tuple[np.ndarray, np.ndarray]:
+        """``[i, j]``: object i rests on object j; goal i rests on goal j."""
+        _, dxy, dz = self._pairwise
+        on = (np.abs(dz - CUBE_EDGE_M) < REST_Z_TOL_M) & (dxy < REST_XY_TOL_M)
+        n_o = self.n_objects
+        return on[:n_o, :n_o], on[n_o:, n_o:]
+
+    def object_goal_distance(self) -> np.ndarray:
+        return self._pairwise[0][: self.n_objects, self.n_objects :]
 
     def validate(self, n_types: int | None = None) -> None:
         """Raise ``SceneError`` for a scene no policy can plan on."""
-        entities = self.entities
-        ids = [e.id for e in entities]
+        ids, types, n_o = self.ids, self.types, self.n_objects
         if len(set(ids)) != len(ids):
             dup = next(i for i, count in Counter(ids).items() if count > 1)
             raise SceneError("duplicate_id", f"two entities have the id {dup!r}", dup)
-        bad = ~np.isfinite(np.hstack([self.positions, self.orientations])).all(axis=1)
+        bad = ~(np.isfinite(self.positions).all(axis=1) & np.isfinite(self.orientations).all(axis=1))
         if bad.any():
-            e = entities[int(np.argmax(bad))]
+            e = self.entity(int(np.argmax(bad)))
             raise SceneError("non_finite", f"{e.kind} {e.id!r} has a non-finite pose", e.id)
-        zero = np.linalg.norm(self.orientations, axis=1) < 1e-6
+        zero = (self.orientations**2).sum(axis=1) < 1e-12
         if zero.any():
-            e = entities[int(np.argmax(zero))]
+            e = self.entity(int(np.argmax(zero)))
             raise SceneError("bad_orientation", f"{e.kind} {e.id!r} has a zero quaternion", e.id)
-        for e in entities:
-            if e.type < 0 or (n_types is not None and e.type >= n_types):
-                limit = f"0..{n_types - 1}" if n_types is not None else "0 or more"
-                raise SceneError(
-                    "type_out_of_range", f"{e.kind} {e.id!r} has type {e.type}; the model knows {limit}", e.id
-                )
-        objects, goals = Counter(o.type for o in self.objects), Counter(g.type for g in self.goals)
-        if objects != goals:
-            t = min(t for t in objects.keys() | goals.keys() if objects[t] != goals[t])
-            example = next(e for e in entities if e.type == t)
+        out_of_range = (types < 0) | (types >= n_types if n_types is not None else False)
+        if out_of_range.any():
+            e = self.entity(int(np.argmax(out_of_range)))
+            limit = f"0..{n_types - 1}" if n_types is not None else "0 or more"
+            raise SceneError(
+                "type_out_of_range", f"{e.kind} {e.id!r} has type {e.type}; the model knows {limit}", e.id
+            )
+        size = int(types.max()) + 1 if len(types) else 0
+        objects, goals = np.bincount(types[:n_o], minlength=size), np.bincount(types[n_o:], minlength=size)
+        if (objects != goals).any():
+            t = int(np.argmax(objects != goals))
+            example = self.entity(int(np.argmax(types == t)))
             raise SceneError(
                 "count_mismatch",
                 f"type {t} has {objects[t]} objects but {goals[t]} goals; they must be equal",
                 example.id,
             )
-        n_o = len(self.objects)
-        for group, p in ((self.objects, self.positions[:n_o]), (self.goals, self.positions[n_o:])):
-            if len(group) < 2:
-                continue
-            dist = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(group)) * 1e9
-            i, j = np.unravel_index(np.argmin(dist), dist.shape)
-            if dist[i, j] < COINCIDE_TOL_M:
+        dist = self._pairwise[0]
+        for block in (slice(0, n_o), slice(n_o, len(ids))):
+            within = dist[block, block] + np.eye(len(dist[block])) * 1e9
+            if len(within) > 1 and within.min() < COINCIDE_TOL_M:
+                i, j = (int(k) + block.start for k in np.unravel_index(np.argmin(within), within.shape))
+                first, second = self.entity(i), self.entity(j)
                 raise SceneError(
-                    "overlap",
-                    f"{group[i].kind}s {group[i].id!r} and {group[j].id!r} occupy one place",
-                    group[j].id,
+                    "overlap", f"{first.kind}s {first.id!r} and {second.id!r} occupy one place", second.id
                 )
 
     def move(self, object_index: int, goal_index: int) -> Scene:
         """The scene after an object has been put into a goal (it takes the goal's pose)."""
-        goal = self.goals[goal_index]
-        moved = replace(self.objects[object_index], position=goal.position, orientation=goal.orientation)
-        objects = (*self.objects[:object_index], moved, *self.objects[object_index + 1 :])
-        return Scene(objects, self.goals)
+        node = self.n_objects + goal_index
+        positions, orientations = self.positions.copy(), self.orientations.copy()
+        positions[object_index], orientations[object_index] = positions[node], orientations[node]
+        return Scene.from_arrays(self.ids, self.n_objects, self.types, positions, orientations)
 
 
-def _rests_on(upper: np.ndarray, lower: np.ndarray) -> np.ndarray:
-    """``out[i, j]``: cube ``i`` of ``upper`` rests on cube ``j`` of ``lower`` (positions [n, 3])."""
-    dz = upper[:, None, 2] - lower[None, :, 2]
-    dxy = np.linalg.norm(upper[:, None, :2] - lower[None, :, :2], axis=-1)
-    return (np.abs(dz - CUBE_EDGE_M) < REST_Z_TOL_M) & (dxy < REST_XY_TOL_M)
+def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
+    """The bitmask of each row of a boolean matrix: bit j of row i is ``flags[i, j]``."""
+    width = flags.shape[1]
+    if width <= 62:  # one int64 per row
+        return tuple(np.left_shift(flags.astype(np.int64), np.arange(width)).sum(axis=1).tolist())
+    packed = np.packbits(flags, axis=1, bitorder="little")
+    return tuple(int.from_bytes(row.tobytes(), "little") for row in packed)
 
 
 def _bits(flags: np.ndarray) -> int:
     """The bitmask with bit i set where ``flags[i]``."""
-    return int.from_bytes(np.packbits(np.asarray(flags, dtype=bool), bitorder="little").tobytes(), "little")
-
-
-def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
-    """The bitmask of each row of a boolean matrix."""
-    packed = np.packbits(flags, axis=1, bitorder="little")
-    return tuple(int.from_bytes(row.tobytes(), "little") for row in packed)
+    return _row_bits(np.asarray(flags, dtype=bool).reshape(1, -1))[0]
 
 
 @dataclass(frozen=True)
@@ -167,8 +265,12 @@ class Layout:
     goal_types: tuple[int, ...]
     object_blockers: tuple[int, ...]
     """Bitmask of the objects resting directly on each object."""
+    object_supports: tuple[int, ...]
+    """Bitmask of the objects directly under each object."""
     goal_supports: tuple[int, ...]
     """Bitmask of the goals directly under each goal."""
+    goal_carries: tuple[int, ...]
+    """Bitmask of the goals resting directly on each goal."""
     object_goal: tuple[int, ...]
     """The goal each object sits in, or -1."""
     misplaced_objects: int
@@ -178,29 +280,30 @@ class Layout:
 
     @staticmethod
     def of(scene: Scene) -> Layout:
-        o, g = scene.positions[: len(scene.objects)], scene.positions[len(scene.objects) :]
-        obj_on_obj = _rests_on(o, o)
-        goal_on_goal = _rests_on(g, g)
-        if len(o) and len(g):
-            dist = np.linalg.norm(o[:, None] - g[None], axis=-1)
+        n_o, n_g = scene.n_objects, scene.n_goals
+        obj_on_obj, goal_on_goal = scene.rests_on()
+        object_goal = np.full(n_o, -1)
+        if n_o and n_g:
+            dist = scene.object_goal_distance()
             nearest = dist.argmin(axis=1)
-            inside = dist[np.arange(len(o)), nearest] < INSIDE_TOL_M
-            object_goal = tuple(int(n) if ok else -1 for n, ok in zip(nearest, inside, strict=True))
-        else:
-            object_goal = (-1,) * len(o)
-        wrong = [
-            (i, g)
-            for i, g in enumerate(object_goal)
-            if g >= 0 and scene.objects[i].type != scene.goals[g].type
-        ]
+            inside = dist[np.arange(n_o), nearest] < INSIDE_TOL_M
+            object_goal[inside] = nearest[inside]
+        object_types, goal_types = scene.types[:n_o], scene.types[n_o:]
+        held = object_goal >= 0
+        wrong = np.zeros(n_o, dtype=bool)
+        wrong[held] = object_types[held] != goal_types[object_goal[held]]
+        misfilled = np.zeros(n_g, dtype=bool)
+        misfilled[object_goal[wrong]] = True
         return Layout(
-            object_types=tuple(e.type for e in scene.objects),
-            goal_types=tuple(e.type for e in scene.goals),
+            object_types=tuple(object_types.tolist()),
+            goal_types=tuple(goal_types.tolist()),
             object_blockers=_row_bits(obj_on_obj.T),
+            object_supports=_row_bits(obj_on_obj),
             goal_supports=_row_bits(goal_on_goal),
-            object_goal=object_goal,
-            misplaced_objects=sum(1 << i for i, g in wrong),
-            misfilled_goals=sum(1 << g for _, g in wrong),
+            goal_carries=_row_bits(goal_on_goal.T),
+            object_goal=tuple(object_goal.tolist()),
+            misplaced_objects=_bits(wrong),
+            misfilled_goals=_bits(misfilled),
         )
 
 
@@ -215,9 +318,12 @@ class TaskState:
     @staticmethod
     def of(scene: Scene) -> TaskState:
         layout = Layout.of(scene)
-        remaining = _bits(np.array([g < 0 for g in layout.object_goal], dtype=bool))
-        held = [g for g in layout.object_goal if g >= 0]
-        occupied = _bits(np.isin(np.arange(len(layout.goal_types)), held))
+        remaining = occupied = 0
+        for obj, goal in enumerate(layout.object_goal):
+            if goal < 0:
+                remaining |= 1 << obj
+            else:
+                occupied |= 1 << goal
         return TaskState(layout, remaining, occupied)
 
     def pickable(self) -> list[int]:
@@ -287,12 +393,24 @@ class SearchBudgetExceeded(RuntimeError):
     """The feasibility search visited more states than it was allowed to."""
 
 
+def _members(mask: int) -> list[int]:
+    """The indices of the set bits of ``mask``, lowest first."""
+    out = []
+    while mask:
+        low = mask & -mask
+        out.append(low.bit_length() - 1)
+        mask ^= low
+    return out
+
+
 @dataclass
 class Feasibility:
     """Memoised depth-first search: can a state still be completed with valid moves?
 
     One instance serves one layout (one task); its memo is shared by every state of that task,
-    so an expert or a guard asking at each step pays for each state once.
+    so an expert or a guard asking at each step pays for each state once. The search applies the
+    rule of ``TaskState.moves`` incrementally: a move can only free the objects under the one it
+    takes and open the goals above the one it fills, so each step looks at those and no others.
     """
 
     layout: Layout
@@ -302,18 +420,21 @@ class Feasibility:
 
     def __post_init__(self) -> None:
         layout = self.layout
-        self._objects = [
-            (o, t, b)
-            for o, (t, b) in enumerate(zip(layout.object_types, layout.object_blockers, strict=True))
-        ]
-        self._goals = [
-            (g, t, s) for g, (t, s) in enumerate(zip(layout.goal_types, layout.goal_supports, strict=True))
-        ]
+        by_type: dict[int, list[int]] = {}
+        for o, t in enumerate(layout.object_types):
+            by_type.setdefault(t, [0, 0])[0] |= 1 << o
+        for g, t in enumerate(layout.goal_types):
+            by_type.setdefault(t, [0, 0])[1] |= 1 << g
+        self._by_type = [(objects, goals) for objects, goals in by_type.values()]
+        self._all_goals = (1 << len(layout.goal_types)) - 1
 
     def completable(self, state: TaskState) -> bool:
-        return self._search(state.remaining, state.occupied)
+        remaining, occupied = state.remaining, state.occupied
+        pickable = sum(1 << o for o in state.pickable())
+        open_goals = sum(1 << g for g in state.open_goals())
+        return self._search(remaining, occupied, pickable, open_goals)
 
-    def _search(self, remaining: int, occupied: int) -> bool:
+    def _search(self, remaining: int, occupied: int, pickable: int, open_goals: int) -> bool:
         key = (remaining, occupied)
         known = self._memo.get(key)
         if known is not None:
@@ -323,21 +444,32 @@ class Feasibility:
             raise SearchBudgetExceeded(f"feasibility search exceeded {self.budget} states")
         layout = self.layout
         if not remaining:
-            result = occupied == (1 << len(layout.goal_types)) - 1 and not layout.misplaced_objects
+            result = occupied == self._all_goals and not layout.misplaced_objects
         else:
-            # The same rule as TaskState.moves, over bits, with the open goals grouped by type.
-            open_by_type: dict[int, list[int]] = {}
-            for g, (t, supports) in enumerate(zip(layout.goal_types, layout.goal_supports, strict=True)):
-                if not occupied >> g & 1 and not supports & ~occupied:
-                    open_by_type.setdefault(t, []).append(g)
-            result = any(
-                self._search(remaining & ~(1 << o), occupied | (1 << g))
-                for o, (t, blockers) in enumerate(
-                    zip(layout.object_types, layout.object_blockers, strict=True)
-                )
-                if remaining >> o & 1 and not blockers & remaining
-                for g in open_by_type.get(t, ())
-            )
+            result = False
+            for objects_of_type, goals_of_type in self._by_type:
+                candidates, targets = pickable & objects_of_type, open_goals & goals_of_type
+                if not candidates or not targets:
+                    continue
+                for o in _members(candidates):
+                    left = remaining & ~(1 << o)
+                    freed = pickable & ~(1 << o)
+                    for u in _members(layout.object_supports[o]):
+                        if left >> u & 1 and not layout.object_blockers[u] & left:
+                            freed |= 1 << u
+                    for g in _members(targets):
+                        filled = occupied | 1 << g
+                        opened = open_goals & ~(1 << g)
+                        for h in _members(layout.goal_carries[g]):
+                            if not filled >> h & 1 and not layout.goal_supports[h] & ~filled:
+                                opened |= 1 << h
+                        if self._search(left, filled, freed, opened):
+                            result = True
+                            break
+                    if result:
+                        break
+                if result:
+                    break
         self._memo[key] = result
         return result
 

@@ -91,7 +91,7 @@ class Batchable:
 
 def encode_steps(steps: list[Step], n_types: int) -> Batchable:
     """The training tensors of demonstration steps."""
-    size = max(len(s.scene.entities) for s in steps)
+    size = max(len(s.scene) for s in steps)
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
     x_goal = np.zeros_like(x_obj)
@@ -100,7 +100,7 @@ def encode_steps(steps: list[Step], n_types: int) -> Batchable:
     mask = np.zeros_like(y_obj)
     is_object = np.zeros_like(y_obj)
     for k, step in enumerate(steps):
-        n_o, m = len(step.scene.objects), len(step.scene.entities)
+        n_o, m = step.scene.n_objects, len(step.scene)
         features = encode(step.scene, step.state, n_types)
         x_obj[k, :m] = features
         x_goal[k, :m] = mark_chosen(features, n_o, step.object, n_types)

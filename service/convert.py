@@ -2,35 +2,36 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from pickgraph.policy.planner import Decision
-from pickgraph.policy.scene import Entity, Kind, Scene
+from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import ChosenEntity, DecideReply, EntityMsg, SceneGraph
 
 GOAL_ID_PREFIX = "goal/"
 """Ids of goals taken from a goal configuration, so that they never collide with the objects' ids."""
 
 
-def _entity(msg: EntityMsg, kind: Kind | None = None, prefix: str = "") -> Entity:
-    return Entity(
-        id=prefix + msg.id,
-        kind=kind or msg.kind,
-        type=msg.type,
-        position=msg.position,
-        orientation=msg.orientation,
+def _scene(objects: list[EntityMsg], goals: list[EntityMsg], goal_prefix: str = "") -> Scene:
+    nodes = objects + goals
+    return Scene.from_arrays(
+        ids=[e.id for e in objects] + [goal_prefix + e.id for e in goals],
+        n_objects=len(objects),
+        types=np.array([e.type for e in nodes], dtype=np.int64),
+        positions=np.array([e.position for e in nodes], dtype=float),
+        orientations=np.array([e.orientation for e in nodes], dtype=float),
     )
 
 
 def scene_of(graph: SceneGraph) -> Scene:
     """A scene graph holding both objects and goals."""
-    return Scene.of([_entity(e) for e in graph.entities])
+    entities = graph.entities
+    return _scene([e for e in entities if e.kind == "object"], [e for e in entities if e.kind == "goal"])
 
 
 def scene_of_goal(goal: SceneGraph, current: SceneGraph) -> Scene:
     """The goal configuration's cubes become goals, the current cubes objects (whatever their kind)."""
-    return Scene(
-        objects=tuple(_entity(e, "object") for e in current.entities),
-        goals=tuple(_entity(e, "goal", GOAL_ID_PREFIX) for e in goal.entities),
-    )
+    return _scene(list(current.entities), list(goal.entities), GOAL_ID_PREFIX)
 
 
 def _chosen(entity: Entity | None) -> ChosenEntity | None:
@@ -48,8 +49,8 @@ def reply_of(
         status=decision.status,
         object=_chosen(decision.object),
         goal=_chosen(decision.goal),
-        object_scores=decision.object_scores if scores else {},
-        goal_scores=decision.goal_scores if scores else {},
+        object_scores=dict(decision.object_scores) if scores else {},
+        goal_scores=dict(decision.goal_scores) if scores else {},
         corrected=decision.corrected,
         correction=decision.correction,
         model_id=model_id,

@@ -1,5 +1,6 @@
 """The stacking rule, derived from geometry, on hand-built scenes."""
 
+import numpy as np
 import pytest
 
 from pickgraph.policy.scenarios import pyramid_goals
@@ -82,6 +83,38 @@ def test_the_search_finds_the_one_order_that_completes():
     # whichever is good, the other walks into a deadlock
     bad = [m for m in state.moves() if m not in search.good_moves(state)]
     assert len(bad) == 1 and not search.completable(state.apply(*bad[0]))
+
+
+def _plainly_completable(state: TaskState) -> bool:
+    """The definition, with nothing incremental and no memo: some valid move leads to completion."""
+    return state.done or any(_plainly_completable(state.apply(o, g)) for o, g in state.moves())
+
+
+def _random_stacks(rng: np.random.Generator) -> Scene:
+    """Object and goal stacks drawn independently (often not completable), a few cubes of 2-3 types."""
+    types = rng.integers(0, int(rng.integers(2, 4)), size=int(rng.integers(3, 8))).tolist()
+    goal_types = rng.permutation(types).tolist()
+
+    def split(seq: list[int]) -> list[list[int]]:
+        cuts = sorted(rng.choice(np.arange(1, len(seq)), size=int(rng.integers(0, 3)), replace=False))
+        return [seq[a:b] for a, b in zip([0, *cuts], [*cuts, len(seq)], strict=True)]
+
+    return stacks(split(types), split(goal_types))
+
+
+def test_the_incremental_search_agrees_with_the_definition_on_random_states():
+    rng = np.random.default_rng(3)
+    checked = {True: 0, False: 0}
+    for _ in range(150):
+        state = TaskState.of(_random_stacks(rng))
+        search = Feasibility(state.layout)
+        while state.moves():
+            expected = _plainly_completable(state)
+            assert search.completable(state) == expected
+            checked[expected] += 1
+            moves = state.moves()
+            state = state.apply(*moves[rng.integers(len(moves))])
+    assert checked[True] > 50 and checked[False] > 50  # both answers were exercised
 
 
 def test_the_search_budget_is_enforced():
