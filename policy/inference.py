@@ -52,11 +52,18 @@ def numpy_sage(net: NodeClassifier) -> Forward:
         """Logits [b, n] of b unpadded graphs of n nodes each, ``h`` [b, n, F]."""
         b, n = h.shape[:2]
         flat = h.reshape(b * n, -1)
+        ones = np.ones(n, dtype=h.dtype)
         for own, neighbours, bias in fold(n):
-            shared = h.sum(axis=1) @ neighbours + bias  # [b, H]
-            h = (flat @ own).reshape(b, n, -1) + shared[:, None, :]
-            np.maximum(h, 0.0, out=h)
-            flat = h.reshape(b * n, -1)
+            # The node sums as a product (faster than sum()); one graph stays 2-D (cheaper calls).
+            if b == 1:
+                shared = (ones @ flat) @ neighbours + bias
+                flat = flat @ own
+                flat += shared
+            else:
+                shared = (ones @ flat.reshape(b, n, -1)) @ neighbours + bias  # [b, H]
+                flat = flat @ own
+                flat.reshape(b, n, -1)[...] += shared[:, None, :]
+            np.maximum(flat, 0.0, out=flat)
         return (flat @ readout_w + readout_b).reshape(b, n)
 
     def forward(x: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -227,8 +227,9 @@ class Scene:
             )
         dist = self._pairwise[0]
         for block in (slice(0, n_o), slice(n_o, len(ids))):
-            within = dist[block, block] + np.eye(len(dist[block])) * 1e9
-            if len(within) > 1 and within.min() < COINCIDE_TOL_M:
+            within = dist[block, block]
+            if np.count_nonzero(within < COINCIDE_TOL_M) > len(within):  # more than the diagonal
+                within = within + np.eye(len(within)) * 1e9
                 i, j = (int(k) + block.start for k in np.unravel_index(np.argmin(within), within.shape))
                 first, second = self.entity(i), self.entity(j)
                 raise SceneError(
@@ -250,11 +251,6 @@ def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
         return tuple(np.left_shift(flags.astype(np.int64), np.arange(width)).sum(axis=1).tolist())
     packed = np.packbits(flags, axis=1, bitorder="little")
     return tuple(int.from_bytes(row.tobytes(), "little") for row in packed)
-
-
-def _bits(flags: np.ndarray) -> int:
-    """The bitmask with bit i set where ``flags[i]``."""
-    return _row_bits(np.asarray(flags, dtype=bool).reshape(1, -1))[0]
 
 
 @dataclass(frozen=True)
@@ -289,21 +285,24 @@ class Layout:
             inside = dist[np.arange(n_o), nearest] < INSIDE_TOL_M
             object_goal[inside] = nearest[inside]
         object_types, goal_types = scene.types[:n_o], scene.types[n_o:]
-        held = object_goal >= 0
-        wrong = np.zeros(n_o, dtype=bool)
-        wrong[held] = object_types[held] != goal_types[object_goal[held]]
-        misfilled = np.zeros(n_g, dtype=bool)
-        misfilled[object_goal[wrong]] = True
+        misplaced = misfilled = 0
+        for obj in np.flatnonzero(object_goal >= 0).tolist():
+            if object_types[obj] != goal_types[object_goal[obj]]:
+                misplaced |= 1 << obj
+                misfilled |= 1 << int(object_goal[obj])
+        # Each relation and its transpose in one call: [on; on^T] -> rows of both directions.
+        object_rows = _row_bits(np.concatenate([obj_on_obj.T, obj_on_obj]))
+        goal_rows = _row_bits(np.concatenate([goal_on_goal, goal_on_goal.T]))
         return Layout(
             object_types=tuple(object_types.tolist()),
             goal_types=tuple(goal_types.tolist()),
-            object_blockers=_row_bits(obj_on_obj.T),
-            object_supports=_row_bits(obj_on_obj),
-            goal_supports=_row_bits(goal_on_goal),
-            goal_carries=_row_bits(goal_on_goal.T),
+            object_blockers=object_rows[:n_o],
+            object_supports=object_rows[n_o:],
+            goal_supports=goal_rows[:n_g],
+            goal_carries=goal_rows[n_g:],
             object_goal=tuple(object_goal.tolist()),
-            misplaced_objects=_bits(wrong),
-            misfilled_goals=_bits(misfilled),
+            misplaced_objects=misplaced,
+            misfilled_goals=misfilled,
         )
 
 
@@ -328,19 +327,29 @@ class TaskState:
 
     def pickable(self) -> list[int]:
         """Highest free objects: still to be moved, with nothing still to be moved resting on them."""
-        rem = self.remaining
-        return [
-            i for i, blockers in enumerate(self.layout.object_blockers) if rem >> i & 1 and not blockers & rem
-        ]
+        return list(self._pickable)
 
     def open_goals(self) -> list[int]:
         """Lowest free goals: unoccupied, with every goal under them occupied."""
+        return list(self._open_goals)
+
+    # Asked for several times per decision (moves, reachability, the guard): derived once.
+
+    @cached_property
+    def _pickable(self) -> tuple[int, ...]:
+        rem = self.remaining
+        return tuple(
+            i for i, blockers in enumerate(self.layout.object_blockers) if rem >> i & 1 and not blockers & rem
+        )
+
+    @cached_property
+    def _open_goals(self) -> tuple[int, ...]:
         occ = self.occupied
-        return [
+        return tuple(
             g
             for g, supports in enumerate(self.layout.goal_supports)
             if not occ >> g & 1 and not supports & ~occ
-        ]
+        )
 
     def moves(self) -> list[tuple[int, int]]:
         """Every valid (object, goal) pair: a highest free object into a lowest free goal of its type."""
@@ -393,16 +402,6 @@ class SearchBudgetExceeded(RuntimeError):
     """The feasibility search visited more states than it was allowed to."""
 
 
-def _members(mask: int) -> list[int]:
-    """The indices of the set bits of ``mask``, lowest first."""
-    out = []
-    while mask:
-        low = mask & -mask
-        out.append(low.bit_length() - 1)
-        mask ^= low
-    return out
-
-
 @dataclass
 class Feasibility:
     """Memoised depth-first search: can a state still be completed with valid moves?
@@ -427,6 +426,8 @@ class Feasibility:
             by_type.setdefault(t, [0, 0])[1] |= 1 << g
         self._by_type = [(objects, goals) for objects, goals in by_type.values()]
         self._all_goals = (1 << len(layout.goal_types)) - 1
+        self._object_blockers, self._object_supports = layout.object_blockers, layout.object_supports
+        self._goal_supports, self._goal_carries = layout.goal_supports, layout.goal_carries
 
     def completable(self, state: TaskState) -> bool:
         remaining, occupied = state.remaining, state.occupied
@@ -442,36 +443,46 @@ class Feasibility:
         self.visited += 1
         if self.budget is not None and self.visited > self.budget:
             raise SearchBudgetExceeded(f"feasibility search exceeded {self.budget} states")
-        layout = self.layout
         if not remaining:
-            result = occupied == self._all_goals and not layout.misplaced_objects
-        else:
-            result = False
-            for objects_of_type, goals_of_type in self._by_type:
-                candidates, targets = pickable & objects_of_type, open_goals & goals_of_type
-                if not candidates or not targets:
-                    continue
-                for o in _members(candidates):
-                    left = remaining & ~(1 << o)
-                    freed = pickable & ~(1 << o)
-                    for u in _members(layout.object_supports[o]):
-                        if left >> u & 1 and not layout.object_blockers[u] & left:
-                            freed |= 1 << u
-                    for g in _members(targets):
-                        filled = occupied | 1 << g
-                        opened = open_goals & ~(1 << g)
-                        for h in _members(layout.goal_carries[g]):
-                            if not filled >> h & 1 and not layout.goal_supports[h] & ~filled:
-                                opened |= 1 << h
-                        if self._search(left, filled, freed, opened):
-                            result = True
-                            break
-                    if result:
-                        break
-                if result:
-                    break
-        self._memo[key] = result
-        return result
+            result = occupied == self._all_goals and not self.layout.misplaced_objects
+            self._memo[key] = result
+            return result
+        # Bits are walked lowest first (``m & -m``) rather than as index lists: this loop is the
+        # guard's cost per decision.
+        blockers, supports = self._object_blockers, self._object_supports
+        goal_supports, carries = self._goal_supports, self._goal_carries
+        for objects_of_type, goals_of_type in self._by_type:
+            candidates, targets = pickable & objects_of_type, open_goals & goals_of_type
+            if not candidates or not targets:
+                continue
+            while candidates:
+                taken = candidates & -candidates
+                candidates ^= taken
+                o = taken.bit_length() - 1
+                left, freed = remaining ^ taken, pickable ^ taken
+                under = supports[o]
+                while under:
+                    below = under & -under
+                    under ^= below
+                    if left & below and not blockers[below.bit_length() - 1] & left:
+                        freed |= below
+                goals = targets
+                while goals:
+                    put = goals & -goals
+                    goals ^= put
+                    g = put.bit_length() - 1
+                    filled, opened = occupied | put, open_goals ^ put
+                    over = carries[g]
+                    while over:
+                        above = over & -over
+                        over ^= above
+                        if not filled & above and not goal_supports[above.bit_length() - 1] & ~filled:
+                            opened |= above
+                    if self._search(left, filled, freed, opened):
+                        self._memo[key] = True
+                        return True
+        self._memo[key] = False
+        return False
 
     def good_moves(self, state: TaskState) -> list[tuple[int, int]]:
         """The valid moves after which the task can still be completed."""
