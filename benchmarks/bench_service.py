@@ -1,8 +1,12 @@
 """Planner service benchmark: every figure side by side in one run, printed, never asserted.
 
+0. a reference figure for the machine's speed at the time (one small numpy call), since a shared
+   machine can run 2x slower at times and every figure below moves with it;
 1. the planner in process: ``decide`` on an 18-object scene graph (p50/p99);
-2. the same through ``pickgraph serve`` on loopback zenoh (p50/p99, and the service's overhead);
-3. throughput of 16 concurrent clients against one client (batching at work);
+2. the same through ``pickgraph serve`` on loopback zenoh (p50/p99, the service's overhead, and
+   where the time goes inside the service: queue, parse and checks, policy);
+3. throughput of 16 concurrent clients, each with its own session and its own 18-object task,
+   against one client (batching at work), and the service's CPU per request;
 4. the same policy built from PyTorch Geometric's SAGEConv on the fully connected graph, with our
    weights copied in and the same inputs, against our dense layers (needs torch_geometric);
 5. with ``--frames``: raw vs PNG encoding of a 640x480 RGB-D frame.
@@ -16,6 +20,7 @@ Targets (not checked here): zenoh p50 <= 1 ms and p99 <= 3 ms, overhead <= 0.5 m
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import subprocess
 import sys
@@ -33,12 +38,24 @@ from pickgraph.policy.features import encode
 from pickgraph.policy.inference import numpy_sage
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
+from pickgraph.policy.scenarios import scenario
 from pickgraph.policy.scene import TaskState
 from pickgraph.proto.messages import SceneGraph
-from pickgraph.service.convert import scene_of
+from pickgraph.service.convert import graph_of, scene_of
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE_FILE = REPO / "pickgraph" / "examples" / "stacks_18.json"
+
+
+def speed_reference_us() -> float:
+    """Best of 7 rounds, the time of one small numpy call (0.8 us here on a quiet machine)."""
+    ones, best = np.ones(3), float("inf")
+    for _ in range(7):
+        start = time.perf_counter()
+        for _ in range(20_000):
+            np.add(ones, 1.0)
+        best = min(best, (time.perf_counter() - start) / 20_000)
+    return best * 1e6
 
 
 def percentiles(samples_s: list[float]) -> str:
@@ -87,19 +104,27 @@ class Server:
                 return
         raise SystemExit("pickgraph serve did not start")
 
+    def cpu_s(self) -> float:
+        """CPU seconds the service process has used so far (user + system)."""
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
     def stop(self) -> None:
         self.process.terminate()
         self.process.wait(10)
 
 
-def bench_throughput(endpoint: str, graph: SceneGraph, clients: int, seconds: float) -> tuple[float, float]:
-    """Requests per second with ``clients`` threads, each with its own session; and mean batch size."""
+def bench_throughput(
+    endpoint: str, graphs: list[SceneGraph], clients: int, seconds: float
+) -> tuple[float, float]:
+    """Requests per second with ``clients`` threads, each with its own session and scene; mean batch size."""
     done = [0] * clients
     batch_sizes: list[int] = []
     stop = threading.Event()
     ready = threading.Barrier(clients + 1)
 
     def worker(k: int) -> None:
+        graph = graphs[k % len(graphs)]
         with PickgraphClient(fleet="bench", connect=[endpoint], timeout=10.0) as client:
             client.decide(graph, scores=False)
             ready.wait()
@@ -257,16 +282,21 @@ def main(argv: list[str] | None = None) -> int:
         planner = Planner.load(model, guard=guard, threads=1)
         graph = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
         scene = scene_of(graph)
+        table1 = scenario("table1", planner.n_types).points[0]
+        rng = np.random.default_rng(0)
+        tasks = [graph] + [graph_of(table1.draw(rng)) for _ in range(args.clients - 1)]
         print(
             f"model {planner.model_id} ({label}); guard {'on' if guard else 'off'}; scene {SCENE_FILE.name}"
         )
         print(f"{len(scene.objects)} objects + {len(scene.goals)} goals; torch threads 1\n")
+        print(f"0. speed reference: one small numpy call {speed_reference_us():.2f} us (quiet machine: 0.8)")
 
         in_process = timed(lambda: planner.decide(scene), args.requests)
         print(f"1. in-process planner.decide        {percentiles(in_process)}")
-        batched = timed(lambda: planner.decide_batch([scene] * args.clients), max(20, args.requests // 10))
+        scenes = [scene_of(g) for g in tasks]
+        batched = timed(lambda: planner.decide_batch(scenes), max(20, args.requests // 10))
         ceiling = args.clients * p50_ms(in_process) / p50_ms(batched)
-        print(f"   planner.decide_batch of {args.clients}: p50 {p50_ms(batched):.3f} ms", end="")
+        print(f"   planner.decide_batch of {args.clients} tasks: p50 {p50_ms(batched):.3f} ms", end="")
         print(f" -> batching can at best make {args.clients} requests {ceiling:.2f}x cheaper than one by one")
 
         server = Server(model, guard)
@@ -274,18 +304,47 @@ def main(argv: list[str] | None = None) -> int:
             with PickgraphClient(fleet="bench", connect=[server.endpoint], timeout=10.0) as client:
                 replies = []
                 over_zenoh = timed(lambda: replies.append(client.decide(graph)), args.requests)
-            policy_ms = np.median([r.timings_ms.policy for r in replies[-args.requests :]])
-            print(f"2. through zenoh (loopback)         {percentiles(over_zenoh)}")
+            served = replies[-args.requests :]
+            inside = {
+                name: float(np.median([getattr(r.timings_ms, name) for r in served]))
+                for name in ("queue", "parse", "policy", "total")
+            }
+            zenoh_p50, zenoh_p99 = np.percentile(np.asarray(over_zenoh) * 1e3, [50, 99])
             overhead = p50_ms(over_zenoh) - p50_ms(in_process)
+            print(f"2. through zenoh (loopback)         {percentiles(over_zenoh)}")
             print(f"   service overhead p50 = zenoh - in-process = {overhead:.3f} ms")
-            print(f"   (the service's own decide_batch p50 was {policy_ms:.3f} ms of it)")
-            one, one_batch = bench_throughput(server.endpoint, graph, 1, args.seconds)
-            many, many_batch = bench_throughput(server.endpoint, graph, args.clients, args.seconds)
+            print(
+                f"   inside the service (p50s): queue {inside['queue']:.3f}, parse and checks "
+                f"{inside['parse']:.3f}, policy {inside['policy']:.3f}, "
+                f"arrival to reply {inside['total']:.3f} ms;"
+                f" outside it (zenoh and the client) {p50_ms(over_zenoh) - inside['total']:.3f} ms"
+            )
+            one, one_batch = bench_throughput(server.endpoint, tasks, 1, args.seconds)
+            cpu_before = server.cpu_s()
+            many, many_batch = bench_throughput(server.endpoint, tasks, args.clients, args.seconds)
+            cpu_per_request_ms = (server.cpu_s() - cpu_before) / (many * args.seconds) * 1e3
             print(f"3. throughput: 1 client {one:7.0f} req/s (mean batch {one_batch:.1f}); ", end="")
             print(f"{args.clients} clients {many:7.0f} req/s (mean batch {many_batch:.1f})")
             print(f"   ratio {args.clients} clients / 1 client = {many / one:.2f}x")
+            print(
+                f"   service CPU per request under {args.clients} clients ~{cpu_per_request_ms:.3f} ms "
+                f"(of which the batched planner {p50_ms(batched) / args.clients:.3f} ms); one client's "
+                f"round trip {1e3 / one:.3f} ms: {args.clients} clients can at most be "
+                f"{1e3 / one / cpu_per_request_ms:.2f}x one on a single service core"
+            )
         finally:
             server.stop()
+
+        print("\ntargets:")
+        for what, value, target, ok in (
+            ("zenoh p50 <= 1 ms", zenoh_p50, 1.0, zenoh_p50 <= 1.0),
+            ("zenoh p99 <= 3 ms", zenoh_p99, 3.0, zenoh_p99 <= 3.0),
+            ("overhead p50 <= 0.5 ms", overhead, 0.5, overhead <= 0.5),
+            (f"{args.clients} clients >= 5x one", many / one, 5.0, many / one >= 5.0),
+        ):
+            verdict = "met" if ok else "NOT met"
+            print(f"   {what:24s} {value:7.3f}  (ratio to target {value / target:.2f})  {verdict}")
+        print()
 
         features = encode(scene, TaskState.of(scene), planner.n_types)
         bench_pyg(planner, features, args.requests)

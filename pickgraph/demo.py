@@ -41,9 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.plugins import registry
     from pickgraph.policy.generator import TaskSpec, sample_task
     from pickgraph.policy.planner import Planner
-    from pickgraph.proto.messages import EntityMsg, SceneGraph
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.proto.world import CUBE_EDGE_M
+    from pickgraph.service.convert import graph_of
     from pickgraph.service.server import PlannerService
     from pickgraph.service.settings import ServiceSettings
 
@@ -56,12 +56,7 @@ def run(args: argparse.Namespace) -> int:
         type_slots=planner.n_types, types=(args.types,) * 2, objects=(args.objects,) * 2, region="anywhere"
     )
     task = sample_task(spec, np.random.default_rng(args.seed))
-    graph = SceneGraph(
-        entities=[
-            EntityMsg(id=e.id, kind=e.kind, type=e.type, position=e.position, orientation=e.orientation)
-            for e in task.entities
-        ]
-    )
+    graph = graph_of(task)
     cell = registry.load("sim", args.cell)
     motion = registry.load("motion", args.motion)
     settings = ServiceSettings(listen=(endpoint,), instance="demo")

@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode, feature_size, mark_chosen
@@ -121,6 +122,9 @@ class Planner:
         self._width = feature_size(self.n_types)
         torch.set_num_threads(threads)
         torch.set_flush_denormal(True)
+        # numpy's BLAS too: its idle worker threads spin, and on a shared machine they take the core
+        # that the service's zenoh threads and the clients need (16 clients: 794 against 560 req/s).
+        threadpool_limits(threads, user_api="blas")
         self._gnn_obj = inference(policy.gnn_obj)
         self._gnn_goal = inference(policy.gnn_goal)
 

@@ -29,6 +29,16 @@ def scene_of(graph: SceneGraph) -> Scene:
     return _scene([e for e in entities if e.kind == "object"], [e for e in entities if e.kind == "goal"])
 
 
+def graph_of(scene: Scene) -> SceneGraph:
+    """The wire form of a scene: its objects and goals as one scene graph."""
+    return SceneGraph(
+        entities=[
+            EntityMsg(id=e.id, kind=e.kind, type=e.type, position=e.position, orientation=e.orientation)
+            for e in scene.entities
+        ]
+    )
+
+
 def scene_of_goal(goal: SceneGraph, current: SceneGraph) -> Scene:
     """The goal configuration's cubes become goals, the current cubes objects (whatever their kind)."""
     return _scene(list(current.entities), list(goal.entities), GOAL_ID_PREFIX)
