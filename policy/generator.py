@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from pickgraph.policy.scene import Entity, Feasibility, Kind, Scene, TaskState
+from pickgraph.proto.geometry import yaw_quaternion
 from pickgraph.proto.world import (
     CUBE_EDGE_M,
     TABLE_Z_M,
@@ -86,8 +87,7 @@ def stack_sites(count: int, spec: TaskSpec, rng: np.random.Generator) -> list[tu
 
 
 def _yaw_quaternion(rng: np.random.Generator, random_yaw: bool) -> tuple[float, float, float, float]:
-    yaw = rng.uniform(0.0, 2.0 * math.pi) if random_yaw else 0.0
-    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    return yaw_quaternion(rng.uniform(0.0, 2.0 * math.pi) if random_yaw else 0.0)
 
 
 def stack(

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import socket
@@ -22,6 +21,7 @@ import numpy as np
 import pytest
 
 from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.geometry import quaternion_to_matrix
 from pickgraph.proto.messages import CameraInfo, EntityMsg, Intrinsics, Pose, SceneGraph
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,17 +74,6 @@ DOWNWARD_CAMERA = CameraInfo(
 )
 
 
-def _rotation(q: tuple[float, float, float, float]) -> np.ndarray:
-    w, x, y, z = np.asarray(q) / math.sqrt(sum(c * c for c in q))
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class MarkerPerception:
     """Every pixel with red > 0 is a cube of type ``red - 1`` at its back-projected depth."""
 
@@ -94,7 +83,7 @@ class MarkerPerception:
     def perceive(self, frame: RgbdFrame) -> SceneGraph:
         self.calls += 1
         k, pose = frame.camera.intrinsics, frame.camera.pose
-        rotation, origin = _rotation(pose.orientation), np.asarray(pose.position)
+        rotation, origin = quaternion_to_matrix(pose.orientation), np.asarray(pose.position)
         depth = frame.depth_m()
         entities = []
         for v, u in zip(*np.nonzero(frame.colour[:, :, 0]), strict=True):
@@ -115,7 +104,7 @@ class MarkerPerception:
 def render_markers(graph: SceneGraph, camera: CameraInfo = DOWNWARD_CAMERA, size=(240, 320)) -> RgbdFrame:
     """The frame MarkerPerception reads back as ``graph``'s cubes (to a fraction of a millimetre)."""
     k, pose = camera.intrinsics, camera.pose
-    world_to_camera = _rotation(pose.orientation).T
+    world_to_camera = quaternion_to_matrix(pose.orientation).T
     colour = np.zeros((*size, 3), np.uint8)
     depth = np.zeros(size, np.uint16)
     for e in graph.entities:

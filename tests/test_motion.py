@@ -20,7 +20,7 @@ from pickgraph.plugins.motion.kinematics import (
     jacobian,
     solve_ik,
 )
-from pickgraph.plugins.motion.primitive import matrix_to_quaternion, quaternion_to_matrix
+from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix, yaw_quaternion
 from pickgraph.proto.motion import FailureCode, JointTrajectory, MotionFailure, MotionRequest
 
 TABLE_Z = 0.2
@@ -66,10 +66,6 @@ def reference_tcp(q: np.ndarray) -> np.ndarray:
 
 
 # --- helpers -------------------------------------------------------------------------------------
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
 
 
 def stack_z(cubes_below: int) -> float:

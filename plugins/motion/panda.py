@@ -44,13 +44,13 @@ from pickgraph.plugins.motion.primitive import (
     dwell,
     enforce_limits,
     line_waypoints,
-    matrix_to_quaternion,
     pose_matrix,
     time_parametrize,
     top_down_poses,
     track_line,
     yaw_of,
 )
+from pickgraph.proto.geometry import matrix_to_quaternion
 from pickgraph.proto.motion import GripperCommand, JointTrajectory, MotionRequest, Segment, SpeedScales
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
