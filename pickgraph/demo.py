@@ -6,6 +6,10 @@ any ``pickgraph.sim`` plugin by name); shows the service the goal configuration 
 every goal is filled, asks the service which cube to pick and where to place it, plans the
 pick-and-place with the ``panda`` motion plugin, and executes it in the cell, which reports what
 it carried where. Each step is printed; the end compares the cell with the goal configuration.
+
+With ``--rgbd`` the client sees the cell only through a camera (the ray-casting camera of
+``pickgraph.plugins.sim.camera``): the service's ``hsv`` perception plugin reads the picture of the
+goal configuration once (``perceive``), and each step's decision is asked with the current picture.
 """
 
 from __future__ import annotations
@@ -26,6 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion", default="panda", help="motion backend: a pickgraph.motion plugin")
     parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
     parser.add_argument("--no-guard", action="store_true", help="execute the raw GNN's decisions")
+    parser.add_argument(
+        "--rgbd",
+        action="store_true",
+        help="show the service pictures, not scene graphs: RGB-D frames of a ray-cast camera, read by "
+        "the service's hsv perception plugin",
+    )
 
 
 def _free_port() -> int:
@@ -39,8 +49,11 @@ def run(args: argparse.Namespace) -> int:
 
     from pickgraph.clients.client import PickgraphClient
     from pickgraph.plugins import registry
+    from pickgraph.plugins.sim.camera import RayCastCamera, default_camera
     from pickgraph.policy.generator import TaskSpec, sample_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.proto.frames import RgbdFrame
+    from pickgraph.proto.messages import SceneGraph
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.proto.world import CUBE_EDGE_M
     from pickgraph.service.convert import graph_of
@@ -60,16 +73,26 @@ def run(args: argparse.Namespace) -> int:
     cell = registry.load("sim", args.cell)
     motion = registry.load("motion", args.motion)
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
+    perception = registry.load("perception", "hsv", types=planner.n_types) if args.rgbd else None
+    camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005) if args.rgbd else None
     print(f"service on {endpoint} with model {planner.model_id}; cell {args.cell!r}, motion {args.motion!r}")
     decide_ms, plan_ms, robot_s = [], [], 0.0
-    with PlannerService(planner, settings) as _, PickgraphClient(connect=[endpoint], timeout=5.0) as client:
+    with (
+        PlannerService(planner, settings, perception, "hsv" if args.rgbd else None) as _,
+        PickgraphClient(connect=[endpoint], timeout=10.0) as client,
+    ):
         cell.reset(graph)
         goal = cell.goal_configuration()  # the one-shot picture of the goal configuration
+        # With a camera, the client memorises the goal configuration as the service reads it, once.
+        shown = client.perceive(camera.render(goal)).scene if camera else goal
         print(f"task: {args.objects} cubes of {args.types} types, {len(goal.entities)} goals shown once")
         for step in range(1, 2 * args.objects + 2):
-            current = cell.observe()
+            current: SceneGraph | RgbdFrame = cell.observe()
+            if camera:  # the client knows the cubes only from the picture, as the service reads it
+                current = camera.render(current)
+                seen = client.perceive(current).scene
             t0 = time.perf_counter()
-            reply = client.decide(goal=goal, current=current, guard=not args.no_guard, scores=False)
+            reply = client.decide(goal=shown, current=current, guard=not args.no_guard, scores=False)
             decide_ms.append((time.perf_counter() - t0) * 1e3)
             if reply.status != "ok":
                 print(f"  service: {reply.status}")
@@ -80,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                 place={"position": reply.goal.position, "orientation": reply.goal.orientation},
                 joint_positions=cell.joint_positions,
                 gripper_width=0.08,
-                obstacles=[e.position for e in current.entities],
+                obstacles=[e.position for e in (seen if camera else current).entities],  # type: ignore[union-attr]
             )
             t0 = time.perf_counter()
             try:

@@ -15,3 +15,16 @@ WORKSPACE_Y_M = (-0.2, 0.2)
 TEST_DISC_CENTRE_M = (0.5, 0.0)
 TEST_DISC_RADIUS_M = 0.1
 """Training positions avoid this disc, so that test scenes can probe unseen positions."""
+
+TYPE_COLOURS_RGB: tuple[tuple[int, int, int], ...] = (
+    (220, 30, 30),  # 0 red       (hue   0°)
+    (30, 170, 40),  # 1 green     (hue 125°)
+    (30, 60, 220),  # 2 blue      (hue 230°)
+    (235, 200, 20),  # 3 yellow   (hue  50°)
+    (200, 30, 200),  # 4 magenta  (hue 300°)
+    (20, 190, 200),  # 5 cyan     (hue 183°)
+    (240, 120, 20),  # 6 orange   (hue  26°)
+    (120, 40, 210),  # 7 violet   (hue 267°)
+)
+"""The colour of each cube type (sRGB): what a camera sees and what perception looks for. Hues
+are at least 23° apart and saturation high, so that hue alone tells the types apart."""

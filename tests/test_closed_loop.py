@@ -70,9 +70,18 @@ def test_the_cell_will_not_take_a_covered_cube_or_grasp_air():
 @pytest.mark.slow
 def test_the_demo_completes_a_task_through_the_service(capsys):
     args = argparse.Namespace(
-        objects=6, types=3, seed=4, cell="kinematic", motion="panda", model=None, no_guard=False
+        objects=6, types=3, seed=4, cell="kinematic", motion="panda", model=None, no_guard=False, rgbd=False
     )
     assert demo.run(args) == 0
     out = capsys.readouterr().out
     assert "service: done" in out
     assert "6/6 goals filled" in out
+
+
+def test_the_demo_completes_a_task_seen_only_through_rgbd_frames(capsys):
+    args = argparse.Namespace(
+        objects=6, types=3, seed=5, cell="kinematic", motion="panda", model=None, no_guard=False, rgbd=True
+    )
+    assert demo.run(args) == 0
+    out = capsys.readouterr().out
+    assert "service: done" in out and "6/6 goals filled" in out

@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
 import textwrap
 import time
 from pathlib import Path
@@ -13,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from pickgraph.clients.client import PickgraphClient, PickgraphError
-from tests.conftest import endpoint, example_scene, free_port, render_markers, unique_fleet
+from pickgraph.proto import messages as m
+from tests.conftest import REPO, endpoint, example_scene, free_port, render_markers, unique_fleet
 
 
 def _json5(path: Path, body: str) -> Path:
@@ -151,7 +154,7 @@ def test_unknown_perception_plugin_fails_at_start(serve_process, fakecam_path):
     )  # fmt: skip
     assert process.process.wait(30) == 2
     output = "\n".join(process.lines)
-    assert "no perception plugin named 'nosuch'" in output and "installed: testcam" in output, output
+    assert "no perception plugin named 'nosuch'" in output and "installed: hsv, testcam" in output, output
     assert "Traceback" not in output
 
 
@@ -187,3 +190,27 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
         asked = time.monotonic()
         assert client.decide(example_scene()).instance == failover.instance
         assert time.monotonic() - asked < 0.5 * timeout_s  # the shared key: no timeout any more
+
+
+def test_hsv_plugin_serves_the_cli_with_the_shipped_frames(serve_process):
+    """``pickgraph serve --perception hsv`` and ``pickgraph decide`` on the example RGB-D frames."""
+    port, fleet = free_port(), unique_fleet()
+    process = serve_process(
+        "--listen", endpoint(port), "--fleet", fleet, "--perception", "hsv", "--perception-option", "types=5"
+    )
+    process.wait_ready()
+    rgbd = REPO / "pickgraph" / "examples" / "rgbd"
+    frames = []
+    for flag, name in (("--goal-", "goal"), ("--", "current")):
+        frames += [f"{flag}colour", str(rgbd / f"{name}_colour.png")]
+        frames += [f"{flag}depth", str(rgbd / f"{name}_depth.png")]
+        frames += [f"{flag}camera", str(rgbd / "camera.json")]
+    command = [sys.executable, "-m", "pickgraph", "decide", *frames, "--json"]
+    command += ["--connect", endpoint(port), "--fleet", fleet]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    reply = m.DecideReply.model_validate_json(result.stdout)
+    # current_4: two stacks of two; goal_configuration_4: a lone type-2 goal and a 0-2-0 stack.
+    assert reply.status == "ok" and reply.object is not None and reply.goal is not None
+    assert reply.object.type == reply.goal.type and reply.object.position[2] > 0.22  # a stack's top
+    assert reply.timings_ms.perceive > 0
