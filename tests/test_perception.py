@@ -58,6 +58,16 @@ def test_stacks_and_lone_cubes_are_read_back_with_types_positions_and_yaws():
     assert all(e.kind == "object" for e in seen.entities)
 
 
+def test_a_stack_reaching_up_near_the_camera_keeps_its_layers():
+    """Near the camera a side face spans many pixels: its height changes little from one pixel to the
+    next, yet it must not pass for a top face (it is steep, not level)."""
+    rng = np.random.default_rng(2)
+    types = [0, 1, 4, 3, 0, 1, 4, 3, 0, 1, 4, 0, 1, 3, 4, 0]
+    truth = [cube(f"o{k}", t, 0.5, -0.18, k, yaw=rng.uniform(-0.7, 0.7)) for k, t in enumerate(types)]
+    seen = HsvDepthPerception(types=5).perceive(NOISY.render(m.SceneGraph(entities=truth)))
+    assert_read_back(truth, seen.entities)
+
+
 def test_a_pyramid_of_one_type_is_split_into_its_cubes():
     goals = pyramid_goals(0, (0.5, 0.05))
     truth = [m.EntityMsg(id=g.id, kind="object", type=g.type, position=g.position) for g in goals]

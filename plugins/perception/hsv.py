@@ -74,16 +74,17 @@ class HsvDepthPerception:
         # within its layer. Pixels near a boundary that are not level (face edges) could be either:
         # they are left out.
         on_boundary = np.abs(height - np.round(height / CUBE_EDGE_M) * CUBE_EDGE_M) < 0.15 * CUBE_EDGE_M
-        top = typed & on_boundary & _flat(height)
+        top = typed & on_boundary & _flat(points)
         typed &= top | ~on_boundary
         layer = np.where(top, np.round(height / CUBE_EDGE_M) - 1, np.floor(height / CUBE_EDGE_M)).astype(int)
         camera_xy = np.asarray(frame.camera.pose.position[:2], dtype=float)
+        # From here on only the cube pixels, as flat arrays.
+        xy, is_top = points[typed][:, :2], top[typed]
+        pixel_type, pixel_layer = nearest[typed], layer[typed]
         cubes: list[_Cube] = []
-        for t in range(self.types):
-            of_type = typed & (nearest == t)
-            for k in np.unique(layer[of_type]):
-                mask = of_type & (layer == k)
-                cubes += self._cubes_in(mask, top, points, int(k), t, table_z, camera_xy)
+        for t, k in sorted(set(zip(pixel_type.tolist(), pixel_layer.tolist(), strict=True))):
+            chosen = (pixel_type == t) & (pixel_layer == k)
+            cubes += self._cubes_in(xy[chosen], is_top[chosen], k, t, table_z, camera_xy)
         cubes.sort(key=lambda c: (round(c.position[0], 3), round(c.position[1], 3), c.position[2]))
         return SceneGraph(
             entities=[
@@ -115,18 +116,11 @@ class HsvDepthPerception:
         return float(np.median(points[..., 2][background]))
 
     def _cubes_in(
-        self,
-        mask: np.ndarray,
-        top: np.ndarray,
-        points: np.ndarray,
-        layer: int,
-        t: int,
-        table_z: float,
-        camera_xy: np.ndarray,
+        self, xy: np.ndarray, is_top: np.ndarray, layer: int, t: int, table_z: float, camera_xy: np.ndarray
     ) -> list[_Cube]:
-        """The cubes of type ``t`` in one layer, from its pixels grouped by where they lie on the table
-        (two such cubes cannot overlap; their faces seen from one camera need not touch in the image)."""
-        xy, is_top = points[mask][:, :2], top[mask]
+        """The cubes of type ``t`` in one layer, from its pixels (where they lie on the table, and which
+        are top faces), grouped by place: two such cubes cannot overlap, while their faces seen from
+        one camera need not touch in the image."""
         out = []
         centre_z = table_z + (layer + 0.5) * CUBE_EDGE_M
         for members in _footprints(xy):
@@ -182,13 +176,22 @@ def _centre_behind_faces(xy: np.ndarray, yaw: float, camera_xy: np.ndarray) -> n
     return axes @ centre
 
 
-def _flat(height: np.ndarray, baseline: int = 2) -> np.ndarray:
-    """Pixels where the surface is level (a top face): the height changes little ``baseline`` pixels
-    up and down the image, where on a side face it changes by a few millimetres."""
-    padded = np.pad(np.nan_to_num(height, nan=-1.0), baseline, mode="edge")
-    rows = padded[2 * baseline :, baseline:-baseline] - padded[: -2 * baseline, baseline:-baseline]
-    cols = padded[baseline:-baseline, 2 * baseline :] - padded[baseline:-baseline, : -2 * baseline]
-    return (np.abs(rows) < 0.1 * CUBE_EDGE_M) & (np.abs(cols) < 0.1 * CUBE_EDGE_M)
+def _flat(points: np.ndarray, baseline: int = 2) -> np.ndarray:
+    """Pixels where the surface is level (a top face): between the points ``baseline`` pixels up and
+    down the image, and left and right, the height changes by less than half the horizontal
+    distance. On a side face it changes by more than the horizontal distance, however near or far."""
+    padded = np.pad(
+        np.nan_to_num(points, nan=-1.0), ((baseline, baseline), (baseline, baseline), (0, 0)), "edge"
+    )
+    level = np.ones(points.shape[:2], dtype=bool)
+    inner = slice(baseline, -baseline)
+    for ahead, behind in (
+        (padded[2 * baseline :, inner], padded[: -2 * baseline, inner]),
+        (padded[inner, 2 * baseline :], padded[inner, : -2 * baseline]),
+    ):
+        step = ahead - behind
+        level &= np.abs(step[..., 2]) < 0.5 * np.hypot(step[..., 0], step[..., 1]) + 2e-4
+    return level
 
 
 def _footprints(xy: np.ndarray) -> list[np.ndarray]:
@@ -224,14 +227,14 @@ def _side_yaw(xy: np.ndarray) -> float:
     a quarter turn, in 1° steps) is the one that packs the points into the fewest 1 mm bins."""
     if len(xy) < 5:
         return 0.0
-    centred = xy - xy.mean(axis=0)
-    best, best_score = 0.0, -1
-    for degrees in range(-45, 45):
-        yaw = math.radians(degrees)
-        c, s = math.cos(yaw), math.sin(yaw)
-        along = np.floor((centred @ np.array([[c, -s], [s, c]])) / 1e-3).astype(int)
-        along -= along.min(axis=0)
-        score = int(np.bincount(along[:, 0]).max() + np.bincount(along[:, 1]).max())
-        if score > best_score:
-            best, best_score = yaw, score
-    return best
+    yaws = np.radians(np.arange(-45.0, 45.0, 1.0))
+    c, s = np.cos(yaws), np.sin(yaws)
+    rotations = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # [turns, 2, 2]
+    along = (xy - xy.mean(axis=0)) @ rotations  # [turns, point, axis]
+    bins = np.floor(along * 1e3).astype(np.int64)  # 1 mm bins
+    bins -= bins.min(axis=1, keepdims=True)
+    width = int(bins.max()) + 1
+    rows = np.arange(bins.shape[0] * 2).reshape(-1, 1, 2)  # one histogram per turn and axis
+    counts = np.bincount((bins + rows * width).ravel(), minlength=rows.size * width)
+    score = counts.reshape(-1, 2, width).max(axis=2).sum(axis=1)
+    return float(yaws[np.argmax(score)])
