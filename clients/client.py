@@ -240,8 +240,14 @@ class PickgraphClient:
 
     def _get(self, session: zenoh.Session, key: str, payload: bytes, encoding: str) -> tuple[str, bytes]:
         """One query: ("ok", body), ("error", ErrorReply JSON), ("timeout", b"") or ("none", b"")."""
+        # One instance answers and the first reply is the answer: no consolidation, so zenoh hands it
+        # over as it arrives rather than after the query's end (~0.03 ms a request here).
         for reply in session.get(
-            key, payload=payload, encoding=zenoh.Encoding(encoding), timeout=self.timeout
+            key,
+            payload=payload,
+            encoding=zenoh.Encoding(encoding),
+            timeout=self.timeout,
+            consolidation=zenoh.ConsolidationMode.NONE,
         ):
             if reply.ok is not None:
                 return "ok", reply.ok.payload.to_bytes()
