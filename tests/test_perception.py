@@ -153,3 +153,16 @@ def test_the_shipped_example_frames_show_the_example_scenes():
         frame = load_frame(rgbd / f"{name}_colour.png", rgbd / f"{name}_depth.png", rgbd / "camera.json")
         truth = m.SceneGraph.model_validate_json((examples / scene).read_bytes()).entities
         assert_read_back(truth, perception.perceive(frame).entities)
+
+
+def test_float_depth_in_metres_and_colours_of_no_type():
+    """Depth as float32 metres (NaN: no measurement) reads the same; a grey or white cube is no type."""
+    truth = [cube("a", 1, 0.45, 0.0), cube("b", 3, 0.55, 0.05, yaw=0.4)]
+    frame = NOISY.render(m.SceneGraph(entities=[*truth, cube("w", 0, 0.6, -0.1)]))
+    stray = np.any(frame.colour != NOISY.render(m.SceneGraph(entities=truth)).colour, axis=-1)
+    colour = frame.colour.copy()
+    colour[stray] = colour[stray].max(axis=-1, keepdims=True)  # the third cube turned grey
+    metres = frame.depth.astype(np.float32) / 1000.0
+    metres[:5] = np.nan  # a few rows without measurement
+    as_float = RgbdFrame(colour, metres, frame.camera, depth_unit_m=1.0)
+    assert_read_back(truth, HsvDepthPerception(types=5).perceive(as_float).entities)

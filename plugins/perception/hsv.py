@@ -76,11 +76,11 @@ class HsvDepthPerception:
         on_boundary = np.abs(height - np.round(height / CUBE_EDGE_M) * CUBE_EDGE_M) < 0.15 * CUBE_EDGE_M
         top = typed & on_boundary & _flat(points)
         typed &= top | ~on_boundary
-        layer = np.where(top, np.round(height / CUBE_EDGE_M) - 1, np.floor(height / CUBE_EDGE_M)).astype(int)
         camera_xy = np.asarray(frame.camera.pose.position[:2], dtype=float)
         # From here on only the cube pixels, as flat arrays.
-        xy, is_top = points[typed][:, :2], top[typed]
-        pixel_type, pixel_layer = nearest[typed], layer[typed]
+        xy, is_top, pixel_type, level = points[typed][:, :2], top[typed], nearest[typed], height[typed]
+        pixel_layer = np.where(is_top, np.round(level / CUBE_EDGE_M) - 1, np.floor(level / CUBE_EDGE_M))
+        pixel_layer = pixel_layer.astype(int)
         cubes: list[_Cube] = []
         for t, k in sorted(set(zip(pixel_type.tolist(), pixel_layer.tolist(), strict=True))):
             chosen = (pixel_type == t) & (pixel_layer == k)
