@@ -62,19 +62,27 @@ class HsvDepthPerception:
     def perceive(self, frame: RgbdFrame) -> SceneGraph:
         points, valid = self._world_points(frame)
         hsv = cv2.cvtColor(frame.colour, cv2.COLOR_RGB2HSV_FULL)
-        hue = hsv[..., 0].astype(float) * 360.0 / 256.0
         vivid = (hsv[..., 1] >= self.min_saturation) & (hsv[..., 2] >= self.min_value) & valid
         table_z = self.table_z if self.table_z is not None else self._table_height(points, valid & ~vivid)
+        candidates = vivid & (points[..., 2] - table_z > 0.15 * CUBE_EDGE_M)
+        if not candidates.any():
+            return SceneGraph(entities=[])
+        # The rest looks only at the box around the candidate pixels (a margin for _flat's stencil).
+        rows, cols = np.flatnonzero(candidates.any(axis=1)), np.flatnonzero(candidates.any(axis=0))
+        box = (slice(max(rows[0] - 3, 0), rows[-1] + 4), slice(max(cols[0] - 3, 0), cols[-1] + 4))
+        points, candidates, hue = points[box], candidates[box], hsv[box][..., 0]
         height = points[..., 2] - table_z
-        above = vivid & (height > 0.15 * CUBE_EDGE_M)
-        gap = np.abs((hue[..., None] - self._hues + 180.0) % 360.0 - 180.0)
-        nearest = np.argmin(gap, axis=-1)
-        typed = above & (np.take_along_axis(gap, nearest[..., None], -1)[..., 0] <= self.hue_tolerance_deg)
+        hue_deg = hue[candidates].astype(float) * 360.0 / 256.0
+        gap = np.abs((hue_deg[:, None] - self._hues + 180.0) % 360.0 - 180.0)
+        typed = candidates.copy()
+        typed[candidates] = gap.min(axis=1) <= self.hue_tolerance_deg
+        nearest = np.zeros(candidates.shape, dtype=np.int64)
+        nearest[candidates] = np.argmin(gap, axis=1)
         # A top face lies on a layer boundary and belongs to the cube below it; a side face lies
         # within its layer. Pixels near a boundary that are not level (face edges) could be either:
         # they are left out.
         on_boundary = np.abs(height - np.round(height / CUBE_EDGE_M) * CUBE_EDGE_M) < 0.15 * CUBE_EDGE_M
-        top = typed & on_boundary & _flat(points)
+        top = typed & on_boundary & _flat(points, baseline=max(2, round(frame.width / 320)))
         typed &= top | ~on_boundary
         camera_xy = np.asarray(frame.camera.pose.position[:2], dtype=float)
         # From here on only the cube pixels, as flat arrays.
@@ -101,13 +109,15 @@ class HsvDepthPerception:
 
     @staticmethod
     def _world_points(frame: RgbdFrame) -> tuple[np.ndarray, np.ndarray]:
+        """World points [H, W, 3] (float32: a 4K frame stays a few hundred MB) and where depth is valid."""
         k, pose = frame.camera.intrinsics, frame.camera.pose
-        depth = frame.depth_m().astype(float)
+        depth = frame.depth_m()
         valid = np.isfinite(depth) & (depth > 0)
-        v, u = np.mgrid[0 : frame.height, 0 : frame.width]
-        camera = np.stack([(u - k.cx) / k.fx * depth, (v - k.cy) / k.fy * depth, depth], axis=-1)
-        world = camera @ quaternion_to_matrix(pose.orientation).T + np.asarray(pose.position)
-        return world, valid
+        across = ((np.arange(frame.width, dtype=np.float32) - k.cx) / k.fx)[None, :]
+        down = ((np.arange(frame.height, dtype=np.float32) - k.cy) / k.fy)[:, None]
+        camera = np.stack([across * depth, down * depth, depth], axis=-1)
+        rotation = quaternion_to_matrix(pose.orientation).astype(np.float32)
+        return camera @ rotation.T + np.asarray(pose.position, dtype=np.float32), valid
 
     @staticmethod
     def _table_height(points: np.ndarray, background: np.ndarray) -> float:
@@ -176,10 +186,12 @@ def _centre_behind_faces(xy: np.ndarray, yaw: float, camera_xy: np.ndarray) -> n
     return axes @ centre
 
 
-def _flat(points: np.ndarray, baseline: int = 2) -> np.ndarray:
+def _flat(points: np.ndarray, baseline: int) -> np.ndarray:
     """Pixels where the surface is level (a top face): between the points ``baseline`` pixels up and
     down the image, and left and right, the height changes by less than half the horizontal
-    distance. On a side face it changes by more than the horizontal distance, however near or far."""
+    distance (plus 0.2 mm of depth noise). On a side face it changes by more than the horizontal
+    distance, however near or far; ``baseline`` grows with the image so that it spans about the
+    same angle (2 pixels at 640 wide)."""
     padded = np.pad(
         np.nan_to_num(points, nan=-1.0), ((baseline, baseline), (baseline, baseline), (0, 0)), "edge"
     )
