@@ -58,13 +58,15 @@ def test_stacks_and_lone_cubes_are_read_back_with_types_positions_and_yaws():
     assert all(e.kind == "object" for e in seen.entities)
 
 
-def test_a_stack_reaching_up_near_the_camera_keeps_its_layers():
-    """Near the camera a side face spans many pixels: its height changes little from one pixel to the
-    next, yet it must not pass for a top face (it is steep, not level)."""
+@pytest.mark.parametrize("size", [(640, 480), (2560, 1920)])
+def test_a_stack_reaching_up_near_the_camera_keeps_its_layers(size):
+    """Near the camera, or in a larger image, a side face spans many pixels: its height changes
+    little from one pixel to the next, yet it must not pass for a top face (it is steep, not level)."""
     rng = np.random.default_rng(2)
     types = [0, 1, 4, 3, 0, 1, 4, 3, 0, 1, 4, 0, 1, 3, 4, 0]
     truth = [cube(f"o{k}", t, 0.5, -0.18, k, yaw=rng.uniform(-0.7, 0.7)) for k, t in enumerate(types)]
-    seen = HsvDepthPerception(types=5).perceive(NOISY.render(m.SceneGraph(entities=truth)))
+    camera = RayCastCamera(default_camera(*size), *size, colour_noise=2.0, depth_noise_m=0.0005)
+    seen = HsvDepthPerception(types=5).perceive(camera.render(m.SceneGraph(entities=truth)))
     assert_read_back(truth, seen.entities)
 
 

@@ -187,21 +187,24 @@ def _centre_behind_faces(xy: np.ndarray, yaw: float, camera_xy: np.ndarray) -> n
 
 
 def _flat(points: np.ndarray, baseline: int) -> np.ndarray:
-    """Pixels where the surface is level (a top face): between the points ``baseline`` pixels up and
-    down the image, and left and right, the height changes by less than half the horizontal
-    distance (plus 0.2 mm of depth noise). On a side face it changes by more than the horizontal
-    distance, however near or far; ``baseline`` grows with the image so that it spans about the
-    same angle (2 pixels at 640 wide)."""
-    padded = np.pad(
-        np.nan_to_num(points, nan=-1.0), ((baseline, baseline), (baseline, baseline), (0, 0)), "edge"
-    )
+    """Pixels where the surface is level (a top face): to each of the points ``baseline`` pixels up,
+    down, left and right in the image the height changes by less than half the horizontal distance
+    (plus 0.2 mm of depth noise). On a side face it changes by more than the horizontal distance,
+    however near or far. Each neighbour counts on its own, so that a stencil reaching over an edge
+    onto another surface cannot make a steep pixel look level. ``baseline`` grows with the image so
+    that it spans about the same angle (2 pixels at 640 wide)."""
+    b = baseline
+    padded = np.pad(np.nan_to_num(points, nan=-1.0), ((b, b), (b, b), (0, 0)), "edge")
+    centre = padded[b:-b, b:-b]
     level = np.ones(points.shape[:2], dtype=bool)
-    inner = slice(baseline, -baseline)
-    for ahead, behind in (
-        (padded[2 * baseline :, inner], padded[: -2 * baseline, inner]),
-        (padded[inner, 2 * baseline :], padded[inner, : -2 * baseline]),
+    height, width = points.shape[:2]
+    for rows, cols in (
+        (slice(0, height), slice(b, b + width)),
+        (slice(2 * b, None), slice(b, b + width)),
+        (slice(b, b + height), slice(0, width)),
+        (slice(b, b + height), slice(2 * b, None)),
     ):
-        step = ahead - behind
+        step = padded[rows, cols] - centre
         level &= np.abs(step[..., 2]) < 0.5 * np.hypot(step[..., 0], step[..., 1]) + 2e-4
     return level
 
