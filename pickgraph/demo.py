@@ -1,7 +1,7 @@
 """Run the main job: one pick-and-place task in closed loop through the decision service.
 
 Starts a planner service (the shipped model, guard on) on a loopback port, with zenoh's multicast
-scouting off; opens a client; lays out a task in a robot cell (the ``kinematic`` cell by default,
+scouting off; opens a client; lays out a task in a robot cell (the ``sapien`` physics cell by default,
 any ``pickgraph.sim`` plugin by name); shows the service the goal configuration once; then, until
 every goal is filled, asks the service which cube to pick and where to place it, plans the
 pick-and-place with the ``panda`` motion plugin, and executes it in the cell, which reports what
@@ -25,7 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--types", type=int, default=4, help="cube types (colours) in the task (default 4)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the task layout")
     parser.add_argument(
-        "--cell", default="kinematic", help="robot cell: a pickgraph.sim plugin (default kinematic)"
+        "--cell",
+        default="sapien",
+        help="robot cell: a pickgraph.sim plugin (default sapien, physics; kinematic moves cubes exactly)",
     )
     parser.add_argument("--motion", default="panda", help="motion backend: a pickgraph.motion plugin")
     parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
@@ -47,7 +49,7 @@ def _free_port() -> int:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pickgraph.clients.client import PickgraphClient
+    from pickgraph.clients.client import PickgraphClient, PickgraphError
     from pickgraph.plugins import registry
     from pickgraph.plugins.sim.camera import RayCastCamera, default_camera
     from pickgraph.policy.generator import TaskSpec, sample_task
@@ -92,7 +94,12 @@ def run(args: argparse.Namespace) -> int:
                 current = camera.render(current)
                 seen = client.perceive(current).scene
             t0 = time.perf_counter()
-            reply = client.decide(goal=shown, current=current, guard=not args.no_guard, scores=False)
+            try:
+                reply = client.decide(goal=shown, current=current, guard=not args.no_guard, scores=False)
+            except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
+                hint = " (one camera view: a cube may be hidden behind a stack)" if camera else ""
+                print(f"  service refused the step: {error.code}: {error.message}{hint}")
+                return 1
             decide_ms.append((time.perf_counter() - t0) * 1e3)
             if reply.status != "ok":
                 print(f"  service: {reply.status}")

@@ -146,7 +146,7 @@ class PandaPickAndPlace:
         cube_size: float = CUBE_EDGE_M,
         clearance: float = 0.05,
         sample_rate_hz: float = 250.0,
-        open_width: float = GRIPPER_MAX_WIDTH,
+        open_width: float | None = None,
         grasp_force: float = 20.0,
         gripper_time: float = 0.5,
         limit_margin: float = 0.98,
@@ -156,8 +156,9 @@ class PandaPickAndPlace:
         self.cube_size = cube_size
         self.clearance = clearance
         self.sample_rate_hz = sample_rate_hz
-        if not 0.0 < open_width <= GRIPPER_MAX_WIDTH:
-            raise ValueError(f"open_width must be in (0, {GRIPPER_MAX_WIDTH}] m, got {open_width}")
+        open_width = 2 * cube_size if open_width is None else open_width
+        if not cube_size < open_width <= GRIPPER_MAX_WIDTH:
+            raise ValueError(f"open_width must be in ({cube_size}, {GRIPPER_MAX_WIDTH}] m, got {open_width}")
         self.open_width = open_width
         self.grasp_force = grasp_force
         self.gripper_time = gripper_time
