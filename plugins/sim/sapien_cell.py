@@ -45,6 +45,7 @@ FINGER_JOINT_Z = 0.0584
 """Where the finger joints sit along the hand's z axis (Franka's hand)."""
 FINGER_TRAVEL = 0.04
 CUBE_MASS_KG = 0.008
+CUBE_DENSITY = CUBE_MASS_KG / CUBE_EDGE_M**3
 CUBE_FRICTION = 1.0
 FINGER_FRICTION = 2.0
 ARM_DRIVE = (1e4, 1e3, 1e3)  # stiffness, damping, force limit
@@ -124,7 +125,9 @@ class SapienCell:
             if e.kind != "object":
                 continue
             builder = scene.create_actor_builder()
-            builder.add_box_collision(half_size=[CUBE_EDGE_M / 2] * 3, material=material, density=_density())
+            builder.add_box_collision(
+                half_size=[CUBE_EDGE_M / 2] * 3, material=material, density=CUBE_DENSITY
+            )
             actor = builder.build(name=e.id)
             actor.set_pose(sapien.Pose(list(e.position), list(e.orientation)))
             self._cubes[e.id] = (e.type, actor)
@@ -215,7 +218,3 @@ class SapienCell:
     def close(self) -> None:
         self._scene = self._robot = None
         self._cubes = {}
-
-
-def _density() -> float:
-    return CUBE_MASS_KG / CUBE_EDGE_M**3
