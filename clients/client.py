@@ -11,6 +11,7 @@ live instance, found through the instances' liveliness tokens, by its own key.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -168,6 +169,19 @@ class PickgraphClient:
         writer = FrameWriter()
         request = m.PerceiveRequest(frame=writer.add(frame), request_id=request_id)
         return self._call("perceive", writer.encode(request), FRAMES_ENCODING, m.PerceiveReply)
+
+    def push_model(self, path: str | Path, instance: str) -> m.ModelReply:
+        """Give ``instance`` the model at ``path`` (weights and card, see ``proto.messages.model_files``);
+        it answers once the model is checked, loaded and swapped in."""
+        weights, card = m.model_files(path)
+        try:
+            card_fields = json.loads(card.read_text())
+            data = weights.read_bytes()
+        except (OSError, ValueError) as exc:
+            raise PickgraphError("invalid_request", f"cannot read the model at {path}: {exc}") from None
+        writer = FrameWriter()
+        push = m.ModelPush(card=card_fields, weights=writer.add_bytes(data))
+        return self._call("model", writer.encode(push), FRAMES_ENCODING, m.ModelReply, pinned=instance)
 
     def info(self, instance: str | None = None) -> m.InfoReply:
         """An instance's state and statistics (``instance``, else the pinned one, else any live one)."""

@@ -16,6 +16,7 @@ COMMANDS = {
     "decide": "pickgraph.clients.commands.decide",
     "perceive": "pickgraph.clients.commands.perceive",
     "info": "pickgraph.clients.commands.info",
+    "rollout": "pickgraph.clients.commands.rollout",
 }
 
 

@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save_file
 
 from pickgraph import __version__
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.proto.messages import model_files
 
 CARD_FORMAT = "pickgraph-model/1"
 DEFAULT_MODEL = Path(str(files("pickgraph") / "models" / "default.safetensors"))
@@ -38,12 +39,6 @@ class LoadedModel:
     @property
     def model_id(self) -> str:
         return str(self.card["model_id"])
-
-
-def _paths(path: str | Path) -> tuple[Path, Path]:
-    path = Path(path)
-    stem = path.with_suffix("") if path.suffix in (".safetensors", ".json") else path
-    return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
 
 
 def _sha256(path: Path) -> str:
@@ -68,7 +63,7 @@ def code_version() -> str:
 
 def save(path: str | Path, policy: TwoGNNPolicy, card: dict[str, Any]) -> Path:
     """Write weights and card; returns the weights path. ``card`` gets id, hash and provenance."""
-    weights, card_path = _paths(path)
+    weights, card_path = model_files(path)
     weights.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in policy.state_dict().items()}
     save_file(tensors, str(weights), metadata={"format": CARD_FORMAT})
@@ -88,7 +83,7 @@ def save(path: str | Path, policy: TwoGNNPolicy, card: dict[str, Any]) -> Path:
 
 def load(path: str | Path | None = None) -> LoadedModel:
     """Load and verify a model (the shipped default when ``path`` is None)."""
-    weights, card_path = _paths(path or DEFAULT_MODEL)
+    weights, card_path = model_files(path or DEFAULT_MODEL)
     for p in (weights, card_path):
         if not p.is_file():
             raise ModelFileError(f"model file {p} does not exist")
@@ -118,7 +113,7 @@ def default_model_exists() -> bool:
 
 def record_metrics(path: str | Path | None, name: str, metrics: Any) -> Path:
     """Store evaluation results in a model's card under ``metrics[name]`` (the weights are untouched)."""
-    _, card_path = _paths(path or DEFAULT_MODEL)
+    _, card_path = model_files(path or DEFAULT_MODEL)
     card = json.loads(card_path.read_text())
     card.setdefault("metrics", {})[name] = metrics
     card_path.write_text(json.dumps(card, indent=2) + "\n")

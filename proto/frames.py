@@ -98,6 +98,10 @@ class FrameWriter:
         self._size += array.nbytes + _pad(array.nbytes)
         return ref
 
+    def add_bytes(self, data: bytes) -> BlobRef:
+        """Any other blob (a model's weights): where it will lie in the data section."""
+        return self._blob(np.frombuffer(data, dtype=np.uint8))
+
     def add(self, frame: RgbdFrame) -> FrameHeader:
         return FrameHeader(
             width=frame.width,
@@ -143,6 +147,14 @@ class FramesPayload:
             camera=header.camera,
             depth_unit_m=header.depth_unit_m,
         )
+
+    def blob(self, ref: BlobRef, field: str) -> memoryview:
+        """The bytes a ``BlobRef`` points at (a view, no copy)."""
+        if ref.offset % _ALIGN or ref.offset + ref.length > len(self.data):
+            raise ProtocolError(
+                "bad_frame", f"{field} lies outside the data section or is not 8-aligned", field
+            )
+        return self.data[ref.offset : ref.offset + ref.length]
 
     def _array(self, ref: BlobRef, dtype: np.dtype, count: int, field: str) -> np.ndarray:
         expected = count * dtype.itemsize

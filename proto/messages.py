@@ -9,6 +9,7 @@ reference for other languages.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -53,6 +54,8 @@ ErrorCode = Literal[
     "overlap",
     "no_perception_plugin",
     "perception_failed",
+    "bad_model",  # a pushed model whose weights do not match its card, or do not load
+    "not_accepted",  # a model pushed to an instance started without --accept-models
     "overloaded",  # the service's queue is full: retry later or on another instance
     "shutting_down",
     "internal",
@@ -261,6 +264,33 @@ class PerceiveReply(_Message):
     timings_ms: PerceiveTimings = Field(default_factory=PerceiveTimings)
 
 
+# --- model roll-out --------------------------------------------------------------------------------
+
+
+def model_files(path: str | Path) -> tuple[Path, Path]:
+    """A model on disk: ``<stem>.safetensors`` (weights) and ``<stem>.json`` (card); ``path`` is the
+    stem or either file."""
+    path = Path(path)
+    stem = path.with_suffix("") if path.suffix in (".safetensors", ".json") else path
+    return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+
+
+class ModelPush(_Message):
+    """A new model for one instance (``<ns>/<fleet>/<instance>/model``), sent as a frames payload:
+    this header, then the safetensors weights as one blob. ``card`` is the model's JSON card, whose
+    ``sha256`` must be that of the weights. The instance swaps models between two batches."""
+
+    card: dict[str, Any]
+    weights: BlobRef
+
+
+class ModelReply(_Message):
+    model_id: str
+    previous_model_id: str
+    instance: str
+    load_ms: float
+
+
 # --- info and errors -----------------------------------------------------------------------------
 
 
@@ -314,6 +344,8 @@ MESSAGES: tuple[type[BaseModel], ...] = (
     DecideReply,
     PerceiveRequest,
     PerceiveReply,
+    ModelPush,
+    ModelReply,
     InfoReply,
     ErrorReply,
 )

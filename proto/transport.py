@@ -20,7 +20,7 @@ DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 """The embedded default: the service listens here, clients connect here (one machine, no router)."""
 
-ENDPOINTS = ("decide", "perceive", "info")
+ENDPOINTS = ("decide", "perceive", "info", "model")
 SHARED_ENDPOINTS = ("decide", "perceive")
 """Also declared fleet-wide (complete queryables: exactly one live instance answers)."""
 

@@ -8,12 +8,15 @@ then hands decide requests on to the decide queue. ``info`` is answered from the
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
+import tempfile
 import threading
 import time
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -22,6 +25,7 @@ from pydantic import BaseModel, ValidationError
 
 from pickgraph import __version__
 from pickgraph.plugins import registry
+from pickgraph.policy import checkpoint
 from pickgraph.policy.planner import Decision, Planner
 from pickgraph.policy.scene import Scene, SceneError
 from pickgraph.proto import messages as m
@@ -29,7 +33,7 @@ from pickgraph.proto.codec import base_encoding, decode_request
 from pickgraph.proto.errors import ProtocolError, from_validation_error
 from pickgraph.proto.frames import FramesPayload
 from pickgraph.proto.plugins import PerceptionPlugin
-from pickgraph.proto.transport import FRAMES_ENCODING, JSON_ENCODING, SHARED_ENDPOINTS
+from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, JSON_ENCODING, SHARED_ENDPOINTS
 from pickgraph.service.convert import reply_of, scene_of, scene_of_goal
 from pickgraph.service.settings import ServiceSettings
 from pickgraph.service.stats import ServiceStats
@@ -90,6 +94,8 @@ class PlannerService:
         self._workers: list[threading.Thread] = []
         self._started = 0.0
         self._available = registry.available("perception")
+        self._loading = threading.Lock()
+        """Held while a pushed model loads: one roll-out step at a time."""
 
     # Lifecycle ------------------------------------------------------------------------------------
 
@@ -104,7 +110,12 @@ class PlannerService:
             ]
             for worker in self._workers:
                 worker.start()
-            handlers = {"decide": self._on_decide, "perceive": self._on_perceive, "info": self._on_info}
+            handlers = {
+                "decide": self._on_decide,
+                "perceive": self._on_perceive,
+                "info": self._on_info,
+                "model": self._on_model,
+            }
             for endpoint, handler in handlers.items():
                 self._declare(keys.instance(settings.instance, endpoint), handler)
                 if endpoint in SHARED_ENDPOINTS:
@@ -182,6 +193,51 @@ class PlannerService:
         except Exception as exc:
             log.exception("info failed")
             self._fail(job, ProtocolError("internal", f"info failed: {exc}"))
+
+    def _on_model(self, query: zenoh.Query) -> None:
+        job = _Job(query, "model", time.perf_counter())
+        self.stats.received("model")
+        if not self.settings.accept_models:
+            message = "this instance does not take models over zenoh (start it with --accept-models)"
+            self._fail(job, ProtocolError("not_accepted", message))
+        elif not self._loading.acquire(blocking=False):
+            self._fail(job, ProtocolError("overloaded", "another model is loading; retry"))
+        else:  # loading takes ~0.1 s: not on zenoh's thread
+            threading.Thread(
+                target=self._load_model, args=(job,), name="pickgraph-model", daemon=True
+            ).start()
+
+    def _load_model(self, job: _Job) -> None:
+        """Check and load a pushed model, then swap it in: the batch in hand finishes on the old one."""
+        try:
+            start = time.perf_counter()
+            push, data = decode_request(m.ModelPush, job.payload(), job.encoding())
+            if data is None:
+                raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
+            with tempfile.TemporaryDirectory() as scratch:
+                weights = Path(scratch) / "model.safetensors"
+                weights.write_bytes(data.blob(push.weights, "weights"))
+                weights.with_suffix(".json").write_text(json.dumps(push.card))
+                try:
+                    planner = Planner.load(weights, guard=self.planner.guard, threads=self.settings.threads)
+                except checkpoint.ModelFileError as exc:
+                    raise ProtocolError("bad_model", str(exc).replace(str(weights), weights.name)) from None
+            previous, self.planner = self.planner, planner
+            log.warning("model %s replaces %s", planner.model_id, previous.model_id)
+            reply = m.ModelReply(
+                model_id=planner.model_id,
+                previous_model_id=previous.model_id,
+                instance=self.settings.instance,
+                load_ms=(time.perf_counter() - start) * 1e3,
+            )
+            self._send(job, reply)
+        except ProtocolError as error:
+            self._fail(job, error)
+        except Exception as exc:
+            log.exception("model push failed")
+            self._fail(job, ProtocolError("internal", f"model push failed: {exc}"))
+        finally:
+            self._loading.release()
 
     # Replies ----------------------------------------------------------------------------------------
 
@@ -261,6 +317,7 @@ class PlannerService:
         job.parse_ms = job.elapsed_ms(start)
 
     def _decide_batch(self, batch: list[_Job]) -> None:
+        planner = self.planner  # one model answers the whole batch, even if a roll-out swaps it now
         started = time.perf_counter()
         groups: dict[bool, list[_Job]] = defaultdict(list)
         for job in batch:
@@ -272,13 +329,13 @@ class PlannerService:
                 continue
             assert job.request is not None
             guard = job.request.options.guard
-            groups[self.planner.guard if guard is None else guard].append(job)
+            groups[planner.guard if guard is None else guard].append(job)
         ready = sum(len(jobs) for jobs in groups.values())
         if ready:
             self.stats.batch(ready)
         for guard, group in groups.items():
             policy_start = time.perf_counter()
-            jobs, decisions = self._decide_group(group, guard)
+            jobs, decisions = self._decide_group(planner, group, guard)
             policy_ms = (time.perf_counter() - policy_start) * 1e3
             for job, decision in zip(jobs, decisions, strict=True):
                 assert job.request is not None
@@ -293,7 +350,7 @@ class PlannerService:
                     job,
                     reply_of(
                         decision,
-                        model_id=self.planner.model_id,
+                        model_id=planner.model_id,
                         instance=self.settings.instance,
                         scores=job.request.options.scores,
                         batch_size=len(jobs),
@@ -302,23 +359,25 @@ class PlannerService:
                     ),
                 )
 
-    def _decide_group(self, jobs: list[_Job], guard: bool) -> tuple[list[_Job], list[Decision]]:
+    def _decide_group(
+        self, planner: Planner, jobs: list[_Job], guard: bool
+    ) -> tuple[list[_Job], list[Decision]]:
         """One forward pass for the group; the jobs it answered and their decisions.
 
         decide_batch checks every scene itself: only when one is refused are the scenes checked one
         by one, so that each bad request gets its own error and the good ones still get planned.
         """
         try:
-            return jobs, self.planner.decide_batch([job.scene for job in jobs], guard)  # type: ignore[misc]
+            return jobs, planner.decide_batch([job.scene for job in jobs], guard)  # type: ignore[misc]
         except SceneError:
             valid = []
             for job in jobs:
                 try:
-                    self.planner.validate(job.scene)  # type: ignore[arg-type]
+                    planner.validate(job.scene)  # type: ignore[arg-type]
                     valid.append(job)
                 except SceneError as error:
                     self._fail(job, ProtocolError(error.code, error.message, entity=error.entity))
-            decisions = self.planner.decide_batch([job.scene for job in valid], guard) if valid else []  # type: ignore[misc]
+            decisions = planner.decide_batch([job.scene for job in valid], guard) if valid else []  # type: ignore[misc]
             return valid, decisions
 
     # Perception -----------------------------------------------------------------------------------------
@@ -416,7 +475,7 @@ class PlannerService:
 
     def info(self) -> m.InfoReply:
         settings, keys = self.settings, self.settings.keys
-        endpoint_keys = {f"{e}": keys.instance(settings.instance, e) for e in ("decide", "perceive", "info")}
+        endpoint_keys = {f"{e}": keys.instance(settings.instance, e) for e in ENDPOINTS}
         endpoint_keys |= {f"{e}_shared": keys.shared(e) for e in SHARED_ENDPOINTS}
         endpoint_keys["alive"] = keys.alive(settings.instance)
         return m.InfoReply(

@@ -45,6 +45,8 @@ class ServiceSettings:
     queue_size: int = 256
     """Decide requests waiting beyond this many are refused with ``overloaded``."""
     perceive_queue_size: int = 16
+    accept_models: bool = False
+    """Take new models pushed to ``<ns>/<fleet>/<instance>/model`` (a roll-out); off: refuse them."""
     threads: int = 1
     """Torch threads of the decide worker (one is the safe default when other processes share the cores)."""
 

@@ -51,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-guard", action="store_true", help="answer with the network's raw choice by default"
     )
     policy.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
+    policy.add_argument(
+        "--accept-models",
+        action="store_true",
+        help="take new models pushed over zenoh (pickgraph rollout); off: refuse them",
+    )
     plugins = parser.add_argument_group("perception")
     plugins.add_argument(
         "--perception", metavar="NAME", help="perception plugin (entry point) for RGB-D input"
@@ -108,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             batch_wait_ms=args.batch_wait_ms,
             queue_size=args.queue_size,
             threads=args.threads,
+            accept_models=args.accept_models,
         )
         settings.keys.instance(settings.instance, "decide")  # names are checked before anything opens
         planner = Planner.load(args.model, guard=not args.no_guard, threads=args.threads)
