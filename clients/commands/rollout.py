@@ -1,8 +1,8 @@
 """Roll a new model out to a fleet, one instance at a time.
 
-Each live instance (or each --instance given) is sent the model, checks it against its card, loads
-it and swaps it in between two batches, so it never stops answering; its ``info`` must then report
-the new model before the next instance is touched. The first failure stops the roll-out: the
+Each live instance (or each one named with --to, in that order) is sent the model, checks it
+against its card, loads it and swaps it in between two batches, so it never stops answering; its
+``info`` must then report the new model before the next instance is touched. The first failure stops the roll-out: the
 instances not reached keep their model. Instances take models only when started with
 ``pickgraph serve --accept-models``.
 """
@@ -47,6 +47,10 @@ def run(args: argparse.Namespace) -> int:
             if info.model_id != reply.model_id:
                 print(f"{name}: reports {info.model_id} after loading {reply.model_id}", file=sys.stderr)
                 return 1
-            print(f"{name}: {reply.previous_model_id} -> {reply.model_id} ({reply.load_ms:.0f} ms)")
-    print(f"roll-out done: {len(targets)} instances on the new model")
+            if args.json:
+                print(reply.model_dump_json())
+            else:
+                print(f"{name}: {reply.previous_model_id} -> {reply.model_id} ({reply.load_ms:.0f} ms)")
+    if not args.json:
+        print(f"roll-out done: {len(targets)} instances on the new model")
     return 0

@@ -1,4 +1,4 @@
-"""Serve the planner over zenoh: decide, perceive and info for one instance of a fleet.
+"""Serve the planner over zenoh: decide, perceive, info and model roll-out for one fleet instance.
 
 The default needs nothing else: peer mode, listening on tcp/127.0.0.1:7447, multicast scouting off,
 so clients on the same machine connect to it directly. Across machines use --listen/--connect or
