@@ -2,9 +2,9 @@
 
 Each live instance (or each one named with --to, in that order) is sent the model, checks it
 against its card, loads it and swaps it in between two batches, so it never stops answering; its
-``info`` must then report the new model before the next instance is touched. The first failure stops the roll-out: the
-instances not reached keep their model. Instances take models only when started with
-``pickgraph serve --accept-models``.
+``info`` must then report the new model before the next instance is touched. The first failure
+stops the roll-out: the instances not reached keep their model. Instances take models only when
+started with ``pickgraph serve --accept-models``.
 """
 
 from __future__ import annotations
