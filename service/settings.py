@@ -48,7 +48,7 @@ class ServiceSettings:
     accept_models: bool = False
     """Take new models pushed to ``<ns>/<fleet>/<instance>/model`` (a roll-out); off: refuse them."""
     threads: int = 1
-    """Torch threads of the decide worker (one is the safe default when other processes share the cores)."""
+    """Torch and BLAS threads of the planner (one is safe when other processes share the cores)."""
 
     def __post_init__(self) -> None:
         if self.lease_ms is not None and self.lease_ms <= 0:

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     policy.add_argument(
         "--no-guard", action="store_true", help="answer with the network's raw choice by default"
     )
-    policy.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
+    policy.add_argument("--threads", type=int, default=1, help="torch and BLAS threads (default %(default)s)")
     policy.add_argument(
         "--accept-models",
         action="store_true",
