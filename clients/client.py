@@ -138,6 +138,17 @@ class PickgraphClient:
         with self._live_lock:
             return sorted(self._live)
 
+    def discover(self, timeout: float = 2.0) -> list[str]:
+        """The live instances as the connected network knows them: a liveliness query, which ends
+        when every peer has answered (``instances`` may still be filling in on a new session)."""
+        if self._session is None:
+            raise RuntimeError("the client is not open: use `with PickgraphClient() as client:`")
+        names = set()
+        for reply in self._session.liveliness().get(self.keys.alive_pattern, timeout=timeout):
+            if reply.ok is not None and (name := self.keys.instance_of_alive(str(reply.ok.key_expr))):
+                names.add(name)
+        return sorted(names)
+
     # Requests ---------------------------------------------------------------------------------------
 
     def decide(

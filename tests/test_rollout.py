@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import threading
+import time
 
 import pytest
 
@@ -37,7 +38,7 @@ def test_a_rolling_update_reaches_every_instance_while_the_fleet_keeps_answering
     assert {s.planner.model_id for s in services} == {DEFAULT_ID}
     failures: list[Exception] = []
     answered = 0
-    stop = threading.Event()
+    deciding, stop = threading.Event(), threading.Event()
 
     def keep_deciding() -> None:
         nonlocal answered
@@ -46,20 +47,28 @@ def test_a_rolling_update_reaches_every_instance_while_the_fleet_keeps_answering
                 try:
                     client.decide(example_scene(), scores=False)
                     answered += 1
+                    deciding.set()
                 except PickgraphError as exc:
                     failures.append(exc)
 
+    with PickgraphClient(fleet=name, connect=[where]) as watcher:  # the fleet has formed
+        give_up = time.monotonic() + 10
+        while watcher.discover() != ["a", "b"] and time.monotonic() < give_up:
+            time.sleep(0.05)
     worker = threading.Thread(target=keep_deciding)
     worker.start()
     try:
+        assert deciding.wait(10)
+        before = answered
         assert main(["rollout", "--model", str(TYPES8), *_connection(name, where)]) == 0
+        time.sleep(0.2)  # and it goes on answering on the new model
     finally:
         stop.set()
         worker.join(10)
     out = capsys.readouterr().out
     assert f"a: {DEFAULT_ID} -> {TYPES8_ID}" in out and f"b: {DEFAULT_ID} -> {TYPES8_ID}" in out
     assert {s.planner.model_id for s in services} == {TYPES8_ID}
-    assert answered > 0 and failures == []
+    assert answered > before and failures == []
 
 
 def test_a_corrupted_model_is_refused_and_the_old_one_kept(fleet, tmp_path, capsys):

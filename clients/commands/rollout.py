@@ -26,13 +26,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
 
 
+STABLE_S = 0.5
+"""A new session learns the fleet's liveliness tokens over a moment: the set of live instances
+counts once it has not changed for this long."""
+
+
+def _live_fleet(client, wait: float) -> list[str]:  # client: PickgraphClient
+    give_up = time.monotonic() + wait
+    live: list[str] = []
+    since = time.monotonic()
+    while time.monotonic() < give_up:
+        now = client.discover()
+        if now != live:
+            live, since = now, time.monotonic()
+        elif live and time.monotonic() - since >= STABLE_S:
+            break
+        time.sleep(0.1)
+    return live
+
+
 def run(args: argparse.Namespace) -> int:
     from pickgraph.clients.client import PickgraphError
 
     with client_of(args) as client:
-        give_up = time.monotonic() + args.wait
-        while not (targets := args.to or client.instances()) and time.monotonic() < give_up:
-            time.sleep(0.1)
+        targets = args.to or _live_fleet(client, args.wait)
         if not targets:
             print(f"pickgraph rollout: no live instance in fleet {args.fleet!r}", file=sys.stderr)
             return 1
