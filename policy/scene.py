@@ -426,8 +426,6 @@ class Feasibility:
             by_type.setdefault(t, [0, 0])[1] |= 1 << g
         self._by_type = [(objects, goals) for objects, goals in by_type.values()]
         self._all_goals = (1 << len(layout.goal_types)) - 1
-        self._object_blockers, self._object_supports = layout.object_blockers, layout.object_supports
-        self._goal_supports, self._goal_carries = layout.goal_supports, layout.goal_carries
 
     def completable(self, state: TaskState) -> bool:
         remaining, occupied = state.remaining, state.occupied
@@ -449,8 +447,9 @@ class Feasibility:
             return result
         # Bits are walked lowest first (``m & -m``) rather than as index lists: this loop is the
         # guard's cost per decision.
-        blockers, supports = self._object_blockers, self._object_supports
-        goal_supports, carries = self._goal_supports, self._goal_carries
+        layout = self.layout
+        blockers, supports = layout.object_blockers, layout.object_supports
+        goal_supports, carries = layout.goal_supports, layout.goal_carries
         for objects_of_type, goals_of_type in self._by_type:
             candidates, targets = pickable & objects_of_type, open_goals & goals_of_type
             if not candidates or not targets:

@@ -162,11 +162,7 @@ class FramesPayload:
             raise ProtocolError(
                 "bad_frame", f"{field} has {ref.length} bytes; its shape needs {expected}", field
             )
-        if ref.offset % _ALIGN or ref.offset + ref.length > len(self.data):
-            raise ProtocolError(
-                "bad_frame", f"{field} lies outside the data section or is not 8-aligned", field
-            )
-        return np.frombuffer(self.data, dtype=dtype, count=count, offset=ref.offset)
+        return np.frombuffer(self.blob(ref, field), dtype=dtype, count=count)
 
 
 def decode_frames(model: type[M], payload: bytes, limit: int = MAX_FRAMES_BYTES) -> tuple[M, FramesPayload]:

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+from pickgraph.plugins import registry
 from pickgraph.policy.scene import Entity, Scene
+from pickgraph.proto.messages import EntityMsg, SceneGraph
+from pickgraph.proto.motion import MotionRequest
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
+
+Z0 = TABLE_Z_M + CUBE_EDGE_M / 2
+"""Centre height of a cube lying on the table."""
 
 
 def column(kind: str, types: list[int], x: float, y: float, first: int = 0) -> list[Entity]:
@@ -43,3 +49,21 @@ class ScriptedPolicy:
             obj, goal = self.choose(state, scene)
             out.append(Decision("ok", scene.objects[obj], scene.goals[goal], {}, {}))
         return out
+
+
+def cell_with(name: str, entities: list[EntityMsg]):  # type: ignore[no-untyped-def]
+    """The ``pickgraph.sim`` plugin ``name``, reset to a task of ``entities``."""
+    cell = registry.load("sim", name)
+    cell.reset(SceneGraph(entities=entities))
+    return cell
+
+
+def pick_and_place(cell, pick, place) -> MotionRequest:  # type: ignore[no-untyped-def]
+    """A motion request from the cell's current arm and cubes: the cube at ``pick`` to ``place``."""
+    return MotionRequest(
+        pick={"position": pick},
+        place={"position": place},
+        joint_positions=cell.joint_positions,
+        gripper_width=0.08,
+        obstacles=[e.position for e in cell.observe().entities],
+    )

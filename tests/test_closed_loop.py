@@ -7,60 +7,45 @@ import pytest
 
 from pickgraph import demo
 from pickgraph.plugins import registry
-from pickgraph.proto.messages import EntityMsg, SceneGraph
-from pickgraph.proto.motion import MotionRequest
-from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
-
-Z0 = TABLE_Z_M + CUBE_EDGE_M / 2
-
-
-def _cell_with(entities):
-    cell = registry.load("sim", "kinematic")
-    cell.reset(SceneGraph(entities=entities))
-    return cell
-
-
-def _request(cell, pick, place):
-    return MotionRequest(
-        pick={"position": pick},
-        place={"position": place},
-        joint_positions=cell.joint_positions,
-        gripper_width=0.08,
-        obstacles=[e.position for e in cell.observe().entities],
-    )
+from pickgraph.proto.messages import EntityMsg
+from pickgraph.proto.world import CUBE_EDGE_M
+from tests.helpers import Z0, cell_with, pick_and_place
 
 
 def test_a_planned_pick_and_place_carries_the_cube_to_the_goal():
-    cell = _cell_with(
+    cell = cell_with(
+        "kinematic",
         [
             EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0)),
             EntityMsg(id="b", kind="object", type=1, position=(0.45, -0.1, Z0 + CUBE_EDGE_M)),
             EntityMsg(id="g", kind="goal", type=1, position=(0.55, 0.1, Z0)),
-        ]
+        ],
     )
     motion = registry.load("motion", "panda")
-    trajectory = motion.plan(_request(cell, (0.45, -0.1, Z0 + CUBE_EDGE_M), (0.55, 0.1, Z0)))
+    trajectory = motion.plan(pick_and_place(cell, (0.45, -0.1, Z0 + CUBE_EDGE_M), (0.55, 0.1, Z0)))
     report = cell.execute(trajectory)
     assert report.carried == "b"
     moved = {e.id: e.position for e in cell.observe().entities}
     assert np.allclose(moved["b"], (0.55, 0.1, Z0), atol=1e-3)
     assert np.allclose(moved["a"], (0.45, -0.1, Z0))
     assert np.allclose(
-        cell.joint_positions, report and motion.plan(_request(cell, moved["a"], moved["a"])).positions[0]
+        cell.joint_positions,
+        report and motion.plan(pick_and_place(cell, moved["a"], moved["a"])).positions[0],
     )
 
 
 def test_the_cell_will_not_take_a_covered_cube_or_grasp_air():
-    cell = _cell_with(
+    cell = cell_with(
+        "kinematic",
         [
             EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0)),
             EntityMsg(id="b", kind="object", type=1, position=(0.45, -0.1, Z0 + CUBE_EDGE_M)),
-        ]
+        ],
     )
     motion = registry.load("motion", "panda")
-    covered = cell.execute(motion.plan(_request(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0))))
+    covered = cell.execute(motion.plan(pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0))))
     assert covered.carried is None and "covered" in covered.message
-    air = cell.execute(motion.plan(_request(cell, (0.60, 0.0, Z0), (0.55, 0.1, Z0))))
+    air = cell.execute(motion.plan(pick_and_place(cell, (0.60, 0.0, Z0), (0.55, 0.1, Z0))))
     assert air.carried is None and "nothing" in air.message
     assert {e.id: e.position for e in cell.observe().entities}["b"] == pytest.approx(
         (0.45, -0.1, Z0 + CUBE_EDGE_M)

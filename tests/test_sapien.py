@@ -9,31 +9,13 @@ from pickgraph import demo
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.kinematics import HAND_TCP_D, Q_MAX, Q_MIN, READY, forward_kinematics
 from pickgraph.proto.geometry import quaternion_to_matrix
-from pickgraph.proto.messages import EntityMsg, SceneGraph
-from pickgraph.proto.motion import MotionRequest
-from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
-
-Z0 = TABLE_Z_M + CUBE_EDGE_M / 2
-
-
-def _cell_with(entities):
-    cell = registry.load("sim", "sapien")
-    cell.reset(SceneGraph(entities=entities))
-    return cell
-
-
-def _request(cell, pick, place):
-    return MotionRequest(
-        pick={"position": pick},
-        place={"position": place},
-        joint_positions=cell.joint_positions,
-        gripper_width=0.08,
-        obstacles=[e.position for e in cell.observe().entities],
-    )
+from pickgraph.proto.messages import EntityMsg
+from pickgraph.proto.world import CUBE_EDGE_M
+from tests.helpers import Z0, cell_with, pick_and_place
 
 
 def test_the_simulated_arm_is_the_planners_arm():
-    cell = _cell_with([])
+    cell = cell_with("sapien", [])
     robot = cell._robot
     hand = next(link for link in robot.links if link.name == "panda_hand")
     rng = np.random.default_rng(0)
@@ -47,14 +29,15 @@ def test_the_simulated_arm_is_the_planners_arm():
 
 
 def test_a_planned_pick_and_place_carries_the_cube_by_friction():
-    cell = _cell_with(
+    cell = cell_with(
+        "sapien",
         [
             EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0)),
             EntityMsg(id="b", kind="object", type=1, position=(0.45, -0.1, Z0 + CUBE_EDGE_M)),
-        ]
+        ],
     )
     motion = registry.load("motion", "panda")
-    report = cell.execute(motion.plan(_request(cell, (0.45, -0.1, Z0 + CUBE_EDGE_M), (0.55, 0.1, Z0))))
+    report = cell.execute(motion.plan(pick_and_place(cell, (0.45, -0.1, Z0 + CUBE_EDGE_M), (0.55, 0.1, Z0))))
     assert report.carried == "b" and report.message == ""
     moved = {e.id: e.position for e in cell.observe().entities}
     assert moved["b"] == pytest.approx((0.55, 0.1, Z0), abs=2e-3)
@@ -62,9 +45,9 @@ def test_a_planned_pick_and_place_carries_the_cube_by_friction():
 
 
 def test_closing_on_air_carries_nothing():
-    cell = _cell_with([EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0))])
+    cell = cell_with("sapien", [EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0))])
     motion = registry.load("motion", "panda")
-    report = cell.execute(motion.plan(_request(cell, (0.60, 0.0, Z0), (0.55, 0.1, Z0))))
+    report = cell.execute(motion.plan(pick_and_place(cell, (0.60, 0.0, Z0), (0.55, 0.1, Z0))))
     assert report.carried is None and "no cube" in report.message
     assert cell.observe().entities[0].position == pytest.approx((0.45, -0.1, Z0), abs=1e-3)
 

@@ -136,12 +136,13 @@ class HsvDepthPerception:
         for members in _footprints(xy):
             if len(members) < self.min_pixels:
                 continue
-            for part in _split_cubes(members, xy):
+            parts, group_yaw = _split_cubes(members, xy)
+            for part in parts:
                 face = xy[part][is_top[part]]
                 if len(face) >= self.min_pixels and _area(face) > 0.5 * CUBE_EDGE_M**2:
                     centre, yaw = face.mean(axis=0), _face_yaw(face)
                 else:  # under another cube (or a corner of its top face showing): its sides tell
-                    yaw = _side_yaw(xy[part])
+                    yaw = group_yaw if len(parts) == 1 else _side_yaw(xy[part])
                     centre = _centre_behind_faces(xy[part], yaw, camera_xy)
                 out.append(_Cube(t, np.array([*centre, centre_z]), yaw))
         return out
@@ -153,17 +154,19 @@ def _axes(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _split_cubes(members: np.ndarray, xy: np.ndarray) -> list[np.ndarray]:
-    """One group's points per cube: as many cubes as its extent along the cubes' axes holds."""
+def _split_cubes(members: np.ndarray, xy: np.ndarray) -> tuple[list[np.ndarray], float]:
+    """One group's points per cube: as many cubes as its extent along the cubes' axes holds; and
+    the group's yaw (``_side_yaw`` of all its points)."""
     points = xy[members]
-    along = points @ _axes(_side_yaw(points))
+    yaw = _side_yaw(points)
+    along = points @ _axes(yaw)
     low, high = np.percentile(along, [2, 98], axis=0)
     k = int(np.prod(np.maximum(1, np.round((high - low) / CUBE_EDGE_M))))
     if k == 1 or len(points) < 3 * k:
-        return [members]
+        return [members], yaw
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-6)
     _, labels, _ = cv2.kmeans(points.astype(np.float32), k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
-    return [members[labels.ravel() == j] for j in range(k)]
+    return [members[labels.ravel() == j] for j in range(k)], yaw
 
 
 def _centre_behind_faces(xy: np.ndarray, yaw: float, camera_xy: np.ndarray) -> np.ndarray:
@@ -236,20 +239,23 @@ def _face_yaw(xy: np.ndarray) -> float:
     return wrap_quarter_turn(float(np.angle(-np.sum(z**4))) / 4.0)
 
 
+_TURN_YAWS = np.radians(np.arange(-45.0, 45.0, 1.0))
+_TURNS = np.stack([np.stack([np.cos(_TURN_YAWS), -np.sin(_TURN_YAWS)], -1),
+                   np.stack([np.sin(_TURN_YAWS), np.cos(_TURN_YAWS)], -1)], -2)  # fmt: skip
+"""The yaws ``_side_yaw`` tries, a quarter turn in 1° steps, and their rotations [turns, 2, 2]."""
+
+
 def _side_yaw(xy: np.ndarray) -> float:
     """The yaw of a cube from points of its side faces: seen from above they lie on one or two
     perpendicular lines, which collapse to single values along the cube's own axes. The yaw (modulo
     a quarter turn, in 1° steps) is the one that packs the points into the fewest 1 mm bins."""
     if len(xy) < 5:
         return 0.0
-    yaws = np.radians(np.arange(-45.0, 45.0, 1.0))
-    c, s = np.cos(yaws), np.sin(yaws)
-    rotations = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # [turns, 2, 2]
-    along = (xy - xy.mean(axis=0)) @ rotations  # [turns, point, axis]
+    along = (xy - xy.mean(axis=0)) @ _TURNS  # [turns, point, axis]
     bins = np.floor(along * 1e3).astype(np.int64)  # 1 mm bins
     bins -= bins.min(axis=1, keepdims=True)
     width = int(bins.max()) + 1
     rows = np.arange(bins.shape[0] * 2).reshape(-1, 1, 2)  # one histogram per turn and axis
     counts = np.bincount((bins + rows * width).ravel(), minlength=rows.size * width)
     score = counts.reshape(-1, 2, width).max(axis=2).sum(axis=1)
-    return float(yaws[np.argmax(score)])
+    return float(_TURN_YAWS[np.argmax(score)])

@@ -73,7 +73,8 @@ class RayCastCamera:
         normal[on_table] = (0.0, 0.0, 1.0)
         base[on_table] = TABLE_RGB
         for entity in graph.entities:
-            self._cast_cube(entity, origin, rays, nearest, normal, base)
+            pixels = self._footprint(np.asarray(entity.position, dtype=float), rotation.T, origin)
+            self._cast_cube(entity, pixels, origin, rays, nearest, normal, base)
         shade = AMBIENT + (1.0 - AMBIENT) * np.clip(normal @ LIGHT, 0.0, 1.0)
         colour = base * shade[:, None]
         # Along each ray t is the camera-frame depth, since rays_camera has z = 1.
@@ -94,17 +95,18 @@ class RayCastCamera:
     def _cast_cube(
         self,
         entity: EntityMsg,
+        pixels: np.ndarray,
         origin: np.ndarray,
         rays: np.ndarray,
         nearest: np.ndarray,
         normal: np.ndarray,
         base: np.ndarray,
     ) -> None:
-        """Slab test of the rays near one cube's image against it, in the cube's own frame (yaw only)."""
+        """Slab test of the rays of ``pixels`` (those near the cube's image) against the cube, in its
+        own frame (yaw only)."""
         box = quaternion_to_matrix(entity.orientation)
         yaw = np.arctan2(box[1, 0], box[0, 0])
         to_box = np.array([[np.cos(yaw), np.sin(yaw), 0.0], [-np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]])
-        pixels = self._footprint(np.asarray(entity.position, dtype=float))
         o = to_box @ (origin - np.asarray(entity.position))
         d = rays[pixels] @ to_box.T
         half = CUBE_EDGE_M / 2
@@ -124,11 +126,10 @@ class RayCastCamera:
         normal[index] = local @ to_box  # back to the world frame
         base[index] = TYPE_COLOURS_RGB[entity.type % len(TYPE_COLOURS_RGB)]
 
-    def _footprint(self, centre: np.ndarray) -> np.ndarray:
+    def _footprint(self, centre: np.ndarray, to_camera: np.ndarray, origin: np.ndarray) -> np.ndarray:
         """Flat indices of the pixels inside the image of a sphere around the cube (all if behind)."""
-        k, pose = self.camera.intrinsics, self.camera.pose
-        to_camera = quaternion_to_matrix(pose.orientation).T
-        x, y, z = to_camera @ (centre - np.asarray(pose.position))
+        k = self.camera.intrinsics
+        x, y, z = to_camera @ (centre - origin)
         radius = CUBE_EDGE_M  # > half the cube's diagonal
         if z <= radius:
             return np.arange(self.width * self.height)

@@ -180,22 +180,24 @@ class SapienCell:
 
     def execute(self, trajectory: JointTrajectory) -> ExecutionReport:
         arm, fingers = self._robot.active_joints[:7], self._robot.active_joints[7:]
-        times = np.asarray(trajectory.times)
-        positions, velocities = np.asarray(trajectory.positions), np.asarray(trajectory.velocities)
-        commands = sorted(trajectory.gripper, key=lambda c: c.t)
         start = {cube_id: np.array(actor.pose.p) for cube_id, (_, actor) in self._cubes.items()}
         steps = math.ceil(trajectory.duration / TIMESTEP_S) + SETTLE_STEPS
+        # Every step's targets at once: the plan sampled at the physics rate, held at its end.
+        t = np.minimum(np.arange(steps) * TIMESTEP_S, trajectory.duration)
+        times = np.asarray(trajectory.times)
+        positions, velocities = np.asarray(trajectory.positions), np.asarray(trajectory.velocities)
+        q = np.stack([np.interp(t, times, positions[:, k]) for k in range(len(arm))], axis=1)
+        qd = np.stack([np.interp(t, times, velocities[:, k]) for k in range(len(arm))], axis=1)
+        commands = sorted(trajectory.gripper, key=lambda c: c.t)
+        fingers_at = [command.width / 2 - (SQUEEZE_M if command.force else 0.0) for command in commands]
+        due = np.searchsorted([c.t for c in commands], t, side="right") - 1  # latest command, or -1
         for step in range(steps):
-            t = min(step * TIMESTEP_S, trajectory.duration)
             for k, joint in enumerate(arm):
-                joint.set_drive_target(float(np.interp(t, times, positions[:, k])))
-                joint.set_drive_velocity_target(float(np.interp(t, times, velocities[:, k])))
-            due = [c for c in commands if c.t <= t]
-            if due:
-                command = due[-1]
-                finger = command.width / 2 - (SQUEEZE_M if command.force else 0.0)
+                joint.set_drive_target(float(q[step, k]))
+                joint.set_drive_velocity_target(float(qd[step, k]))
+            if due[step] >= 0:
                 for joint in fingers:
-                    joint.set_drive_target(finger)
+                    joint.set_drive_target(fingers_at[due[step]])
             self._scene.step()
         moved = {
             cube_id: np.array(actor.pose.p)
