@@ -12,6 +12,11 @@ Per episode (one test task):
   can still be completed after it;
 - task completion: the policy's own moves fill every goal (raw GNN, and with the guard).
 
+The paper's metrics need tasks that direct moves can finish (the expert's demonstrations), so they
+are scored on the generator's filtered draws. A user's tasks are not filtered: on unfiltered draws
+(``generator.sample_unfiltered_task``) the guard's completion and its set-asides per task are
+reported against the optimum (an exact search per task).
+
 The means and standard deviations are over episodes. Decisions are batched across episodes.
 """
 
@@ -93,14 +98,28 @@ def replay_scores(planner: Planner, tasks: Sequence[Scene], rng: np.random.Gener
     return replay, strict
 
 
-def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> tuple[list[float], list[bool], int, int]:
-    """The policy's own moves. Returns per-episode end-of-episode accuracy, completion flags, and
-    the counts of decisions and of corrected decisions."""
+@dataclass
+class Episodes:
+    """The policy's own moves over a set of tasks, per task."""
+
+    accuracy: list[float]
+    """End-of-episode accuracy (placements only: the raw GNN never sets aside)."""
+    completed: list[bool]
+    set_asides: list[int]
+    decisions: int
+    corrected: int
+
+
+def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> Episodes:
+    """Play every task with the policy's own decisions (batched across tasks) until it is done, in a
+    deadlock, refused, or has made more moves than it could need (three per object)."""
     scenes = list(tasks)
     states = [TaskState.of(s) for s in scenes]
     correct = [0] * len(scenes)
     counted = [0] * len(scenes)
     completed = [False] * len(scenes)
+    set_asides = [0] * len(scenes)
+    moves_left = [3 * s.n_objects for s in scenes]
     active = list(range(len(scenes)))
     n_decisions = n_corrected = 0
     while active:
@@ -110,10 +129,18 @@ def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> tuple[list[fl
             if d.status == "done":
                 completed[k] = True
                 continue
-            if d.status == "deadlock":
-                continue  # the remaining states are unfeasible: left out
+            if d.status == "deadlock" or d.refusal is not None or moves_left[k] == 0:
+                continue  # the remaining states are unfeasible: left out of the accuracy
             n_decisions += 1
             n_corrected += d.corrected
+            moves_left[k] -= 1
+            if d.action == "set_aside":
+                assert d.target is not None
+                set_asides[k] += 1
+                scenes[k] = scenes[k].moved(scenes[k].ids.index(d.object.id), *d.target)
+                states[k] = TaskState.of(scenes[k])
+                still.append(k)
+                continue
             obj, goal = _indices(scenes[k], d.object.id, d.goal.id)
             if states[k].is_valid(obj, goal):
                 correct[k] += 1
@@ -121,28 +148,68 @@ def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> tuple[list[fl
                 scenes[k], states[k] = scenes[k].move(obj, goal), states[k].apply(obj, goal)
                 still.append(k)
             else:
-                counted[k] += bin(states[k].remaining).count("1")
+                counted[k] += states[k].filled().count(False)
         active = still
     accuracy = [c / n if n else 1.0 for c, n in zip(correct, counted, strict=True)]
-    return accuracy, completed, n_decisions, n_corrected
+    return Episodes(accuracy, completed, set_asides, n_decisions, n_corrected)
+
+
+OPTIMUM_SEARCH_BUDGET = 2_000_000
+"""States the evaluation's exact search for a task's fewest set-asides may visit."""
+
+
+@dataclass
+class UnfilteredResult:
+    """Guarded play on unfiltered tasks: completion, and set-asides against the optimum."""
+
+    runs: int
+    completion: float
+    set_asides_mean: float
+    optimum_mean: float
+    """Over the tasks whose optimum the exact search found within OPTIMUM_SEARCH_BUDGET."""
+    optimum_share: float
+    """The share of tasks whose optimum was found."""
+    ratio: float
+    """Set-asides executed / the optimum, summed over the tasks whose optimum was found."""
+
+
+def evaluate_unfiltered(planner: Planner, tasks: Sequence[Scene]) -> UnfilteredResult:
+    episodes = play(planner, tasks, guard=True)
+    optimum: list[int | None] = []
+    for task in tasks:
+        state = TaskState.of(task)
+        outlook = Feasibility(state.layout, budget=OPTIMUM_SEARCH_BUDGET).outlook(state)
+        optimum.append(outlook.set_asides if outlook.exact else None)
+    known = [
+        (done, best) for done, best in zip(episodes.set_asides, optimum, strict=True) if best is not None
+    ]
+    done_sum, best_sum = sum(d for d, _ in known), sum(b for _, b in known)
+    return UnfilteredResult(
+        runs=len(tasks),
+        completion=float(np.mean(episodes.completed)) if tasks else float("nan"),
+        set_asides_mean=float(np.mean(episodes.set_asides)) if tasks else float("nan"),
+        optimum_mean=best_sum / len(known) if known else float("nan"),
+        optimum_share=len(known) / len(tasks) if tasks else float("nan"),
+        ratio=done_sum / best_sum if best_sum else (1.0 if known else float("nan")),
+    )
 
 
 def evaluate_point(
     planner: Planner, label: str, x: float, tasks: Sequence[Scene], rng: np.random.Generator
 ) -> PointResult:
     replay, strict = replay_scores(planner, tasks, rng)
-    eoe, completed_raw, _, _ = play(planner, tasks, guard=False)
-    _, completed_guarded, n_dec, n_corr = play(planner, tasks, guard=True)
+    raw = play(planner, tasks, guard=False)
+    guarded = play(planner, tasks, guard=True)
     return PointResult(
         label=label,
         x=x,
         runs=len(tasks),
         accuracy_replay=Summary.of(replay),
-        accuracy_end_of_episode=Summary.of(eoe),
+        accuracy_end_of_episode=Summary.of(raw.accuracy),
         strict_accuracy=Summary.of(strict),
-        completion_raw=float(np.mean(completed_raw)),
-        completion_guarded=float(np.mean(completed_guarded)),
-        corrected_share=n_corr / n_dec if n_dec else 0.0,
+        completion_raw=float(np.mean(raw.completed)),
+        completion_guarded=float(np.mean(guarded.completed)),
+        corrected_share=guarded.corrected / guarded.decisions if guarded.decisions else 0.0,
     )
 
 

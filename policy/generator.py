@@ -47,7 +47,14 @@ class TaskSpec:
     table_z: float = TABLE_Z_M
     random_yaw: bool = True
     stack_spacing: float = 0.05
-    """Smallest distance between two stack centres (room for the gripper's fingers)."""
+    """Smallest distance between two stack centres (room for the gripper's fingers), at least 2.5
+    edges for larger cubes."""
+    edge: float = CUBE_EDGE_M
+    """The cube edge (metres)."""
+
+    @property
+    def spacing(self) -> float:
+        return max(self.stack_spacing, 2.5 * self.edge)
 
 
 @dataclass(frozen=True)
@@ -74,16 +81,16 @@ def _in_region(x: float, y: float, region: Region) -> bool:
 
 def stack_sites(count: int, spec: TaskSpec, rng: np.random.Generator) -> list[tuple[float, float]]:
     """``count`` stack centres in the spec's region, pairwise at least ``stack_spacing`` apart."""
-    margin = CUBE_EDGE_M / 2
+    margin = spec.edge / 2
     sites: list[tuple[float, float]] = []
     for _ in range(10_000):
         if len(sites) == count:
             return sites
         x = rng.uniform(WORKSPACE_X_M[0] + margin, WORKSPACE_X_M[1] - margin)
         y = rng.uniform(WORKSPACE_Y_M[0] + margin, WORKSPACE_Y_M[1] - margin)
-        if _in_region(x, y, spec.region) and all(math.dist((x, y), s) >= spec.stack_spacing for s in sites):
+        if _in_region(x, y, spec.region) and all(math.dist((x, y), s) >= spec.spacing for s in sites):
             sites.append((x, y))
-    raise ValueError(f"cannot place {count} stacks {spec.stack_spacing} m apart in region {spec.region!r}")
+    raise ValueError(f"cannot place {count} stacks {spec.spacing} m apart in region {spec.region!r}")
 
 
 def _yaw_quaternion(rng: np.random.Generator, random_yaw: bool) -> tuple[float, float, float, float]:
@@ -104,7 +111,7 @@ def stack(
             id=f"{kind[0]}{first_id + level}",
             kind=kind,
             type=t,
-            position=(site[0], site[1], spec.table_z + CUBE_EDGE_M * (level + 0.5)),
+            position=(site[0], site[1], spec.table_z + spec.edge * (level + 0.5)),
             orientation=_yaw_quaternion(rng, spec.random_yaw),
         )
         for level, t in enumerate(types)
@@ -151,7 +158,40 @@ def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None 
     objects: list[Entity] = []
     for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
         objects += stack(site, column, "object", len(objects), spec, rng)
-    return Scene(tuple(objects), tuple(goals))
+    return Scene(tuple(objects), tuple(goals), spec.edge)
+
+
+def sample_unfiltered_task(
+    spec: TaskSpec, rng: np.random.Generator, n_objects: int | None = None, spare: int = 0
+) -> Scene:
+    """A task as a user sets one up: object stacks, goal stacks and types drawn independently.
+
+    Unlike ``sample_task`` the draw is not filtered: most large draws cannot be finished by direct
+    moves alone (at 12 cubes of 4 types, three in four), and need set-asides. ``spare`` objects
+    have no goal (the goal configuration uses the others).
+    """
+    n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
+    n_types = int(rng.integers(spec.types[0], min(spec.types[1], n, spec.type_slots) + 1))
+    type_ids = rng.choice(spec.type_slots, size=n_types, replace=False)
+    counts = composition(n, n_types, rng)
+    type_bag = [int(t) for t, c in zip(type_ids, counts, strict=True) for _ in range(c)]
+    if not 0 <= spare < n:
+        raise ValueError(f"a task of {n} objects can have 0..{n - 1} spare objects, not {spare}")
+    columns = []
+    for kind_stacks, count in ((spec.goal_stacks, n - spare), (spec.object_stacks, n)):
+        sizes = composition(count, int(rng.integers(kind_stacks[0], min(kind_stacks[1], count) + 1)), rng)
+        types = [int(t) for t in rng.permutation(type_bag)[:count]]
+        starts = np.cumsum([0, *sizes])
+        columns.append([types[a:b] for a, b in itertools.pairwise(starts.tolist())])
+    goal_columns, object_columns = columns
+    sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
+    goals: list[Entity] = []
+    for site, column in zip(sites, goal_columns, strict=False):
+        goals += stack(site, column, "goal", len(goals), spec, rng)
+    objects: list[Entity] = []
+    for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
+        objects += stack(site, column, "object", len(objects), spec, rng)
+    return Scene(tuple(objects), tuple(goals), spec.edge)
 
 
 def demonstrate(scene: Scene, rng: np.random.Generator) -> list[Step]:

@@ -21,6 +21,7 @@ and ``occupied`` (goals holding an object), over the fixed precedence of one sce
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,19 +30,33 @@ from typing import Literal
 
 import numpy as np
 
-from pickgraph.proto.world import CUBE_EDGE_M
+from pickgraph.proto.world import CUBE_EDGE_M, WORKSPACE_X_M, WORKSPACE_Y_M
 
 Kind = Literal["object", "goal"]
 
-REST_Z_TOL_M = 0.25 * CUBE_EDGE_M
+# Tolerances in cube edges, so that one rule holds for any cube size (the scene carries its edge).
+REST_Z_TOL = 0.25
 """How far from exactly one edge the vertical gap of two resting cubes may be."""
-REST_XY_TOL_M = 0.75 * CUBE_EDGE_M
+REST_XY_TOL = 0.75
 """Largest horizontal centre distance at which one cube still rests on another (a pyramid's
 half-edge offset is inside it; two cubes side by side, one edge apart, are outside)."""
-INSIDE_TOL_M = 0.5 * CUBE_EDGE_M
+INSIDE_TOL = 0.5
 """Largest centre distance at which an object sits in a goal."""
-COINCIDE_TOL_M = 0.5 * CUBE_EDGE_M
+COINCIDE_TOL = 0.5
 """Two objects (or two goals) closer than this would occupy one place: the scene is refused."""
+PENETRATION_TOL = 0.15
+"""Two cubes of one kind whose volumes overlap deeper than this are refused (perception noise of a
+millimetre or two on 2 cm cubes stays below it)."""
+WORKSPACE_MARGIN = 1.0
+"""How far outside the workspace rectangle a cube centre may lie."""
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The rectangle of the table a cell can reach (metres, world frame)."""
+
+    x: tuple[float, float] = WORKSPACE_X_M
+    y: tuple[float, float] = WORKSPACE_Y_M
 
 
 class SceneError(ValueError):
@@ -73,7 +88,7 @@ class Scene:
     ``Scene.from_arrays`` from columns without making any.
     """
 
-    def __init__(self, objects: Sequence[Entity], goals: Sequence[Entity]):
+    def __init__(self, objects: Sequence[Entity], goals: Sequence[Entity], edge: float = CUBE_EDGE_M):
         entities = (*objects, *goals)
         self._init(
             tuple(e.id for e in entities),
@@ -81,6 +96,7 @@ class Scene:
             np.array([e.type for e in entities], dtype=np.int64),
             np.array([e.position for e in entities], dtype=float).reshape(-1, 3),
             np.array([e.orientation for e in entities], dtype=float).reshape(-1, 4),
+            edge,
         )
         self.__dict__["objects"] = tuple(objects)
         self.__dict__["goals"] = tuple(goals)
@@ -93,6 +109,7 @@ class Scene:
         types: np.ndarray,
         positions: np.ndarray,
         orientations: np.ndarray,
+        edge: float = CUBE_EDGE_M,
     ) -> Scene:
         """Nodes ``[0, n_objects)`` are the objects, the rest the goals."""
         scene = cls.__new__(cls)
@@ -102,6 +119,7 @@ class Scene:
             np.asarray(types, dtype=np.int64).reshape(-1),
             np.asarray(positions, dtype=float).reshape(-1, 3),
             np.asarray(orientations, dtype=float).reshape(-1, 4),
+            edge,
         )
         return scene
 
@@ -112,10 +130,15 @@ class Scene:
         types: np.ndarray,
         positions: np.ndarray,
         orientations: np.ndarray,
+        edge: float,
     ) -> None:
         rows = {len(ids), len(types), len(positions), len(orientations)}
         if len(rows) != 1 or not 0 <= n_objects <= len(ids):
             raise ValueError("a scene needs one id, type, position and orientation per node")
+        if not (math.isfinite(edge) and edge > 0):
+            raise SceneError("bad_cube_edge", f"the cube edge must be a positive length, got {edge}")
+        self.edge = float(edge)
+        """The edge of every cube of the scene (metres); the rule's tolerances are fractions of it."""
         self.ids = ids
         self.n_objects = n_objects
         self.types = types
@@ -133,7 +156,8 @@ class Scene:
         if not isinstance(other, Scene):
             return NotImplemented
         return (
-            self.ids == other.ids
+            self.edge == other.edge
+            and self.ids == other.ids
             and self.n_objects == other.n_objects
             and np.array_equal(self.types, other.types)
             and np.array_equal(self.positions, other.positions)
@@ -187,15 +211,22 @@ class Scene:
     def rests_on(self) -> tuple[np.ndarray, np.ndarray]:
         """``[i, j]``: object i rests on object j; goal i rests on goal j."""
         _, dxy, dz = self._pairwise
-        on = (np.abs(dz - CUBE_EDGE_M) < REST_Z_TOL_M) & (dxy < REST_XY_TOL_M)
+        edge = self.edge
+        on = (np.abs(dz - edge) < REST_Z_TOL * edge) & (dxy < REST_XY_TOL * edge)
         n_o = self.n_objects
         return on[:n_o, :n_o], on[n_o:, n_o:]
 
     def object_goal_distance(self) -> np.ndarray:
         return self._pairwise[0][: self.n_objects, self.n_objects :]
 
-    def validate(self, n_types: int | None = None) -> None:
-        """Raise ``SceneError`` for a scene no policy can plan on."""
+    def validate(self, n_types: int | None = None, workspace: Workspace | None = None) -> None:
+        """Raise ``SceneError`` for a scene no policy can plan on, or that cannot be physically so.
+
+        Physically impossible: a cube outside the ``workspace`` (when given), two cubes of one kind
+        interpenetrating, a cube neither on the table (the plane under the lowest cube) nor resting
+        on cubes of its kind. A goal configuration may use fewer cubes of a type than there are
+        (the spare cubes stay, or are set aside when in the way), never more.
+        """
         ids, types, n_o = self.ids, self.types, self.n_objects
         if len(set(ids)) != len(ids):
             dup = next(i for i, count in Counter(ids).items() if count > 1)
@@ -208,6 +239,8 @@ class Scene:
         if zero.any():
             e = self.entity(int(np.argmax(zero)))
             raise SceneError("bad_orientation", f"{e.kind} {e.id!r} has a zero quaternion", e.id)
+        if workspace is not None:  # before any distance: a cube at 1e38 m would overflow them
+            self._check_workspace(workspace)
         out_of_range = (types < 0) | (types >= n_types if n_types is not None else False)
         if out_of_range.any():
             e = self.entity(int(np.argmax(out_of_range)))
@@ -217,31 +250,103 @@ class Scene:
             )
         size = int(types.max()) + 1 if len(types) else 0
         objects, goals = np.bincount(types[:n_o], minlength=size), np.bincount(types[n_o:], minlength=size)
-        if (objects != goals).any():
-            t = int(np.argmax(objects != goals))
-            example = self.entity(int(np.argmax(types == t)))
+        if (goals > objects).any():
+            t = int(np.argmax(goals > objects))
+            example = self.entity(n_o + int(np.argmax(types[n_o:] == t)))
             raise SceneError(
-                "count_mismatch",
-                f"type {t} has {objects[t]} objects but {goals[t]} goals; they must be equal",
+                "goals_exceed_objects",
+                f"type {t} has {goals[t]} goals but only {objects[t]} objects to fill them",
                 example.id,
             )
         dist = self._pairwise[0]
         for block in (slice(0, n_o), slice(n_o, len(ids))):
             within = dist[block, block]
-            if np.count_nonzero(within < COINCIDE_TOL_M) > len(within):  # more than the diagonal
+            if np.count_nonzero(within < COINCIDE_TOL * self.edge) > len(within):  # more than the diagonal
                 within = within + np.eye(len(within)) * 1e9
                 i, j = (int(k) + block.start for k in np.unravel_index(np.argmin(within), within.shape))
                 first, second = self.entity(i), self.entity(j)
                 raise SceneError(
                     "overlap", f"{first.kind}s {first.id!r} and {second.id!r} occupy one place", second.id
                 )
+        self._check_interpenetration()
+        self._check_support()
+
+    def _check_workspace(self, workspace: Workspace) -> None:
+        margin = WORKSPACE_MARGIN * self.edge
+        x, y = self.positions[:, 0], self.positions[:, 1]
+        outside = (
+            (x < workspace.x[0] - margin)
+            | (x > workspace.x[1] + margin)
+            | (y < workspace.y[0] - margin)
+            | (y > workspace.y[1] + margin)
+        )
+        if outside.any():
+            e = self.entity(int(np.argmax(outside)))
+            raise SceneError(
+                "outside_workspace",
+                f"{e.kind} {e.id!r} at x={e.position[0]:.3g}, y={e.position[1]:.3g} m is outside the "
+                f"workspace x {workspace.x[0]}..{workspace.x[1]}, y {workspace.y[0]}..{workspace.y[1]} m",
+                e.id,
+            )
+
+    def _check_interpenetration(self) -> None:
+        """Two upright cubes of one kind overlap when their heights overlap and their yawed squares
+        do (separating axes: the four edge normals of the two squares)."""
+        _, dxy, dz = self._pairwise
+        edge, n_o = self.edge, self.n_objects
+        same_kind = np.zeros_like(dxy, dtype=bool)
+        same_kind[:n_o, :n_o] = same_kind[n_o:, n_o:] = True
+        depth_z = edge - np.abs(dz)
+        close = np.triu(same_kind & (depth_z > PENETRATION_TOL * edge) & (dxy < math.sqrt(2) * edge), 1)
+        if not close.any():
+            return
+        w, qx, qy, qz = self.orientations.T
+        yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy**2 + qz**2))
+        for i, j in zip(*np.nonzero(close), strict=True):
+            axes = np.array([yaw[i], yaw[i] + math.pi / 2, yaw[j], yaw[j] + math.pi / 2])
+            normals = np.stack([np.cos(axes), np.sin(axes)], axis=1)
+            centre_gap = np.abs(normals @ (self.positions[i, :2] - self.positions[j, :2]))
+            radius_i = 0.5 * edge * (np.abs(np.cos(axes - yaw[i])) + np.abs(np.sin(axes - yaw[i])))
+            radius_j = 0.5 * edge * (np.abs(np.cos(axes - yaw[j])) + np.abs(np.sin(axes - yaw[j])))
+            depth_xy = float((radius_i + radius_j - centre_gap).min())
+            if min(depth_xy, float(depth_z[i, j])) > PENETRATION_TOL * edge:
+                first, second = self.entity(int(i)), self.entity(int(j))
+                raise SceneError(
+                    "interpenetrating",
+                    f"{first.kind}s {first.id!r} and {second.id!r} overlap by {depth_xy * 1e3:.1f} mm: "
+                    "two solid cubes cannot",
+                    second.id,
+                )
+
+    def _check_support(self) -> None:
+        """Every cube lies on the table (the plane under the lowest cube) or rests on cubes of its kind."""
+        if not len(self):
+            return
+        edge = self.edge
+        bottoms = self.positions[:, 2] - edge / 2
+        on_table = np.abs(bottoms - bottoms.min()) < REST_Z_TOL * edge
+        obj_on_obj, goal_on_goal = self.rests_on()
+        resting = np.concatenate([obj_on_obj.any(axis=1), goal_on_goal.any(axis=1)])
+        floating = ~(on_table | resting)
+        if floating.any():
+            e = self.entity(int(np.argmax(floating)))
+            gap = bottoms[int(np.argmax(floating))] - bottoms.min()
+            raise SceneError(
+                "floating",
+                f"{e.kind} {e.id!r} is {gap * 1e3:.0f} mm above the table with no {e.kind} under it",
+                e.id,
+            )
 
     def move(self, object_index: int, goal_index: int) -> Scene:
         """The scene after an object has been put into a goal (it takes the goal's pose)."""
         node = self.n_objects + goal_index
+        return self.moved(object_index, self.positions[node], self.orientations[node])
+
+    def moved(self, object_index: int, position: Sequence[float], orientation: Sequence[float]) -> Scene:
+        """The scene after an object has been put at ``position`` (a goal's, or a spot on the table)."""
         positions, orientations = self.positions.copy(), self.orientations.copy()
-        positions[object_index], orientations[object_index] = positions[node], orientations[node]
-        return Scene.from_arrays(self.ids, self.n_objects, self.types, positions, orientations)
+        positions[object_index], orientations[object_index] = position, orientation
+        return Scene.from_arrays(self.ids, self.n_objects, self.types, positions, orientations, self.edge)
 
 
 def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
@@ -282,7 +387,7 @@ class Layout:
         if n_o and n_g:
             dist = scene.object_goal_distance()
             nearest = dist.argmin(axis=1)
-            inside = dist[np.arange(n_o), nearest] < INSIDE_TOL_M
+            inside = dist[np.arange(n_o), nearest] < INSIDE_TOL * scene.edge
             object_goal[inside] = nearest[inside]
         object_types, goal_types = scene.types[:n_o], scene.types[n_o:]
         misplaced = misfilled = 0
@@ -375,9 +480,10 @@ class TaskState:
 
     @property
     def done(self) -> bool:
-        """Every goal holds an object of its type (valid moves only ever fill a goal with its type)."""
+        """Every goal holds an object of its type (valid moves only ever fill a goal with its type);
+        objects no goal asks for may be left over."""
         all_goals = (1 << len(self.layout.goal_types)) - 1
-        return self.occupied == all_goals and self.remaining == 0 and not self.layout.misplaced_objects
+        return self.occupied == all_goals and not self.layout.misplaced_objects
 
     @property
     def deadlocked(self) -> bool:
@@ -399,23 +505,62 @@ class TaskState:
 
 
 class SearchBudgetExceeded(RuntimeError):
-    """The feasibility search visited more states than it was allowed to."""
+    """The search visited more states than it was allowed to."""
+
+
+@dataclass(frozen=True)
+class Outlook:
+    """What it takes to finish a task from one state.
+
+    ``completable``: valid placements and set-asides can fill every goal (not so when an object
+    sits in a goal of another type). ``set_asides``: the fewest set-asides of any plan when
+    ``exact``; when the search ran out of its budget, the set-asides of a plan found greedily, with
+    ``lower_bound`` proved (no plan needs fewer). ``visited``: states the search looked at.
+    """
+
+    completable: bool
+    set_asides: int
+    lower_bound: int
+    exact: bool
+    visited: int
+
+    @property
+    def direct(self) -> bool:
+        """Placements alone finish the task."""
+        return self.completable and self.set_asides == 0
+
+
+_NEVER = 1 << 30
 
 
 @dataclass
 class Feasibility:
-    """Memoised depth-first search: can a state still be completed with valid moves?
+    """Memoised depth-first search: can a state be completed, with at most k set-asides?
 
-    One instance serves one layout (one task); its memo is shared by every state of that task,
-    so an expert or a guard asking at each step pays for each state once. The search applies the
-    rule of ``TaskState.moves`` incrementally: a move can only free the objects under the one it
-    takes and open the goals above the one it fills, so each step looks at those and no others.
+    A *placement* puts a pickable object into an open goal of its type (``TaskState.moves``); a
+    *set-aside* takes a pickable object off its stack onto a free spot of the table, where it blocks
+    nothing and stays pickable. Abstract states are four bitmasks over one layout: objects still to
+    be moved, goals occupied, objects set aside, and *fresh* objects (those the last placement made
+    pickable, plus those set-asides since made pickable).
+
+    Two facts keep the search small. A set-aside done later could as well have been done in the step
+    its object became pickable (nothing ever lands on an object stack, and a set-aside only frees
+    sooner what is under it), so a plan sets an object aside only while it is fresh. And setting
+    aside an object that rests on nothing still to be moved frees nothing, so it is never tried.
+
+    One instance serves one layout (one task); its memo is shared by every question asked of it, so
+    a guard asking about each candidate move pays for each state once. Placements are applied
+    incrementally: a move can only free the objects under the one it takes and open the goals above
+    the one it fills, so each step looks at those and no others. ``budget`` bounds the states
+    visited over the instance's life (``SearchBudgetExceeded``).
     """
 
     layout: Layout
     budget: int | None = None
     visited: int = 0
-    _memo: dict[tuple[int, int], bool] = field(default_factory=dict)
+    _direct: dict[tuple[int, int, int], bool] = field(default_factory=dict)
+    _bounded: dict[tuple[int, int, int, int], tuple[int, int]] = field(default_factory=dict)
+    """(fewest set-asides proved enough, most proved too few) per state with its fresh objects."""
 
     def __post_init__(self) -> None:
         layout = self.layout
@@ -426,25 +571,146 @@ class Feasibility:
             by_type.setdefault(t, [0, 0])[1] |= 1 << g
         self._by_type = [(objects, goals) for objects, goals in by_type.values()]
         self._all_goals = (1 << len(layout.goal_types)) - 1
+        self._resting = sum(1 << o for o, under in enumerate(layout.object_supports) if under)
+
+    # Questions ----------------------------------------------------------------------------------
 
     def completable(self, state: TaskState) -> bool:
-        remaining, occupied = state.remaining, state.occupied
-        pickable = sum(1 << o for o in state.pickable())
-        open_goals = sum(1 << g for g in state.open_goals())
-        return self._search(remaining, occupied, pickable, open_goals)
+        """Placements alone can finish the task."""
+        return self.finishable(state, 0)
 
-    def _search(self, remaining: int, occupied: int, pickable: int, open_goals: int) -> bool:
-        key = (remaining, occupied)
-        known = self._memo.get(key)
-        if known is not None:
+    def good_moves(self, state: TaskState) -> list[tuple[int, int]]:
+        """The valid placements after which placements alone can still finish the task."""
+        return self.good_placements(state, 0)
+
+    def finishable(self, state: TaskState, set_asides: int, aside: int = 0) -> bool:
+        """Placements and at most ``set_asides`` set-asides can finish the task; ``aside`` is a
+        bitmask of objects already set aside (as a hypothesis on this layout)."""
+        remaining, occupied = state.remaining, state.occupied
+        pickable = self._pickable(remaining, aside)
+        return self._search(remaining, occupied, aside, pickable, self._open(state), pickable, set_asides)
+
+    def good_placements(self, state: TaskState, set_asides: int) -> list[tuple[int, int]]:
+        """The valid placements after which at most ``set_asides`` set-asides still finish the task."""
+        return [(o, g) for o, g in state.moves() if self.finishable(state.apply(o, g), set_asides)]
+
+    def good_set_asides(self, state: TaskState, set_asides: int) -> list[int]:
+        """The objects whose set-aside leaves a task that ``set_asides - 1`` more can finish."""
+        if set_asides < 1:
+            return []
+        return [
+            o
+            for o in self.set_aside_candidates(state)
+            if self.finishable(state, set_asides - 1, aside=1 << o)
+        ]
+
+    def set_aside_candidates(self, state: TaskState) -> list[int]:
+        """Pickable objects resting on an object still to be moved (setting aside others frees nothing)."""
+        supports = self.layout.object_supports
+        return [o for o in state.pickable() if supports[o] & state.remaining]
+
+    def outlook(self, state: TaskState) -> Outlook:
+        """The fewest set-asides that finish the task, by iterative deepening on their number."""
+        if not self._enough_objects(state):
+            return Outlook(False, 0, 0, True, self.visited)
+        most = bin(self._resting & state.remaining).count("1")  # every one of them set aside: all free
+        for k in range(most + 1):
+            try:
+                if self.finishable(state, k):
+                    return Outlook(True, k, k, True, self.visited)
+            except SearchBudgetExceeded:
+                return Outlook(True, max(k, self.greedy_set_asides(state)), k, False, self.visited)
+        raise AssertionError("with every resting object set aside, every object is free")
+
+    def greedy_set_asides(self, state: TaskState) -> int:
+        """The set-asides of a plan found without search: place while any placement is valid, else set
+        aside the candidate that frees an object some open goal takes (or else the first)."""
+        layout = self.layout
+        ot, gt = layout.object_types, layout.goal_types
+        remaining, occupied, aside = state.remaining, state.occupied, 0
+        count = 0
+        while occupied != self._all_goals:
+            pickable = self._pickable(remaining, aside)
+            open_goals = self._open_masks(occupied)
+            placement = next(
+                ((o, g) for o in _bits(pickable) for g in _bits(open_goals) if ot[o] == gt[g]), None
+            )
+            if placement is not None:
+                remaining &= ~(1 << placement[0])
+                aside &= ~(1 << placement[0])
+                occupied |= 1 << placement[1]
+                continue
+            candidates = [o for o in _bits(pickable & ~aside) if layout.object_supports[o] & remaining]
+            wanted = {gt[g] for g in _bits(open_goals)}
+            useful = [
+                o
+                for o in candidates
+                if any(ot[b] in wanted for b in _bits(layout.object_supports[o] & remaining))
+            ]
+            aside |= 1 << (useful or candidates)[0]
+            count += 1
+        return count
+
+    # The search ---------------------------------------------------------------------------------
+
+    def _enough_objects(self, state: TaskState) -> bool:
+        """No object sits in a goal of another type, and every type has objects left for its goals."""
+        if self.layout.misplaced_objects:
+            return False
+        return all(
+            bin(state.remaining & objects).count("1") >= bin(goals & ~state.occupied).count("1")
+            for objects, goals in self._by_type
+        )
+
+    def _pickable(self, remaining: int, aside: int) -> int:
+        blocking = remaining & ~aside
+        blockers = self.layout.object_blockers
+        return sum(1 << o for o in _bits(remaining) if aside >> o & 1 or not blockers[o] & blocking)
+
+    def _open_masks(self, occupied: int) -> int:
+        return sum(
+            1 << g
+            for g, supports in enumerate(self.layout.goal_supports)
+            if not occupied >> g & 1 and not supports & ~occupied
+        )
+
+    def _open(self, state: TaskState) -> int:
+        return sum(1 << g for g in state.open_goals())
+
+    def _search(
+        self, remaining: int, occupied: int, aside: int, pickable: int, open_goals: int, fresh: int, k: int
+    ) -> bool:
+        direct_key = (remaining, occupied, aside)
+        known = self._direct.get(direct_key)
+        if known is not None and (known or not k):
             return known
+        if k:
+            key = (remaining, occupied, aside, fresh)
+            enough, too_few = self._bounded.get(key, (_NEVER, -1))
+            if enough <= k:
+                return True
+            if too_few >= k:
+                return False
         self.visited += 1
         if self.budget is not None and self.visited > self.budget:
-            raise SearchBudgetExceeded(f"feasibility search exceeded {self.budget} states")
-        if not remaining:
-            result = occupied == self._all_goals and not self.layout.misplaced_objects
-            self._memo[key] = result
+            raise SearchBudgetExceeded(f"the plan search exceeded {self.budget} states")
+        if occupied == self._all_goals:
+            result = not self.layout.misplaced_objects
+            self._direct[direct_key] = result
             return result
+        found = self._place(remaining, occupied, aside, pickable, open_goals, k) or (
+            k > 0 and self._set_aside(remaining, occupied, aside, pickable, open_goals, fresh, k)
+        )
+        if not k:
+            self._direct[direct_key] = found
+        else:
+            enough, too_few = self._bounded.get(key, (_NEVER, -1))
+            self._bounded[key] = (min(enough, k), too_few) if found else (enough, max(too_few, k))
+        return found
+
+    def _place(
+        self, remaining: int, occupied: int, aside: int, pickable: int, open_goals: int, k: int
+    ) -> bool:
         # Bits are walked lowest first (``m & -m``) rather than as index lists: this loop is the
         # guard's cost per decision.
         layout = self.layout
@@ -458,13 +724,17 @@ class Feasibility:
                 taken = candidates & -candidates
                 candidates ^= taken
                 o = taken.bit_length() - 1
-                left, freed = remaining ^ taken, pickable ^ taken
-                under = supports[o]
-                while under:
-                    below = under & -under
-                    under ^= below
-                    if left & below and not blockers[below.bit_length() - 1] & left:
-                        freed |= below
+                left = remaining ^ taken
+                freed = 0
+                if not aside & taken:  # a set-aside object is off its stack: it frees nothing now
+                    blocking = left & ~aside
+                    under = supports[o]
+                    while under:
+                        below = under & -under
+                        under ^= below
+                        if left & below and not blockers[below.bit_length() - 1] & blocking:
+                            freed |= below
+                now_pickable, still_aside = (pickable ^ taken) | freed, aside & ~taken
                 goals = targets
                 while goals:
                     put = goals & -goals
@@ -477,12 +747,42 @@ class Feasibility:
                         over ^= above
                         if not filled & above and not goal_supports[above.bit_length() - 1] & ~filled:
                             opened |= above
-                    if self._search(left, filled, freed, opened):
-                        self._memo[key] = True
+                    if self._search(left, filled, still_aside, now_pickable, opened, freed, k):
                         return True
-        self._memo[key] = False
         return False
 
-    def good_moves(self, state: TaskState) -> list[tuple[int, int]]:
-        """The valid moves after which the task can still be completed."""
-        return [(o, g) for o, g in state.moves() if self.completable(state.apply(o, g))]
+    def _set_aside(
+        self, remaining: int, occupied: int, aside: int, pickable: int, open_goals: int, fresh: int, k: int
+    ) -> bool:
+        blockers, supports = self.layout.object_blockers, self.layout.object_supports
+        candidates = fresh & pickable & ~aside & self._resting
+        while candidates:
+            taken = candidates & -candidates
+            candidates ^= taken
+            o = taken.bit_length() - 1
+            if not supports[o] & remaining:
+                continue
+            now_aside = aside | taken
+            blocking = remaining & ~now_aside
+            freed = 0
+            under = supports[o]
+            while under:
+                below = under & -under
+                under ^= below
+                if remaining & below and not blockers[below.bit_length() - 1] & blocking:
+                    freed |= below
+            if self._search(
+                remaining, occupied, now_aside, pickable | freed, open_goals, (fresh ^ taken) | freed, k - 1
+            ):
+                return True
+        return False
+
+
+def _bits(mask: int) -> list[int]:
+    """The indices of the set bits of ``mask``, lowest first."""
+    out = []
+    while mask:
+        low = mask & -mask
+        out.append(low.bit_length() - 1)
+        mask ^= low
+    return out

@@ -40,14 +40,16 @@ def tasks():
 
 def test_the_expert_scores_one_everywhere(tasks):
     replay, strict = replay_scores(ScriptedPolicy(expert), tasks, np.random.default_rng(0))
-    eoe, completed, _, _ = play(ScriptedPolicy(expert), tasks, guard=False)
+    episodes = play(ScriptedPolicy(expert), tasks, guard=False)
+    eoe, completed = episodes.accuracy, episodes.completed
     assert replay == strict == eoe == [1.0] * len(tasks)
     assert all(completed)
 
 
 def test_an_always_invalid_policy_scores_zero(tasks):
     replay, strict = replay_scores(ScriptedPolicy(invalid), tasks, np.random.default_rng(0))
-    eoe, completed, _, _ = play(ScriptedPolicy(invalid), tasks, guard=False)
+    episodes = play(ScriptedPolicy(invalid), tasks, guard=False)
+    eoe, completed = episodes.accuracy, episodes.completed
     assert replay == strict == eoe == [0.0] * len(tasks)
     assert not any(completed)
 
@@ -60,7 +62,8 @@ def test_end_of_episode_counts_every_move_after_the_first_error_as_wrong():
         calls["n"] += 1
         return invalid(state, scene) if calls["n"] == 3 else expert(state, scene)
 
-    eoe, completed, _, _ = play(ScriptedPolicy(wrong_at_third), [scene], guard=False)
+    episodes = play(ScriptedPolicy(wrong_at_third), [scene], guard=False)
+    eoe, completed = episodes.accuracy, episodes.completed
     assert eoe == [0.5]  # two right, then the third and fourth count as wrong
     assert completed == [False]
 
@@ -69,7 +72,8 @@ def test_the_papers_metrics_forgive_a_valid_move_into_a_deadlock_and_ours_do_not
     scene = stacks([[1, 0], [0]], [[0, 1, 0]])  # one of the two first moves deadlocks
     policy = ScriptedPolicy(valid_but_careless)
     replay, strict = replay_scores(policy, [scene], np.random.default_rng(0))
-    eoe, completed, _, _ = play(policy, [scene], guard=False)
+    episodes = play(policy, [scene], guard=False)
+    eoe, completed = episodes.accuracy, episodes.completed
     assert replay == [1.0] and eoe == [1.0]
     assert strict[0] < 1.0
     assert completed == [False]

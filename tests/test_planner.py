@@ -17,8 +17,16 @@ def untrained():
 def test_done_and_deadlock_statuses(untrained):
     done = stacks([[0]], [[0]]).move(0, 0)
     assert untrained.decide(done).status == "done"
-    stuck = untrained.decide(stacks([[0, 1]], [[0, 1]]))
+    # No placement is valid: raw, a deadlock; guarded, the type-1 cube on top is set aside.
+    blocked = stacks([[0, 1]], [[0, 1]])
+    stuck = untrained.decide(blocked, guard=False)
     assert stuck.status == "deadlock" and stuck.object is None and stuck.goal is None
+    freed = untrained.decide(blocked)
+    assert (freed.status, freed.action, freed.object.id, freed.goal) == ("ok", "set_aside", "o1", None)
+    # An object in a goal of another type can never be undone: a deadlock even for the guard.
+    wrong = stacks([[1], [0]], [[0], [1]]).move(0, 0)
+    lost = untrained.decide(wrong)
+    assert lost.status == "deadlock" and lost.outlook is not None and not lost.outlook.completable
 
 
 def test_raw_decisions_are_the_argmax_of_each_gnn(untrained):

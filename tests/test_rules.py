@@ -129,7 +129,7 @@ def test_the_search_budget_is_enforced():
 @pytest.mark.parametrize(
     ("scene", "code", "entity"),
     [
-        (stacks([[0, 1]], [[0, 0]]), "count_mismatch", "o0"),
+        (stacks([[0, 1]], [[0, 0]]), "goals_exceed_objects", "g0"),
         (stacks([[0, 7]], [[0, 7]]), "type_out_of_range", "o1"),
         (
             Scene(

@@ -1,0 +1,65 @@
+"""Free spots on the table, where a set-aside cube can go.
+
+A spot is a cube-centre position on the table plane (the plane under the lowest cube of the scene),
+inside the workspace by one edge, and at least ``clearance_m`` (centre to centre, horizontally)
+from every object and every goal of the scene — filled or not, so a spot is never where a goal
+will need the space — so that the hand reaches it past its neighbours. Of the spots at least
+``preferred_clearance_m`` clear, the one nearest to the cube's current place is taken (the
+shortest carry); when there is none, the most open spot.
+
+The clearances are the hand's, not the cube's: the Panda's fingers open to twice the edge and
+pass ~2.5 cm beside the cube, and its hand reaches 10 cm across the finger axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pickgraph.policy.scene import Scene, Workspace
+
+
+@dataclass(frozen=True)
+class TableArea:
+    """Where set-aside cubes may go: the cell's workspace and the hand's clearances (metres)."""
+
+    workspace: Workspace = field(default_factory=Workspace)
+    clearance_m: float = 0.05
+    """Smallest horizontal centre distance from a spot to any cube of the scene."""
+    preferred_clearance_m: float = 0.08
+    """Spots this clear are preferred, nearest first; below it, the most open spot is taken."""
+    step_m: float = 0.005
+    """Grid of candidate spots."""
+
+
+def free_spot(scene: Scene, obj: int, area: TableArea) -> tuple[float, float, float] | None:
+    """A free table spot for object ``obj`` of ``scene``, or None when the table has none left.
+
+    Shapes:
+        scene positions [n, 3]; the grid of candidates [k, 2] with k ~ (0.4 / step)^2.
+    """
+    edge = scene.edge
+    (x0, x1), (y0, y1) = area.workspace.x, area.workspace.y
+    xs = np.arange(x0 + edge, x1 - edge + 1e-9, area.step_m)
+    ys = np.arange(y0 + edge, y1 - edge + 1e-9, area.step_m)
+    if not len(xs) or not len(ys):
+        return None
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    others = np.delete(scene.positions[:, :2], obj, axis=0)
+    if len(others):
+        gap = np.sqrt(((grid[:, None, :] - others[None, :, :]) ** 2).sum(axis=-1)).min(axis=1)
+    else:
+        gap = np.full(len(grid), np.inf)
+    here = scene.positions[obj, :2]
+    roomy = gap >= area.preferred_clearance_m
+    if roomy.any():
+        candidates = np.flatnonzero(roomy)
+        best = candidates[np.argmin(((grid[candidates] - here) ** 2).sum(axis=1))]
+    elif gap.max() >= area.clearance_m:
+        best = int(np.argmax(gap))
+    else:
+        return None
+    table = float(scene.positions[:, 2].min()) - edge / 2
+    x, y = grid[best]
+    return float(x), float(y), table + edge / 2

@@ -1,0 +1,145 @@
+"""Set-aside moves: the fewest that finish a task, the spots they go to, and tasks with spare cubes."""
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from pickgraph.policy.evaluation import play
+from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
+from pickgraph.policy.planner import Planner
+from pickgraph.policy.scene import Feasibility, Layout, SceneError, TaskState
+from pickgraph.policy.table import TableArea, free_spot
+from tests.helpers import stacks
+
+
+def _fewest_set_asides(layout: Layout, remaining: int, occupied: int) -> int | None:
+    """The definition, by 0-1 breadth-first search over (remaining, occupied, set aside): any
+    pickable object may be set aside at any time (cost 1), placements cost 0. None: impossible."""
+    n_o, n_g = len(layout.object_types), len(layout.goal_types)
+    all_goals = (1 << n_g) - 1
+    if layout.misplaced_objects:
+        return None
+    start = (remaining, occupied, 0)
+    best = {start: 0}
+    queue = deque([start])
+    while queue:
+        rem, occ, aside = queue.popleft()
+        cost = best[(rem, occ, aside)]
+        if occ == all_goals:
+            return cost
+        blocking = rem & ~aside
+        pickable = [
+            o
+            for o in range(n_o)
+            if rem >> o & 1 and (aside >> o & 1 or not layout.object_blockers[o] & blocking)
+        ]
+        open_goals = [g for g in range(n_g) if not occ >> g & 1 and not layout.goal_supports[g] & ~occ]
+        steps = [
+            ((rem & ~(1 << o), occ | 1 << g, aside & ~(1 << o)), 0)
+            for o in pickable
+            for g in open_goals
+            if layout.object_types[o] == layout.goal_types[g]
+        ] + [((rem, occ, aside | 1 << o), 1) for o in pickable if not aside >> o & 1]
+        for state, step in steps:
+            if cost + step < best.get(state, 1 << 30):
+                best[state] = cost + step
+                (queue.appendleft if step == 0 else queue.append)(state)
+    return None
+
+
+def _random_task(rng: np.random.Generator):
+    n = int(rng.integers(2, 8))
+    spec = TaskSpec(type_slots=3, types=(1, 3), objects=(n, n), region="anywhere")
+    return sample_unfiltered_task(spec, rng, spare=int(rng.integers(0, 3)) if n > 3 else 0)
+
+
+def test_the_search_finds_the_fewest_set_asides_of_the_definition():
+    rng = np.random.default_rng(3)
+    needed = []
+    for _ in range(200):
+        state = TaskState.of(_random_task(rng))
+        expected = _fewest_set_asides(state.layout, state.remaining, state.occupied)
+        outlook = Feasibility(state.layout).outlook(state)
+        assert outlook.exact and outlook.completable
+        assert outlook.set_asides == expected
+        needed.append(expected)
+    assert needed.count(0) > 20 and max(needed) >= 3  # direct tasks and ones needing several
+
+
+def test_good_moves_keep_the_fewest_and_a_good_set_aside_saves_one():
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(200):
+        state = TaskState.of(_random_task(rng))
+        search = Feasibility(state.layout)
+        k = search.outlook(state).set_asides
+        good = search.good_placements(state, k)
+        for o, g in state.moves():
+            after = state.apply(o, g)
+            fewest = _fewest_set_asides(state.layout, after.remaining, after.occupied)
+            assert ((o, g) in good) == (fewest == k)
+        if not good:
+            assert k > 0 and search.good_set_asides(state, k)
+            checked += 1
+    assert checked > 10
+
+
+def test_guarded_episodes_finish_unfiltered_tasks_with_the_fewest_set_asides():
+    planner = Planner.random(n_types=4, seed=2)
+    rng = np.random.default_rng(8)
+    spec = TaskSpec(type_slots=4, types=(3, 3), objects=(8, 8), region="anywhere")
+    tasks = [sample_unfiltered_task(spec, rng, spare=int(rng.integers(0, 2))) for _ in range(30)]
+    optimum = [Feasibility(TaskState.of(t).layout).outlook(TaskState.of(t)).set_asides for t in tasks]
+    result = play(planner, tasks, guard=True)
+    assert all(result.completed)
+    assert result.set_asides == optimum
+    assert sum(optimum) > 10
+
+
+def test_a_set_aside_goes_to_a_free_table_spot_and_says_why():
+    scene = stacks([[0, 1]], [[0, 1]])  # type 1 must wait for type 0, which is under it
+    decision = Planner.random(n_types=4, seed=1).decide(scene)
+    assert decision.action == "set_aside" and decision.object.id == "o1" and decision.goal is None
+    assert "o1 is set aside to free o0" in decision.correction
+    assert decision.outlook.set_asides == 1 and decision.outlook.exact and not decision.outlook.direct
+    (x, y, z), _ = decision.target
+    area = TableArea()
+    assert area.workspace.x[0] < x < area.workspace.x[1] and area.workspace.y[0] < y < area.workspace.y[1]
+    assert z == pytest.approx(scene.positions[:, 2].min())  # on the table
+    others = np.delete(scene.positions[:, :2], 1, axis=0)
+    assert np.linalg.norm(others - [x, y], axis=1).min() >= area.clearance_m
+
+
+def test_a_full_table_has_no_free_spot():
+    scene = stacks([[0, 1]], [[0, 1]])
+    tiny = TableArea(clearance_m=0.5, preferred_clearance_m=0.6)
+    assert free_spot(scene, 1, tiny) is None
+    planner = Planner.random(n_types=4, seed=1)
+    planner.table = tiny
+    decision = planner.decide(scene)
+    assert decision.refusal is not None and decision.refusal.code == "no_free_spot"
+    assert decision.refusal.entity == "o1"
+
+
+def test_spare_objects_stay_and_more_goals_than_objects_are_refused():
+    spare = stacks([[0, 0], [1]], [[0, 1]])  # one type-0 cube is spare
+    state = TaskState.of(spare)
+    assert Feasibility(state.layout).outlook(state).set_asides == 0
+    done = spare.move(1, 0).move(2, 1)
+    assert TaskState.of(done).done  # o0 left over
+    with pytest.raises(SceneError) as info:
+        stacks([[0], [1]], [[0, 1, 1]]).validate(n_types=4)
+    assert info.value.code == "goals_exceed_objects" and "type 1" in info.value.message
+
+
+def test_the_budget_bounds_the_search_and_the_outlook_says_what_it_proved():
+    rng = np.random.default_rng(0)
+    spec = TaskSpec(type_slots=8, types=(8, 8), objects=(18, 18), region="anywhere")
+    task = sample_unfiltered_task(spec, rng)
+    state = TaskState.of(task)
+    exact = Feasibility(state.layout).outlook(state)
+    bounded = Feasibility(state.layout, budget=50).outlook(state)
+    assert exact.exact and exact.set_asides > 2
+    assert not bounded.exact and bounded.lower_bound <= exact.set_asides <= bounded.set_asides
+    assert bounded.visited <= 51
