@@ -3,9 +3,12 @@
 Starts a planner service (the shipped model, guard on) on a loopback port, with zenoh's multicast
 scouting off; opens a client; lays out a task in a robot cell (the ``sapien`` physics cell by default,
 any ``pickgraph.sim`` plugin by name); shows the service the goal configuration once; then, until
-every goal is filled, asks the service which cube to pick and where to place it, plans the
+every goal is filled, asks the service which cube to pick and where to put it — into a goal, or
+set aside on a free spot of the table when no direct move can finish the task — plans the
 pick-and-place with the ``panda`` motion plugin, and executes it in the cell, which reports what
 it carried where. Each step is printed; the end compares the cell with the goal configuration.
+Tasks are drawn as a user sets them up (object stacks, goal stacks and types independent: three
+in four 12-cube tasks need set-asides); ``--filtered`` draws only tasks direct moves can finish.
 
 With ``--rgbd`` the client sees the cell only through a camera (the ray-casting camera of
 ``pickgraph.plugins.sim.camera``): the service's ``hsv`` perception plugin reads the picture of the
@@ -16,14 +19,23 @@ from __future__ import annotations
 
 import argparse
 import socket
+import sys
 import time
 from pathlib import Path
 
+MAX_DEMO_OBJECTS = 40
+"""Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--objects", type=int, default=12, help="cubes in the task (default 12)")
+    parser.add_argument("--objects", type=int, default=12, help="cubes in the task, 1..40 (default 12)")
     parser.add_argument("--types", type=int, default=4, help="cube types (colours) in the task (default 4)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the task layout")
+    parser.add_argument(
+        "--filtered",
+        action="store_true",
+        help="draw only tasks that direct moves can finish (the paper's generator); default: unfiltered",
+    )
     parser.add_argument(
         "--cell",
         default="sapien",
@@ -52,8 +64,9 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.clients.client import PickgraphClient, PickgraphError
     from pickgraph.plugins import registry
     from pickgraph.plugins.sim.camera import RayCastCamera, default_camera
-    from pickgraph.policy.generator import TaskSpec, sample_task
+    from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.threads import configure_threads
     from pickgraph.proto.frames import RgbdFrame
     from pickgraph.proto.messages import SceneGraph
     from pickgraph.proto.motion import MotionRequest
@@ -62,18 +75,32 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.service.server import PlannerService
     from pickgraph.service.settings import ServiceSettings
 
+    if not 1 <= args.objects <= MAX_DEMO_OBJECTS:
+        print(f"error: --objects must be 1..{MAX_DEMO_OBJECTS}, got {args.objects}", file=sys.stderr)
+        return 2
+    if not 1 <= args.types <= args.objects:
+        print(f"error: --types must be 1..{args.objects} (the cubes), got {args.types}", file=sys.stderr)
+        return 2
+    configure_threads(1)
     planner = Planner.load(args.model)
     if args.types > planner.n_types:
-        print(f"error: the model knows {planner.n_types} types, the task asks for {args.types}")
+        print(
+            f"error: the model knows {planner.n_types} types, the task asks for {args.types}", file=sys.stderr
+        )
         return 2
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     spec = TaskSpec(
         type_slots=planner.n_types, types=(args.types,) * 2, objects=(args.objects,) * 2, region="anywhere"
     )
-    task = sample_task(spec, np.random.default_rng(args.seed))
+    draw = sample_task if args.filtered else sample_unfiltered_task
+    task = draw(spec, np.random.default_rng(args.seed))
     graph = graph_of(task)
-    cell = registry.load("sim", args.cell)
-    motion = registry.load("motion", args.motion)
+    try:
+        cell = registry.load("sim", args.cell)
+        motion = registry.load("motion", args.motion)
+    except registry.PluginError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
     perception = registry.load("perception", "hsv", types=planner.n_types) if args.rgbd else None
     camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005) if args.rgbd else None
@@ -88,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
         # With a camera, the client memorises the goal configuration as the service reads it, once.
         shown = client.perceive(camera.render(goal)).scene if camera else goal
         print(f"task: {args.objects} cubes of {args.types} types, {len(goal.entities)} goals shown once")
-        for step in range(1, 2 * args.objects + 2):
+        set_asides, outlook = 0, None
+        for step in range(1, 2 * args.objects + 2):  # a plan sets each cube aside at most once
             current: SceneGraph | RgbdFrame = cell.observe()
             if camera:  # the client knows the cubes only from the picture, as the service reads it
                 current = camera.render(current)
@@ -101,13 +129,19 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  service refused the step: {error.code}: {error.message}{hint}")
                 return 1
             decide_ms.append((time.perf_counter() - t0) * 1e3)
+            if outlook is None and reply.outlook is not None:
+                outlook = reply.outlook
+                needed = "none" if outlook.direct else f"{outlook.set_asides}"
+                exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
+                print(f"  outlook: completable {outlook.completable}, set-asides needed: {needed}{exact}")
             if reply.status != "ok":
                 print(f"  service: {reply.status}")
                 break
-            assert reply.object is not None and reply.goal is not None
+            assert reply.object is not None and reply.target is not None
+            where = reply.goal.id if reply.goal is not None else "the table (set aside)"
             request = MotionRequest(
                 pick={"position": reply.object.position, "orientation": reply.object.orientation},
-                place={"position": reply.goal.position, "orientation": reply.goal.orientation},
+                place={"position": reply.target.position, "orientation": reply.target.orientation},
                 joint_positions=cell.joint_positions,
                 gripper_width=0.08,
                 obstacles=[e.position for e in (seen if camera else current).entities],  # type: ignore[union-attr]
@@ -116,18 +150,17 @@ def run(args: argparse.Namespace) -> int:
             try:
                 trajectory = motion.plan(request)
             except Exception as exc:  # a refusal carries a code; the loop cannot go on without a motion
-                print(
-                    f"  motion refused {reply.object.id} -> {reply.goal.id}: {getattr(exc, 'code', '')} {exc}"
-                )
+                print(f"  motion refused {reply.object.id} -> {where}: {getattr(exc, 'code', '')} {exc}")
                 return 1
             plan_ms.append((time.perf_counter() - t0) * 1e3)
             done = cell.execute(trajectory)
             robot_s += done.duration_s
-            note = f"  [corrected: {reply.correction}]" if reply.corrected else ""
+            set_asides += reply.action == "set_aside"
+            note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"
             print(
-                f"  {step:2d}. {reply.object.id} (type {reply.object.type}) -> {reply.goal.id}: "
+                f"  {step:2d}. {reply.object.id} (type {reply.object.type}) -> {where}: "
                 f"decide {decide_ms[-1]:.1f} ms, plan {plan_ms[-1]:.0f} ms, robot {done.duration_s:.1f} s"
-                f"{'  ' + done.message if done.message else ''}{note}"
+                f"{'  ' + done.message if done.message else ''}{note if reply.corrected else ''}"
             )
         final = cell.observe()
     cell.close()
@@ -136,8 +169,10 @@ def run(args: argparse.Namespace) -> int:
         any(t == g.type and np.linalg.norm(p - np.array(g.position)) < CUBE_EDGE_M / 2 for p, t in cubes)
         for g in goal.entities
     )
+    planned = f" of {outlook.set_asides} planned" if outlook is not None else ""
     print(
         f"goal configuration reached: {filled}/{len(goal.entities)} goals filled by a cube of their type; "
+        f"{set_asides} set-aside{'' if set_asides == 1 else 's'} executed{planned}; "
         f"decide p50 {np.median(decide_ms):.1f} ms (client round trip), motion planning p50 "
         f"{np.median(plan_ms) if plan_ms else float('nan'):.0f} ms, robot time {robot_s:.1f} s"
     )

@@ -47,6 +47,21 @@ class Summary:
 
 
 @dataclass
+class UnfilteredResult:
+    """Guarded play on unfiltered tasks: completion, and set-asides against the optimum."""
+
+    runs: int
+    completion: float
+    set_asides_mean: float
+    optimum_mean: float
+    """Over the tasks whose optimum the exact search found within OPTIMUM_SEARCH_BUDGET."""
+    optimum_share: float
+    """The share of tasks whose optimum was found."""
+    ratio: float
+    """Set-asides executed / the optimum, summed over the tasks whose optimum was found."""
+
+
+@dataclass
 class PointResult:
     label: str
     x: float
@@ -59,6 +74,8 @@ class PointResult:
     corrected_share: float
     """Share of the guarded run's decisions that the guard changed."""
     skipped: str | None = None
+    unfiltered: UnfilteredResult | None = None
+    """The guard on the point's unfiltered draws (tasks that may need set-asides)."""
 
     @staticmethod
     def skip(label: str, x: float, why: str) -> PointResult:
@@ -156,21 +173,6 @@ def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> Episodes:
 
 OPTIMUM_SEARCH_BUDGET = 2_000_000
 """States the evaluation's exact search for a task's fewest set-asides may visit."""
-
-
-@dataclass
-class UnfilteredResult:
-    """Guarded play on unfiltered tasks: completion, and set-asides against the optimum."""
-
-    runs: int
-    completion: float
-    set_asides_mean: float
-    optimum_mean: float
-    """Over the tasks whose optimum the exact search found within OPTIMUM_SEARCH_BUDGET."""
-    optimum_share: float
-    """The share of tasks whose optimum was found."""
-    ratio: float
-    """Set-asides executed / the optimum, summed over the tasks whose optimum was found."""
 
 
 def evaluate_unfiltered(planner: Planner, tasks: Sequence[Scene]) -> UnfilteredResult:

@@ -4,9 +4,15 @@
 reachable object and ``g* = argmax p_goal`` over the goals. Scenes are batched: one forward pass
 per GNN for any number of scenes.
 
-The guard (on by default, off for evaluation) makes the answer safe to execute: when the GNN's
-pair breaks the rule, or walks into a deadlock while a move that keeps the task completable
-exists, it is replaced by the best-scoring good pair and the decision says so and why.
+The guard (on by default, off for evaluation) makes the answer safe to execute and finishes any
+task. It first finds the task's *outlook*: the fewest set-asides (a cube taken off its stack onto a
+free spot of the table) with which valid placements can fill every goal — zero when direct moves
+can. When the GNN's pair breaks the rule, or needs more set-asides than the fewest, it is replaced
+by the best-scoring placement that does not; when no placement keeps to the fewest, the decision is
+to set aside the best-scoring object whose set-aside does, onto a free spot (``policy.table``).
+Every replacement says why. The search is bounded (``GUARD_SEARCH_BUDGET`` states per decision);
+beyond it the guard keeps to valid moves, sets aside only when no placement is valid, and the
+outlook states the proved lower bound beside the set-asides of a plan found greedily.
 """
 
 from __future__ import annotations
@@ -19,18 +25,30 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from threadpoolctl import threadpool_limits
 
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode, feature_size, mark_chosen
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
-from pickgraph.policy.scene import Entity, Feasibility, Scene, SearchBudgetExceeded, TaskState
+from pickgraph.policy.scene import (
+    Entity,
+    Feasibility,
+    Outlook,
+    Scene,
+    SceneError,
+    SearchBudgetExceeded,
+    TaskState,
+)
+from pickgraph.policy.table import TableArea, free_spot
 
 Status = Literal["ok", "done", "deadlock"]
 
-GUARD_SEARCH_BUDGET = 20_000
-"""States the guard's feasibility search may visit per decision before it settles for validity."""
+Action = Literal["place", "set_aside"]
+
+GUARD_SEARCH_BUDGET = 50_000
+"""States the guard's search may visit per decision (~4.5 µs a state here: ~0.25 s at most). On 200
+unfiltered 18-cube tasks of 4 types the fewest set-asides took at most 37,724 states (8 types:
+7,306); beyond the budget the guard settles for validity and a greedy plan."""
 
 
 class Scores(Mapping[str, float]):
@@ -56,6 +74,10 @@ class Scores(Mapping[str, float]):
 
 @dataclass(frozen=True)
 class Decision:
+    """``ok``: ``action`` ``place`` puts ``object`` into ``goal``; ``set_aside`` puts it on the table at
+    ``target`` (``goal`` is None). ``target`` is the pose the object is put at, either way.
+    ``refusal``: the decision cannot be carried out (no free spot left on the table)."""
+
     status: Status
     object: Entity | None
     goal: Entity | None
@@ -63,6 +85,10 @@ class Decision:
     goal_scores: Mapping[str, float]
     corrected: bool = False
     correction: str | None = None
+    action: Action = "place"
+    target: tuple[tuple[float, float, float], tuple[float, float, float, float]] | None = None
+    outlook: Outlook | None = None
+    refusal: SceneError | None = None
 
 
 @dataclass
@@ -72,12 +98,15 @@ class _Pending:
     scene: Scene
     state: TaskState
     features: np.ndarray
+    outlook: Outlook | None = None
     p_obj: np.ndarray | None = None
     p_goal: np.ndarray | None = None
     obj: int = -1
     goal: int = -1
     good: list[tuple[int, int]] | None = None
-    """The guard's good moves, once computed."""
+    """The placements the guard allows, once it has ruled on the GNN's pair."""
+    set_aside: bool = False
+    reason: str | None = None
 
     @cached_property
     def search(self) -> Feasibility:
@@ -114,25 +143,24 @@ def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
 class Planner:
     """Holds a trained two-GNN policy and answers decisions."""
 
-    def __init__(self, policy: TwoGNNPolicy, card: dict[str, Any], guard: bool = True, threads: int = 1):
+    def __init__(
+        self, policy: TwoGNNPolicy, card: dict[str, Any], guard: bool = True, table: TableArea | None = None
+    ):
         self.policy = policy.eval()
         self.card = card
         self.guard = guard
+        self.table = table or TableArea()
+        """The cell's workspace, which scenes must lie in, and where set-aside cubes may go."""
         self.n_types = policy.config.n_types
         self._width = feature_size(self.n_types)
-        torch.set_num_threads(threads)
-        torch.set_flush_denormal(True)
-        # numpy's BLAS too: its idle worker threads spin, and on a shared machine they take the core
-        # that the service's zenoh threads and the clients need (16 clients: 794 against 560 req/s).
-        threadpool_limits(threads, user_api="blas")
         self._gnn_obj = inference(policy.gnn_obj)
         self._gnn_goal = inference(policy.gnn_goal)
 
     @classmethod
-    def load(cls, path: str | Path | None = None, guard: bool = True, threads: int = 1) -> Planner:
-        """The model at ``path`` (the shipped default when None)."""
+    def load(cls, path: str | Path | None = None, guard: bool = True) -> Planner:
+        """The model at ``path`` (the shipped default when None); threads: ``policy.threads``."""
         model = checkpoint.load(path)
-        return cls(model.policy, model.card, guard=guard, threads=threads)
+        return cls(model.policy, model.card, guard=guard)
 
     @classmethod
     def random(cls, n_types: int = 5, seed: int = 0, guard: bool = True) -> Planner:
@@ -146,7 +174,7 @@ class Planner:
         return str(self.card["model_id"])
 
     def validate(self, scene: Scene) -> None:
-        scene.validate(self.n_types)
+        scene.validate(self.n_types, self.table.workspace)
 
     def decide(self, scene: Scene, guard: bool | None = None) -> Decision:
         return self.decide_batch([scene], guard)[0]
@@ -171,10 +199,16 @@ class Planner:
         decisions: list[Decision | None] = [None] * len(scenes)
         pending: dict[int, _Pending] = {}
         for k, (scene, state) in enumerate(zip(scenes, states, strict=True)):
-            if state.done or state.deadlocked:
-                decisions[k] = Decision("done" if state.done else "deadlock", None, None, {}, {})
+            if state.done:
+                decisions[k] = Decision("done", None, None, {}, {})
+                continue
+            p = _Pending(scene, state, encode(scene, state, self.n_types))
+            if guard:
+                p.outlook = p.search.outlook(state)
+            if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
+                decisions[k] = Decision("deadlock", None, None, {}, {}, outlook=p.outlook)
             else:
-                pending[k] = _Pending(scene, state, encode(scene, state, self.n_types))
+                pending[k] = p
         if pending:
             x, mask = _batch([p.features for p in pending.values()], self._width)
             probs = _sigmoid(self._gnn_obj(x, mask))
@@ -182,61 +216,101 @@ class Planner:
                 p.p_obj = probs[row, : p.scene.n_objects]
                 p.obj = int(p.p_obj.argmax())
             self._goal_scores(list(pending.values()))
-        reasons = {k: self._guard_reason(p) for k, p in pending.items()} if guard else {}
-        corrected = {k: pending[k] for k, why in reasons.items() if why is not None}
-        regoal = [p for p in corrected.values() if self._correct(p)]
-        if regoal:
-            self._goal_scores(regoal)
-        for p in corrected.values():
-            p.goal = self._best_goal(p)
+        if guard:
+            regoal = [p for p in pending.values() if self._rule(p)]
+            if regoal:
+                self._goal_scores(regoal)
+            for p in pending.values():
+                if p.good is not None and not p.set_aside:
+                    p.goal = max((g for o, g in p.good if o == p.obj), key=lambda g: p.p_goal[g])  # type: ignore[index]
         for k, p in pending.items():
-            assert p.p_obj is not None and p.p_goal is not None
-            decisions[k] = Decision(
-                "ok",
-                p.scene.object(p.obj),
-                p.scene.goal(p.goal),
-                Scores(p.scene.ids[: p.scene.n_objects], p.p_obj),
-                Scores(p.scene.ids[p.scene.n_objects :], p.p_goal),
-                corrected=k in corrected,
-                correction=reasons.get(k),
-            )
+            decisions[k] = self._decision(p)
         return [d for d in decisions if d is not None]
+
+    def _decision(self, p: _Pending) -> Decision:
+        assert p.p_obj is not None and p.p_goal is not None
+        scene, obj = p.scene, p.scene.object(p.obj)
+        n_o = scene.n_objects
+        scores = (Scores(scene.ids[:n_o], p.p_obj), Scores(scene.ids[n_o:], p.p_goal))
+        if not p.set_aside:
+            goal = scene.goal(p.goal)
+            return Decision(
+                "ok", obj, goal, *scores, corrected=p.reason is not None, correction=p.reason,
+                target=(goal.position, goal.orientation), outlook=p.outlook,
+            )  # fmt: skip
+        spot = free_spot(scene, p.obj, self.table)
+        refusal = None
+        if spot is None:
+            refusal = SceneError(
+                "no_free_spot", f"no free spot is left on the table to set {obj.id!r} aside", obj.id
+            )
+        return Decision(
+            "ok", obj, None, *scores, corrected=True, correction=p.reason, action="set_aside",
+            target=(spot, obj.orientation) if spot else None, outlook=p.outlook, refusal=refusal,
+        )  # fmt: skip
 
     # The guard -----------------------------------------------------------------------------------
 
-    @staticmethod
-    def _good_moves(p: _Pending) -> list[tuple[int, int]]:
-        """Valid moves that keep the task completable; all valid moves if the search runs out."""
-        if p.good is None:
-            try:
-                p.good = p.search.good_moves(p.state) or p.state.moves()
-            except SearchBudgetExceeded:
-                p.good = p.state.moves()
-        return p.good
+    def _rule(self, p: _Pending) -> bool:
+        """Rule on the GNN's pair: keep it, or choose the placement or set-aside that replaces it.
+        True when the chosen object changed, so that GNN_goal must score the goals again.
 
-    @staticmethod
-    def _guard_reason(p: _Pending) -> str | None:
-        why = _why_not(p.state, p.obj, p.goal)
-        if why is not None:
-            return why
+        Candidates are tried best-scoring object first and the first that keeps to the fewest
+        set-asides is taken: that is the best-scoring good object, found without ruling on the rest
+        (on unfiltered 18-cube tasks most of the guard's time is proving moves bad)."""
+        assert p.outlook is not None and p.p_obj is not None
+        state, search, outlook = p.state, p.search, p.outlook
+        scores = p.p_obj
+        why = _why_not(state, p.obj, p.goal)
+        by_object: dict[int, list[int]] = {}
+        for o, g in state.moves():
+            by_object.setdefault(o, []).append(g)
+        ranked = sorted(by_object, key=lambda o: -scores[o])
         try:
-            if p.search.completable(p.state.apply(p.obj, p.goal)) or not p.search.completable(p.state):
-                return None
-        except SearchBudgetExceeded:
-            return None
-        return "the move leads into a deadlock; another move keeps the task completable"
+            if not outlook.exact:
+                raise SearchBudgetExceeded("the outlook ran out of its budget")
+            k = outlook.set_asides
+            if why is None and search.finishable(state.apply(p.obj, p.goal), k):
+                return False
+            if why is None:
+                why = (
+                    "the move leads into a deadlock; another move keeps the task completable"
+                    if k == 0
+                    else f"the move needs more than the fewest set-asides ({k}); another move does not"
+                )
+            for o in ranked:
+                goals = [g for g in by_object[o] if search.finishable(state.apply(o, g), k)]
+                if goals:
+                    return self._place_instead(p, o, goals, why)
+            aside = sorted(search.set_aside_candidates(state), key=lambda o: -scores[o])
+            chosen = next(o for o in aside if search.finishable(state, k - 1, aside=1 << o))
+        except SearchBudgetExceeded:  # keep to valid moves; set aside only when none is left
+            if why is None:
+                return False
+            if ranked:
+                return self._place_instead(p, ranked[0], by_object[ranked[0]], why)
+            chosen = max(search.set_aside_candidates(state), key=lambda o: scores[o])
+        p.obj, p.set_aside = chosen, True
+        p.reason = self._set_aside_reason(p)
+        return False
 
-    def _correct(self, p: _Pending) -> bool:
-        """Switch to the best-scoring object of a good move; True when GNN_goal must run again."""
-        assert p.p_obj is not None
-        good = self._good_moves(p)
-        objects = {o for o, _ in good}
-        best = max(objects, key=lambda o: p.p_obj[o])  # type: ignore[index]
-        changed = best != p.obj
-        p.obj = best
+    @staticmethod
+    def _place_instead(p: _Pending, obj: int, goals: list[int], why: str) -> bool:
+        p.good = [(obj, g) for g in goals]
+        p.reason = why
+        changed, p.obj = obj != p.obj, obj
         return changed
 
-    def _best_goal(self, p: _Pending) -> int:
-        assert p.p_goal is not None
-        goals = [g for o, g in self._good_moves(p) if o == p.obj]
-        return max(goals, key=lambda g: p.p_goal[g])  # type: ignore[index]
+    @staticmethod
+    def _set_aside_reason(p: _Pending) -> str:
+        assert p.outlook is not None
+        layout, scene, outlook = p.state.layout, p.scene, p.outlook
+        under = [scene.ids[b] for b in range(scene.n_objects) if layout.object_supports[p.obj] >> b & 1]
+        frees = f"{scene.ids[p.obj]} is set aside to free {', '.join(under)} under it"
+        if outlook.exact:
+            k = outlook.set_asides
+            return f"no placement keeps the task finishable with the fewest set-asides ({k}); {frees}"
+        return (
+            f"no valid placement; {frees} (bounded search: at least {outlook.lower_bound} set-asides, "
+            f"a plan with {outlook.set_asides})"
+        )

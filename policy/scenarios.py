@@ -12,9 +12,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from pickgraph.policy.generator import TaskSpec, composition, sample_task, stack, stack_sites
+from pickgraph.policy.generator import (
+    TaskSpec,
+    composition,
+    sample_task,
+    sample_unfiltered_task,
+    stack,
+    stack_sites,
+)
 from pickgraph.policy.scene import Entity, Kind, Scene
-from pickgraph.proto.world import CUBE_EDGE_M
 
 TEST = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
 
@@ -27,6 +33,8 @@ class Point:
     draw: Callable[[np.random.Generator], Scene]
     needs_types: int = 1
     """Type slots the model must have for this point."""
+    draw_unfiltered: Callable[[np.random.Generator], Scene] | None = None
+    """The same variables drawn as a user sets a task up (not filtered to be finishable directly)."""
 
 
 @dataclass(frozen=True)
@@ -37,85 +45,99 @@ class Scenario:
     points: tuple[Point, ...]
 
 
-def _typed(n_objects: int, n_types: int, slots: int) -> Callable[[np.random.Generator], Scene]:
-    spec = replace(TEST, type_slots=max(slots, n_types), types=(n_types, n_types), objects=(n_objects,) * 2)
-    return lambda rng: sample_task(spec, rng)
+def _typed(n_objects: int, n_types: int, slots: int, edge: float, label: str, x: float) -> Point:
+    spec = replace(
+        TEST, type_slots=max(slots, n_types), types=(n_types, n_types), objects=(n_objects,) * 2, edge=edge
+    )
+    return Point(
+        label,
+        x,
+        lambda rng: sample_task(spec, rng),
+        n_types,
+        lambda rng: sample_unfiltered_task(spec, rng),
+    )
 
 
 def _single_type(rng: np.random.Generator, slots: int) -> int:
     return int(rng.integers(slots))
 
 
-def pyramid_goals(t: int, site: tuple[float, float]) -> list[Entity]:
+def pyramid_goals(t: int, site: tuple[float, float], edge: float = TEST.edge) -> list[Entity]:
     """A 3-2-1 pyramid of six goals: each upper goal rests on two goals, half an edge apart."""
     goals: list[Entity] = []
     for level, count in enumerate((3, 2, 1)):
         for k in range(count):
-            x = site[0] + (k - (count - 1) / 2) * CUBE_EDGE_M
-            z = TEST.table_z + CUBE_EDGE_M * (level + 0.5)
+            x = site[0] + (k - (count - 1) / 2) * edge
+            z = TEST.table_z + edge * (level + 0.5)
             goals.append(Entity(f"g{len(goals)}", "goal", t, (x, site[1], z)))
     return goals
 
 
 def _stacks_of(
-    kind: Kind, t: int, sizes: list[int], sites: list[tuple[float, float]], rng: np.random.Generator
+    kind: Kind,
+    t: int,
+    sizes: list[int],
+    sites: list[tuple[float, float]],
+    spec: TaskSpec,
+    rng: np.random.Generator,
 ) -> list[Entity]:
     out: list[Entity] = []
     for site, size in zip(sites, sizes, strict=True):
-        out += stack(site, [t] * size, kind, len(out), TEST, rng)
+        out += stack(site, [t] * size, kind, len(out), spec, rng)
     return out
 
 
-def _pyramid6(slots: int) -> Callable[[np.random.Generator], Scene]:
+def _pyramid6(slots: int, spec: TaskSpec) -> Callable[[np.random.Generator], Scene]:
     def draw(rng: np.random.Generator) -> Scene:
         t = _single_type(rng, slots)
         n_stacks = int(rng.integers(1, 4))
-        sites = stack_sites(1 + n_stacks, replace(TEST, stack_spacing=0.08), rng)
-        goals = pyramid_goals(t, sites[0])
-        objects = _stacks_of("object", t, composition(6, n_stacks, rng), sites[1:], rng)
-        return Scene(tuple(objects), tuple(goals))
+        sites = stack_sites(1 + n_stacks, replace(spec, stack_spacing=4 * spec.edge), rng)
+        goals = pyramid_goals(t, sites[0], spec.edge)
+        objects = _stacks_of("object", t, composition(6, n_stacks, rng), sites[1:], spec, rng)
+        return Scene(tuple(objects), tuple(goals), spec.edge)
 
     return draw
 
 
 def _block_stacking(
-    n: int, goal_stacks: tuple[int, int], slots: int
+    n: int, goal_stacks: tuple[int, int], slots: int, spec: TaskSpec
 ) -> Callable[[np.random.Generator], Scene]:
-    spec = replace(TEST, type_slots=slots, types=(1, 1), objects=(n, n), goal_stacks=goal_stacks)
+    spec = replace(spec, type_slots=slots, types=(1, 1), objects=(n, n), goal_stacks=goal_stacks)
     return lambda rng: sample_task(spec, rng)
 
 
-def _stack3x3(slots: int) -> Callable[[np.random.Generator], Scene]:
+def _stack3x3(slots: int, spec: TaskSpec) -> Callable[[np.random.Generator], Scene]:
     def draw(rng: np.random.Generator) -> Scene:
         t = _single_type(rng, slots)
         n_stacks = int(rng.integers(1, 4))
-        sites = stack_sites(3 + n_stacks, TEST, rng)
-        goals = _stacks_of("goal", t, [3, 3, 3], sites[:3], rng)
-        objects = _stacks_of("object", t, composition(9, n_stacks, rng), sites[3:], rng)
-        return Scene(tuple(objects), tuple(goals))
+        sites = stack_sites(3 + n_stacks, spec, rng)
+        goals = _stacks_of("goal", t, [3, 3, 3], sites[:3], spec, rng)
+        objects = _stacks_of("object", t, composition(9, n_stacks, rng), sites[3:], spec, rng)
+        return Scene(tuple(objects), tuple(goals), spec.edge)
 
     return draw
 
 
-def scenario(name: str, type_slots: int) -> Scenario:
-    """The scenario ``name`` for a model with ``type_slots`` types."""
+def scenario(name: str, type_slots: int, edge: float = TEST.edge) -> Scenario:
+    """The scenario ``name`` for a model with ``type_slots`` types, with cubes of ``edge`` metres."""
+    spec = replace(TEST, edge=edge)
     if name == "table1":
-        points: tuple[Point, ...] = (Point("18 objects, 4 types", 18, _typed(18, 4, type_slots), 4),)
+        points: tuple[Point, ...] = (_typed(18, 4, type_slots, edge, "18 objects, 4 types", 18),)
         return Scenario(name, "Table I: 18 objects of 4 types, object and goal stacks 1-4", "objects", points)
     if name == "table2":
-        points = tuple(Point(f"{n} types", n, _typed(18, n, type_slots), n) for n in range(3, 9))
+        points = tuple(_typed(18, n, type_slots, edge, f"{n} types", n) for n in range(3, 9))
         return Scenario(name, "Table II: 18 objects of N types, N = 3..8, stacks 1-4", "types", points)
     if name == "fig4":
-        points = tuple(Point(f"{n} objects", n, _typed(n, 4, type_slots), 4) for n in range(4, 41, 4))
+        points = tuple(_typed(n, 4, type_slots, edge, f"{n} objects", n) for n in range(4, 41, 4))
         return Scenario(name, "Fig. 4: 4 types, 4..40 objects, stacks 1-4", "objects", points)
     if name == "pyramid6":
-        points = (Point("6-pyramid", 6, _pyramid6(type_slots)),)
+        points = (Point("6-pyramid", 6, _pyramid6(type_slots, spec)),)
         return Scenario(name, "Table III: one type, six goals in a 3-2-1 pyramid", "objects", points)
     if name == "stack3x3":
-        points = (Point("3-block 3-stack", 9, _stack3x3(type_slots)),)
+        points = (Point("3-block 3-stack", 9, _stack3x3(type_slots, spec)),)
         return Scenario(name, "Table III: one type, three goal stacks of three", "objects", points)
     if name == "stack40":
-        points = (Point("40-block stacking", 40, _block_stacking(40, (1, 4), type_slots)),)
+        points = (Point("40-block stacking", 40, _block_stacking(40, (1, 4), type_slots, spec)),)
         return Scenario(
             name, "Table III: one type, 40 objects, object and goal stacks 1-4", "objects", points
         )

@@ -24,6 +24,10 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
+REVISION = 2
+"""Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
+task outlook and the scene's cube edge. Every addition is optional with a default, so revision-1
+messages parse unchanged."""
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
 MAX_ENTITIES = 256
@@ -33,6 +37,10 @@ MAX_JSON_BYTES = 1 << 20
 """A JSON request (application/json): ``payload_too_large``."""
 MAX_FRAMES_BYTES = 128 << 20
 """A request with frames (application/x-pickgraph-frames): ``payload_too_large``."""
+MAX_MODEL_BYTES = 64 << 20
+"""A model push (the shipped models are ~1.2 MB): ``payload_too_large``."""
+MAX_ATTACHMENT_BYTES = 1024
+"""A request's zenoh attachment (its deadline): ``invalid_request``."""
 MAX_IMAGE_SIDE = 4096
 MAX_IMAGE_PIXELS = 3840 * 2160
 """Width x height of one frame (4K UHD): ``image_too_large``."""
@@ -51,11 +59,21 @@ ErrorCode = Literal[
     "bad_orientation",
     "type_out_of_range",
     "count_mismatch",
+    "goals_exceed_objects",  # a type with more goals than objects to fill them
     "overlap",
+    "interpenetrating",  # two cubes of one kind whose volumes overlap
+    "floating",  # a cube neither on the table nor resting on cubes of its kind
+    "outside_workspace",  # a cube outside the cell's workspace
+    "bad_cube_edge",  # a cube edge that is not a positive length
+    "no_free_spot",  # a set-aside was needed, but no spot of the table is free
     "no_perception_plugin",
     "perception_failed",
     "bad_model",  # a pushed model whose weights do not match its card, or do not load
     "not_accepted",  # a model pushed to an instance started without --accept-models
+    "wildcard_key",  # a model push or rollback not addressed to one instance by its own key
+    "incompatible_model",  # a pushed model of other types or another feature layout than the serving one
+    "no_previous_model",  # a rollback on an instance that has no model to go back to
+    "expired",  # the request's deadline passed before it was worked on
     "overloaded",  # the service's queue is full: retry later or on another instance
     "shutting_down",
     "internal",
@@ -93,6 +111,9 @@ class SceneGraph(_Message):
     """The entities of one instant; the service derives stacks and occupancy from the poses."""
 
     entities: list[EntityMsg] = Field(max_length=MAX_ENTITIES)
+    cube_edge_m: Finite | None = Field(
+        None, gt=0.0, le=0.2, description="the edge of every cube (metres); null: the service's cell (r2)"
+    )
 
 
 # --- RGB-D frames --------------------------------------------------------------------------------
@@ -177,6 +198,11 @@ class DecideOptions(_Model):
         None, description="check the network's choice against the rules and correct it; null: service default"
     )
     scores: bool = Field(True, description="include every node's score in the reply")
+    set_aside: bool = Field(
+        True,
+        description="the guard may answer a set-aside (r2); false: a client that only places gets "
+        "`deadlock` where a set-aside is needed",
+    )
 
 
 class DecideRequest(_Message):
@@ -209,6 +235,25 @@ class ChosenEntity(_Model):
     orientation: tuple[float, float, float, float]
 
 
+class TargetPose(_Model):
+    """Where the picked object is put: a goal's pose, or a free spot of the table."""
+
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+class Outlook(_Model):
+    """What it takes to finish the task from this scene (guard on)."""
+
+    completable: bool = Field(description="placements and set-asides can fill every goal")
+    direct: bool = Field(description="placements alone can (no set-aside needed)")
+    set_asides: int = Field(
+        ge=0, description="the fewest set-asides needed when exact, else those of a plan found greedily"
+    )
+    lower_bound: int = Field(ge=0, description="no plan needs fewer set-asides (proved)")
+    exact: bool = Field(description="set_asides is the optimum (the search finished within its budget)")
+
+
 class DecideTimings(_Model):
     """Milliseconds: waiting in the queue, parsing and checking, perception, the batched forward pass,
     and from arrival to the reply."""
@@ -221,13 +266,17 @@ class DecideTimings(_Model):
 
 
 class DecideReply(_Message):
-    """``ok``: pick ``object`` and place it in ``goal``; ``done``: every goal is filled; ``deadlock``:
-    no valid move is left. ``corrected``: the guard replaced the network's choice (``correction`` says
-    why)."""
+    """``ok``: pick ``object`` and, by ``action``, place it in ``goal`` or set it aside on the table
+    (``goal`` null); either way ``target`` is the pose to put it at. ``done``: every goal is filled;
+    ``deadlock``: no move can finish the task. ``corrected``: the guard replaced the network's choice
+    (``correction`` says why; every set-aside is one). ``outlook``: the set-asides the task needs."""
 
     status: Literal["ok", "done", "deadlock"]
+    action: Literal["place", "set_aside"] | None = Field(None, description="with status ok (r2)")
     object: ChosenEntity | None = None
     goal: ChosenEntity | None = None
+    target: TargetPose | None = Field(None, description="where to put the object (r2)")
+    outlook: Outlook | None = Field(None, description="null when the guard is off (r2)")
     object_scores: dict[str, float] = Field(default_factory=dict)
     goal_scores: dict[str, float] = Field(default_factory=dict)
     corrected: bool = False
@@ -284,6 +333,12 @@ class ModelPush(_Message):
     weights: BlobRef
 
 
+class ModelRollback(_Message):
+    """Go back to the model before the current one (``<ns>/<fleet>/<instance>/model``, JSON)."""
+
+    rollback: Literal[True] = True
+
+
 class ModelReply(_Message):
     model_id: str
     previous_model_id: str
@@ -308,6 +363,7 @@ class InfoReply(_Message):
     instance: str
     fleet: str
     version: str
+    protocol_revision: int = Field(REVISION, description="the additions to pickgraph/1 it speaks")
     model_id: str
     model_card: dict[str, Any]
     n_types: int
@@ -345,6 +401,7 @@ MESSAGES: tuple[type[BaseModel], ...] = (
     PerceiveRequest,
     PerceiveReply,
     ModelPush,
+    ModelRollback,
     ModelReply,
     InfoReply,
     ErrorReply,

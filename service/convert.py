@@ -6,13 +6,14 @@ import numpy as np
 
 from pickgraph.policy.planner import Decision
 from pickgraph.policy.scene import Entity, Scene
-from pickgraph.proto.messages import ChosenEntity, DecideReply, EntityMsg, SceneGraph
+from pickgraph.proto.messages import ChosenEntity, DecideReply, EntityMsg, Outlook, SceneGraph, TargetPose
+from pickgraph.proto.world import CUBE_EDGE_M
 
 GOAL_ID_PREFIX = "goal/"
 """Ids of goals taken from a goal configuration, so that they never collide with the objects' ids."""
 
 
-def _scene(objects: list[EntityMsg], goals: list[EntityMsg], goal_prefix: str = "") -> Scene:
+def _scene(objects: list[EntityMsg], goals: list[EntityMsg], edge: float, goal_prefix: str = "") -> Scene:
     nodes = objects + goals
     return Scene.from_arrays(
         ids=[e.id for e in objects] + [goal_prefix + e.id for e in goals],
@@ -20,13 +21,15 @@ def _scene(objects: list[EntityMsg], goals: list[EntityMsg], goal_prefix: str = 
         types=np.array([e.type for e in nodes], dtype=np.int64),
         positions=np.array([e.position for e in nodes], dtype=float),
         orientations=np.array([e.orientation for e in nodes], dtype=float),
+        edge=edge,
     )
 
 
-def scene_of(graph: SceneGraph) -> Scene:
-    """A scene graph holding both objects and goals."""
+def scene_of(graph: SceneGraph, edge: float = CUBE_EDGE_M) -> Scene:
+    """A scene graph holding both objects and goals; ``edge`` (the cell's) unless the graph has one."""
     entities = graph.entities
-    return _scene([e for e in entities if e.kind == "object"], [e for e in entities if e.kind == "goal"])
+    objects = [e for e in entities if e.kind == "object"]
+    return _scene(objects, [e for e in entities if e.kind == "goal"], graph.cube_edge_m or edge)
 
 
 def graph_of(scene: Scene) -> SceneGraph:
@@ -35,13 +38,15 @@ def graph_of(scene: Scene) -> SceneGraph:
         entities=[
             EntityMsg(id=e.id, kind=e.kind, type=e.type, position=e.position, orientation=e.orientation)
             for e in scene.entities
-        ]
+        ],
+        cube_edge_m=None if scene.edge == CUBE_EDGE_M else scene.edge,
     )
 
 
-def scene_of_goal(goal: SceneGraph, current: SceneGraph) -> Scene:
+def scene_of_goal(goal: SceneGraph, current: SceneGraph, edge: float = CUBE_EDGE_M) -> Scene:
     """The goal configuration's cubes become goals, the current cubes objects (whatever their kind)."""
-    return _scene(list(current.entities), list(goal.entities), GOAL_ID_PREFIX)
+    edge = current.cube_edge_m or goal.cube_edge_m or edge
+    return _scene(list(current.entities), list(goal.entities), edge, GOAL_ID_PREFIX)
 
 
 def _chosen(entity: Entity | None) -> ChosenEntity | None:
@@ -52,13 +57,48 @@ def _chosen(entity: Entity | None) -> ChosenEntity | None:
     )
 
 
+def _outlook(decision: Decision) -> Outlook | None:
+    o = decision.outlook
+    if o is None:
+        return None
+    return Outlook(
+        completable=o.completable,
+        direct=o.direct,
+        set_asides=o.set_asides,
+        lower_bound=o.lower_bound,
+        exact=o.exact,
+    )
+
+
 def reply_of(
-    decision: Decision, *, model_id: str, instance: str, scores: bool, **fields: object
+    decision: Decision,
+    *,
+    model_id: str,
+    instance: str,
+    scores: bool,
+    set_aside: bool = True,
+    **fields: object,
 ) -> DecideReply:
+    """The wire reply of a decision; a client that does not take set-asides (``set_aside`` false)
+    gets ``deadlock`` where the guard would set a cube aside."""
+    if decision.action == "set_aside" and not set_aside:
+        return DecideReply(
+            status="deadlock",
+            outlook=_outlook(decision),
+            model_id=model_id,
+            instance=instance,
+            **fields,  # type: ignore[arg-type]
+        )
+    target = None
+    if decision.target is not None:
+        target = TargetPose(position=decision.target[0], orientation=decision.target[1])
     return DecideReply(
         status=decision.status,
+        action=decision.action if decision.status == "ok" else None,
         object=_chosen(decision.object),
         goal=_chosen(decision.goal),
+        target=target,
+        outlook=_outlook(decision),
         object_scores=dict(decision.object_scores) if scores else {},
         goal_scores=dict(decision.goal_scores) if scores else {},
         corrected=decision.corrected,

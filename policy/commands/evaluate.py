@@ -6,6 +6,11 @@ stricter numbers the paper's metrics forgive: strict accuracy (a move counts onl
 the task stays completable) and task completion (the share of episodes the policy's own moves
 complete), for the raw GNN and with the guard.
 
+The paper's metrics need tasks that direct moves can finish, so they are scored on filtered draws.
+Unless ``--filtered``, each point is also drawn as a user sets tasks up (unfiltered: most large
+draws need set-asides) and the table adds the guard's task completion on those draws and its
+set-asides per task against the optimum (an exact search per task).
+
 Scenarios: table1, table2, fig4, pyramid6, stack3x3, stack40.
 
     pickgraph eval --scenario table1 --runs 300
@@ -33,6 +38,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="test scenario; repeat for several",
     )
     parser.add_argument("--runs", type=int, default=300, help="test tasks per point (default 300)")
+    parser.add_argument(
+        "--filtered",
+        action="store_true",
+        help="only the paper's filtered draws (tasks direct moves can finish); no unfiltered columns",
+    )
+    parser.add_argument(
+        "--cube-edge", type=float, default=None, help="cube edge of the test tasks in metres (default 0.02)"
+    )
     parser.add_argument("--seed", type=int, default=12345, help="seed of the test tasks")
     parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
     parser.add_argument("--plot", type=Path, default=None, help="write a Fig.-4-style PNG of a sweep")
@@ -49,18 +62,31 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from pickgraph.policy.checkpoint import ModelFileError
-    from pickgraph.policy.evaluation import PointResult, draw_tasks, evaluate_point
+    from pickgraph.policy.evaluation import PointResult, draw_tasks, evaluate_point, evaluate_unfiltered
     from pickgraph.policy.planner import Planner
     from pickgraph.policy.scenarios import scenario
+    from pickgraph.policy.threads import configure_threads
 
+    if args.runs < 1:
+        print(f"error: --runs must be at least 1, got {args.runs}", file=sys.stderr)
+        return 2
+    if args.cube_edge is not None and not 0.005 <= args.cube_edge <= 0.1:
+        print(f"error: --cube-edge must be 0.005..0.1 m, got {args.cube_edge}", file=sys.stderr)
+        return 2
+    if args.plot and all(len(scenario(n, 8).points) == 1 for n in args.scenario):
+        print(
+            "error: --plot draws a sweep; give a scenario of several points (table2, fig4)", file=sys.stderr
+        )
+        return 2
     try:
-        planner = Planner.load(args.model, threads=args.threads)
+        configure_threads(args.threads)
+        planner = Planner.load(args.model)
     except ModelFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     report: dict[str, object] = {"model_id": planner.model_id, "runs": args.runs, "seed": args.seed}
     for name in args.scenario:
-        sc = scenario(name, planner.n_types)
+        sc = scenario(name, planner.n_types, *(() if args.cube_edge is None else (args.cube_edge,)))
         rng = np.random.default_rng(args.seed)
         results: list[PointResult] = []
         for point in tqdm(sc.points, desc=name, unit="point", disable=len(sc.points) == 1):
@@ -69,13 +95,23 @@ def run(args: argparse.Namespace) -> int:
                 results.append(PointResult.skip(point.label, point.x, skipped))
                 continue
             tasks = draw_tasks(point.draw, args.runs, rng, progress=True)
-            results.append(evaluate_point(planner, point.label, point.x, tasks, rng))
+            result = evaluate_point(planner, point.label, point.x, tasks, rng)
+            if not args.filtered and point.draw_unfiltered is not None:
+                user_tasks = draw_tasks(point.draw_unfiltered, args.runs, rng, progress=True)
+                result.unfiltered = evaluate_unfiltered(planner, user_tasks)
+            results.append(result)
         print(f"\n{sc.name}: {sc.description} — model {planner.model_id}, {args.runs} runs per point")
-        header = ("point", "acc. replay", "acc. end-of-ep.", "strict acc.", "done (raw)", "done (guard)")
-        rows = [
-            (r.label, "—", "—", "—", "—", r.skipped or "")
-            if r.skipped
-            else (
+        header: tuple[str, ...] = (
+            "point", "acc. replay", "acc. end-of-ep.", "strict acc.", "done (raw)", "done (guard)"
+        )  # fmt: skip
+        if not args.filtered:
+            header += ("unfiltered: done (guard)", "set-asides / optimum")
+        rows = []
+        for r in results:
+            if r.skipped:
+                rows.append((r.label, "—", "—", "—", "—", r.skipped, *([""] * (len(header) - 6))))
+                continue
+            row: tuple[str, ...] = (
                 r.label,
                 _fmt(r.accuracy_replay),
                 _fmt(r.accuracy_end_of_episode),
@@ -83,8 +119,17 @@ def run(args: argparse.Namespace) -> int:
                 f"{r.completion_raw:.3f}",
                 f"{r.completion_guarded:.3f}",
             )
-            for r in results
-        ]
+            if not args.filtered:
+                u = r.unfiltered
+                row += (
+                    (
+                        f"{u.completion:.3f}",
+                        f"{u.set_asides_mean:.2f} / {u.optimum_mean:.2f} ({u.ratio:.3f}x)",
+                    )
+                    if u
+                    else ("—", "—")
+                )
+            rows.append(row)
         widths = [max(len(str(row[i])) for row in (header, *rows)) for i in range(len(header))]
         for row in (header, *rows):
             print("  ".join(str(c).ljust(w) for c, w in zip(row, widths, strict=True)))

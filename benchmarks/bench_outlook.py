@@ -1,0 +1,70 @@
+"""Decision time with the task's outlook (the fewest set-asides), in-process, on 18-cube tasks.
+
+Prints p50 / p99 of ``Planner.decide`` (guard on: the outlook, the guard's checks, both GNNs) over
+the paper's filtered Table I tasks and over unfiltered draws (most need set-asides), the largest
+number of states the search visited, and the ratio of the filtered p50 to ``--baseline-ms`` (the
+guarded decision before set-asides existed: 0.62 ms p50 in docs/results/bench_policy.txt; rerun the
+old commit's planner on the same machine for a fair ratio, as docs/results.md does).
+
+    .venv/bin/python benchmarks/bench_outlook.py --tasks 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
+from pickgraph.policy.planner import GUARD_SEARCH_BUDGET, Planner
+from pickgraph.policy.threads import configure_threads
+
+
+def _times(planner: Planner, scenes: list, repeats: int) -> tuple[np.ndarray, int]:
+    out, most = [], 0
+    for scene in scenes:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            decision = planner.decide(scene)
+            out.append(time.perf_counter() - t0)
+        if decision.outlook is not None:
+            most = max(most, decision.outlook.visited)
+    return np.array(out) * 1e3, most
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--tasks", type=int, default=200, help="18-cube tasks of each kind (default 200)")
+    parser.add_argument("--repeats", type=int, default=3, help="decisions timed per task (default 3)")
+    parser.add_argument("--baseline-ms", type=float, default=0.62, help="the guarded decision's p50 before")
+    args = parser.parse_args()
+    configure_threads(1)
+    planner = Planner.load()
+    rng = np.random.default_rng(7)
+    spec = TaskSpec(type_slots=planner.n_types, types=(4, 4), objects=(18, 18), region="anywhere")
+    filtered = [sample_task(spec, rng) for _ in range(args.tasks)]
+    unfiltered = [sample_unfiltered_task(spec, rng) for _ in range(args.tasks)]
+    _times(planner, filtered[:5], 1)  # warm-up
+    print(
+        f"18 cubes, 4 types, guard on, {args.tasks} tasks x {args.repeats}; "
+        f"budget {GUARD_SEARCH_BUDGET} states"
+    )
+    for name, scenes in (("filtered (Table I)", filtered), ("unfiltered", unfiltered)):
+        ms, most = _times(planner, scenes, args.repeats)
+        print(
+            f"  {name:20s} p50 {np.median(ms):.3f} ms  p99 {np.percentile(ms, 99):.3f} ms"
+            f"  max {ms.max():.1f} ms  most states {most}"
+        )
+        if name.startswith("filtered"):
+            ratio = np.median(ms) / args.baseline_ms
+            print(
+                f"  ratio to the decision before set-asides ({args.baseline_ms} ms): {ratio:.2f}"
+                " (target <= 2)"
+            )
+
+
+if __name__ == "__main__":
+    main()
