@@ -143,3 +143,28 @@ def test_the_budget_bounds_the_search_and_the_outlook_says_what_it_proved():
     assert exact.exact and exact.set_asides > 2
     assert not bounded.exact and bounded.lower_bound <= exact.set_asides <= bounded.set_asides
     assert bounded.visited <= 51
+
+
+def test_the_service_answers_a_set_aside_with_its_target_and_the_outlook(service_factory):
+    from pickgraph.clients.client import PickgraphError
+    from pickgraph.service.convert import graph_of
+    from tests.conftest import client_for
+
+    tiny = Planner.random(n_types=4, seed=1)
+    tiny.table = TableArea(clearance_m=0.5, preferred_clearance_m=0.6)
+    graph = graph_of(stacks([[0, 1]], [[0, 1]]))
+    service, crowded = service_factory(), service_factory(planner_override=tiny)
+    with client_for(service) as client:
+        reply = client.decide(graph)
+        assert (reply.status, reply.action, reply.object.id, reply.goal) == ("ok", "set_aside", "o1", None)
+        assert reply.corrected and "set aside" in reply.correction
+        assert reply.outlook.set_asides == 1 and not reply.outlook.direct and reply.outlook.exact
+        assert reply.target.position[2] == pytest.approx(graph.entities[0].position[2])
+        placing_only = client.decide(graph, set_aside=False)
+        assert placing_only.status == "deadlock" and placing_only.outlook.set_asides == 1
+        direct = client.decide(graph_of(stacks([[1, 0]], [[0, 1]])))
+        assert direct.action == "place" and direct.target.position == direct.goal.position
+        assert direct.outlook.direct
+    with client_for(crowded) as client, pytest.raises(PickgraphError) as refused:
+        client.decide(graph)
+    assert refused.value.code == "no_free_spot" and refused.value.entity == "o1"

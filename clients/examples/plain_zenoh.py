@@ -4,7 +4,9 @@
 
 This is all another language needs (see proto/PROTOCOL.md): open a zenoh session, send the JSON
 request to ``pickgraph/<fleet>/decide`` with encoding application/json, read one reply; an error
-reply carries ``{"code", "message", "field", "entity"}``.
+reply carries ``{"code", "message", "field", "entity"}``. An ``ok`` reply's ``action`` is ``place``
+(put ``object`` into ``goal``) or ``set_aside`` (put it on the table); either way ``target`` is the
+pose to put it at, and ``outlook`` says how many set-asides the task still needs.
 """
 
 from __future__ import annotations
@@ -48,4 +50,8 @@ def decide(scene_json: str, endpoint: str = "tcp/127.0.0.1:7447", fleet: str = "
 if __name__ == "__main__":
     with open(sys.argv[1]) as scene_file:
         text = scene_file.read()
-    print(json.dumps(decide(text, *sys.argv[2:3]), indent=2))
+    answer = decide(text, *sys.argv[2:3])
+    print(json.dumps(answer, indent=2))
+    if answer.get("status") == "ok":
+        where = answer["goal"]["id"] if answer["action"] == "place" else "the table"
+        print(f"{answer['action']}: {answer['object']['id']} -> {where} at {answer['target']['position']}")

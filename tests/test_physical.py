@@ -1,0 +1,94 @@
+"""Physically impossible scenes are refused naming the entity; the rule holds for any cube size."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pickgraph.policy.generator import TaskSpec, sample_task
+from pickgraph.policy.planner import Planner
+from pickgraph.policy.scene import Entity, Scene, SceneError, TaskState, Workspace
+from pickgraph.proto.geometry import yaw_quaternion
+
+Z0 = 0.21
+
+
+def _refusal(scene: Scene, workspace: Workspace | None = None) -> tuple[str, str | None]:
+    with pytest.raises(SceneError) as info:
+        scene.validate(n_types=5, workspace=workspace)
+    return info.value.code, info.value.entity
+
+
+def test_a_goal_with_nothing_under_it_is_floating():
+    objects = (Entity("o0", "object", 0, (0.4, 0, Z0)), Entity("o1", "object", 0, (0.45, 0, Z0)))
+    goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)), Entity("g1", "goal", 0, (0.6, 0.1, Z0 + 0.06)))
+    assert _refusal(Scene(objects, goals)) == ("floating", "g1")
+    resting = (goals[0], Entity("g1", "goal", 0, (0.5, 0.1, Z0 + 0.02)))
+    Scene(objects, resting).validate(n_types=5)  # on the goal under it: fine
+
+
+def test_an_object_resting_on_a_goal_only_is_floating():
+    """Goals are places, not cubes: an object cannot stand on an empty goal."""
+    objects = (Entity("o0", "object", 0, (0.4, 0, Z0)), Entity("o1", "object", 0, (0.5, 0.1, Z0 + 0.02)))
+    goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)), Entity("g1", "goal", 0, (0.5, 0.1, Z0 + 0.02)))
+    assert _refusal(Scene(objects, goals)) == ("floating", "o1")
+
+
+def test_interpenetrating_cubes_are_refused_and_touching_ones_are_not():
+    goals = (Entity("g0", "goal", 0, (0.6, 0.1, Z0)), Entity("g1", "goal", 0, (0.6, -0.1, Z0)))
+    side = (Entity("o0", "object", 0, (0.4, 0, Z0)), Entity("o1", "object", 0, (0.42, 0, Z0)))
+    Scene(side, goals).validate(n_types=5)  # faces touching, one edge apart
+    # Turned by 45° the second cube's corner reaches 0.71 edge from its centre: 4 mm into the first.
+    turned = (side[0], Entity("o1", "object", 0, (0.42, 0, Z0), yaw_quaternion(math.pi / 4)))
+    assert _refusal(Scene(turned, goals)) == ("interpenetrating", "o1")
+    half = (side[0], Entity("o1", "object", 0, (0.415, 0, Z0)))
+    assert _refusal(Scene(half, goals)) == ("interpenetrating", "o1")
+
+
+def test_cubes_outside_the_workspace_are_refused_before_anything_overflows():
+    goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)),)
+    far = (Entity("o0", "object", 0, (3.5e38, 0, Z0)),)
+    assert _refusal(Scene(far, goals), Workspace()) == ("outside_workspace", "o0")
+    planner = Planner.random(n_types=5)
+    with pytest.raises(SceneError, match="outside the workspace"):
+        planner.decide(Scene(far, goals))
+    inside = (Entity("o0", "object", 0, (0.69, -0.19, Z0)),)
+    Scene(inside, goals).validate(n_types=5, workspace=Workspace())
+
+
+@pytest.mark.parametrize("edge", [0.02, 0.025, 0.03, 0.04, 0.05])
+def test_stacks_are_derived_alike_at_every_cube_size(edge):
+    """The same task drawn with cubes of ``edge``: the same precedence, and the same features."""
+    reference = sample_task(TaskSpec(objects=(12, 12), region="anywhere"), np.random.default_rng(1))
+    state = TaskState.of(reference)
+    scaled = Scene.from_arrays(
+        reference.ids,
+        reference.n_objects,
+        reference.types,
+        _scaled(reference.positions, edge / 0.02),
+        reference.orientations,
+        edge,
+    )
+    scaled.validate(n_types=5)
+    derived = TaskState.of(scaled)
+    assert derived.layout == state.layout and derived.pickable() == state.pickable()
+    from pickgraph.policy.features import encode
+
+    assert np.allclose(encode(scaled, derived, 5), encode(reference, state, 5), atol=1e-5)
+
+
+def test_a_wrong_edge_breaks_the_stacks():
+    """Without its edge a 4 cm scene is read with 2 cm tolerances: no cube rests on another."""
+    reference = sample_task(TaskSpec(objects=(12, 12), region="anywhere"), np.random.default_rng(1))
+    positions = _scaled(reference.positions, 2.0)
+    wrong = Scene.from_arrays(
+        reference.ids, reference.n_objects, reference.types, positions, reference.orientations
+    )
+    with pytest.raises(SceneError) as info:
+        wrong.validate(n_types=5)
+    assert info.value.code == "floating"
+
+
+def _scaled(positions: np.ndarray, factor: float) -> np.ndarray:
+    centre = np.array([0.5, 0.0, 0.2])
+    return centre + (positions - centre) * factor
