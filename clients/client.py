@@ -30,6 +30,7 @@ from pickgraph.proto.transport import (
     FRAMES_ENCODING,
     JSON_ENCODING,
     Keys,
+    deadline_attachment,
     session_entries,
 )
 
@@ -46,6 +47,13 @@ class PickgraphError(ProtocolError, RuntimeError):
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's error text on one line, without the Rust source location it appends (`` at /root/...``);
+    a JSON5 syntax error's caret diagram is folded into the line."""
+    lines = (line.strip(" |") for line in str(exc).split(" at /", 1)[0].splitlines())
+    return " ".join(line for line in lines if line.strip("^-"))
 
 
 class PickgraphClient:
@@ -99,7 +107,12 @@ class PickgraphClient:
 
     def open(self) -> PickgraphClient:
         if self._session is None:
-            self._session = zenoh.open(self._config)
+            try:
+                self._session = zenoh.open(self._config)
+            except zenoh.ZError as exc:  # client mode: no router at any endpoint, or a refused handshake
+                raise PickgraphError(
+                    "unavailable", f"cannot join the zenoh network at {self.endpoints()}: {zenoh_reason(exc)}"
+                ) from None
             try:
                 self._watcher = self._session.liveliness().declare_subscriber(
                     self.keys.alive_pattern, self._on_liveliness, history=True
@@ -116,6 +129,13 @@ class PickgraphClient:
                 self._watcher = None
             self._session.close()
             self._session = None
+
+    def endpoints(self) -> str:
+        """Where this client connects, for messages: its connect endpoints, or "scouting"."""
+        value = json.loads(self._config.get_json("connect/endpoints"))
+        if isinstance(value, dict):  # one list per mode
+            value = [e for endpoints in value.values() for e in endpoints]
+        return ", ".join(value) or "no endpoint (scouting)"
 
     def __enter__(self) -> PickgraphClient:
         return self.open()
@@ -159,16 +179,18 @@ class PickgraphClient:
         current: m.SceneGraph | RgbdFrame | None = None,
         guard: bool | None = None,
         scores: bool = True,
+        set_aside: bool = True,
         request_id: str | None = None,
     ) -> m.DecideReply:
-        """Which object to pick and where to place it: ``scene`` alone, or ``goal`` with ``current``."""
+        """Which object to pick and where to put it: ``scene`` alone, or ``goal`` with ``current``.
+        ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed."""
         writer = FrameWriter()
         sources = [writer.add(s) if isinstance(s, RgbdFrame) else s for s in (goal, current)]
         request = m.DecideRequest(
             scene=scene,
             goal=sources[0],
             current=sources[1],
-            options=m.DecideOptions(guard=guard, scores=scores),
+            options=m.DecideOptions(guard=guard, scores=scores, set_aside=set_aside),
             request_id=request_id,
         )
         if any(isinstance(s, RgbdFrame) for s in (goal, current)):
@@ -190,9 +212,17 @@ class PickgraphClient:
             data = weights.read_bytes()
         except (OSError, ValueError) as exc:
             raise PickgraphError("invalid_request", f"cannot read the model at {path}: {exc}") from None
+        if len(data) > m.MAX_MODEL_BYTES:  # the service's transport would drop it unanswered
+            message = f"the model has {len(data)} bytes; the limit is {m.MAX_MODEL_BYTES}"
+            raise PickgraphError("payload_too_large", message, "weights")
         writer = FrameWriter()
         push = m.ModelPush(card=card_fields, weights=writer.add_bytes(data))
         return self._call("model", writer.encode(push), FRAMES_ENCODING, m.ModelReply, pinned=instance)
+
+    def rollback_model(self, instance: str) -> m.ModelReply:
+        """Send ``instance`` back to the model it served before the current one."""
+        request = m.ModelRollback().model_dump_json().encode()
+        return self._call("model", request, JSON_ENCODING, m.ModelReply, pinned=instance)
 
     def info(self, instance: str | None = None) -> m.InfoReply:
         """An instance's state and statistics (``instance``, else the pinned one, else any live one)."""
@@ -208,7 +238,9 @@ class PickgraphClient:
             if live:
                 return live[0]
             if time.monotonic() >= give_up:
-                raise PickgraphError("unavailable", f"no live instance in fleet {self.keys.fleet!r}")
+                raise PickgraphError(
+                    "unavailable", f"no live instance in fleet {self.keys.fleet!r} (via {self.endpoints()})"
+                )
             time.sleep(_NO_REPLY_BACKOFF_S)
 
     def _choose(self, suspects: set[str]) -> str | None:
@@ -259,7 +291,7 @@ class PickgraphClient:
                 suspects.add(suspect)
                 continue
             if time.monotonic() >= give_up:
-                raise PickgraphError("unavailable", f"no instance answers {key}")
+                raise PickgraphError("unavailable", f"no instance answers {key} (via {self.endpoints()})")
             suspects.clear()  # everyone was tried: start again from the shared key
             time.sleep(_NO_REPLY_BACKOFF_S)
 
@@ -271,6 +303,7 @@ class PickgraphClient:
             key,
             payload=payload,
             encoding=zenoh.Encoding(encoding),
+            attachment=deadline_attachment(self.timeout),  # the service drops work we stopped waiting for
             timeout=self.timeout,
             consolidation=zenoh.ConsolidationMode.NONE,
         ):

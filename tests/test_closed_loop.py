@@ -52,20 +52,35 @@ def test_the_cell_will_not_take_a_covered_cube_or_grasp_air():
     )
 
 
+def _demo_args(*flags: str) -> argparse.Namespace:
+    """The demo's arguments as its command line parses them (defaults included)."""
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    return parser.parse_args(list(flags))
+
+
 @pytest.mark.slow
 def test_the_demo_completes_a_task_through_the_service(capsys):
-    args = argparse.Namespace(
-        objects=6, types=3, seed=4, cell="kinematic", motion="panda", model=None, no_guard=False, rgbd=False
-    )
+    args = _demo_args("--objects", "6", "--types", "3", "--seed", "4", "--cell", "kinematic", "--filtered")
     assert demo.run(args) == 0
     out = capsys.readouterr().out
     assert "service: done" in out
     assert "6/6 goals filled" in out
 
 
+@pytest.mark.parametrize("cell", ["kinematic", "sapien"])
+def test_the_demo_finishes_an_unfiltered_task_with_the_fewest_set_asides(capsys, cell):
+    """Seed 6's 6 cubes cannot be finished by direct moves: the robot sets two aside, as planned."""
+    args = _demo_args("--objects", "6", "--types", "3", "--seed", "6", "--cell", cell)
+    assert demo.run(args) == 0
+    out = capsys.readouterr().out
+    assert "set-asides needed: 2" in out and out.count("-> the table (set aside)") == 2
+    assert "6/6 goals filled" in out and "2 set-asides executed of 2 planned" in out
+
+
 def test_the_demo_completes_a_task_seen_only_through_rgbd_frames(capsys):
-    args = argparse.Namespace(
-        objects=6, types=3, seed=5, cell="kinematic", motion="panda", model=None, no_guard=False, rgbd=True
+    args = _demo_args(
+        "--objects", "6", "--types", "3", "--seed", "5", "--cell", "kinematic", "--rgbd", "--filtered"
     )
     assert demo.run(args) == 0
     out = capsys.readouterr().out
