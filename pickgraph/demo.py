@@ -25,6 +25,8 @@ from pathlib import Path
 
 MAX_DEMO_OBJECTS = 40
 """Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
+MAX_REFUSALS_PER_STEP = 8
+"""Motions refused in one step before the demo gives up (each refused move is avoided next)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.policy.planner import Planner
     from pickgraph.policy.threads import configure_threads
     from pickgraph.proto.frames import RgbdFrame
-    from pickgraph.proto.messages import SceneGraph
+    from pickgraph.proto.messages import AvoidMove, SceneGraph
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.proto.world import CUBE_EDGE_M
     from pickgraph.service.convert import graph_of
@@ -121,37 +123,50 @@ def run(args: argparse.Namespace) -> int:
             if camera:  # the client knows the cubes only from the picture, as the service reads it
                 current = camera.render(current)
                 seen = client.perceive(current).scene
-            t0 = time.perf_counter()
-            try:
-                reply = client.decide(goal=shown, current=current, guard=not args.no_guard, scores=False)
-            except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
-                hint = " (one camera view: a cube may be hidden behind a stack)" if camera else ""
-                print(f"  service refused the step: {error.code}: {error.message}{hint}")
-                return 1
-            decide_ms.append((time.perf_counter() - t0) * 1e3)
-            if outlook is None and reply.outlook is not None:
-                outlook = reply.outlook
-                needed = "none" if outlook.direct else f"{outlook.set_asides}"
-                exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
-                print(f"  outlook: completable {outlook.completable}, set-asides needed: {needed}{exact}")
+            avoid: list[AvoidMove] = []  # moves whose motion was refused at this step
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    reply = client.decide(
+                        goal=shown, current=current, guard=not args.no_guard, scores=False, avoid=avoid
+                    )
+                except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
+                    hint = " (one camera view: a cube may be hidden behind a stack)" if camera else ""
+                    print(f"  service refused the step: {error.code}: {error.message}{hint}")
+                    return 1
+                decide_ms.append((time.perf_counter() - t0) * 1e3)
+                if outlook is None and reply.outlook is not None:
+                    outlook = reply.outlook
+                    needed = "none" if outlook.direct else f"{outlook.set_asides}"
+                    exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
+                    print(f"  outlook: completable {outlook.completable}, set-asides needed: {needed}{exact}")
+                if reply.status != "ok":
+                    break
+                assert reply.object is not None and reply.target is not None
+                where = reply.goal.id if reply.goal is not None else "the table (set aside)"
+                request = MotionRequest(
+                    pick={"position": reply.object.position, "orientation": reply.object.orientation},
+                    place={"position": reply.target.position, "orientation": reply.target.orientation},
+                    joint_positions=cell.joint_positions,
+                    gripper_width=0.08,
+                    obstacles=[e.position for e in (seen if camera else current).entities],  # type: ignore[union-attr]
+                )
+                t0 = time.perf_counter()
+                try:
+                    trajectory = motion.plan(request)
+                    break
+                except Exception as exc:  # a refusal carries a code: ask the service for another move
+                    code = getattr(exc, "code", type(exc).__name__)
+                    print(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
+                    if len(avoid) >= MAX_REFUSALS_PER_STEP:
+                        return 1
+                    goal_id = reply.goal.id if reply.goal is not None else None
+                    avoid.append(
+                        AvoidMove(object=reply.object.id, goal=goal_id, reason=f"{code}: {exc}"[:500])
+                    )
             if reply.status != "ok":
-                print(f"  service: {reply.status}")
+                print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
                 break
-            assert reply.object is not None and reply.target is not None
-            where = reply.goal.id if reply.goal is not None else "the table (set aside)"
-            request = MotionRequest(
-                pick={"position": reply.object.position, "orientation": reply.object.orientation},
-                place={"position": reply.target.position, "orientation": reply.target.orientation},
-                joint_positions=cell.joint_positions,
-                gripper_width=0.08,
-                obstacles=[e.position for e in (seen if camera else current).entities],  # type: ignore[union-attr]
-            )
-            t0 = time.perf_counter()
-            try:
-                trajectory = motion.plan(request)
-            except Exception as exc:  # a refusal carries a code; the loop cannot go on without a motion
-                print(f"  motion refused {reply.object.id} -> {where}: {getattr(exc, 'code', '')} {exc}")
-                return 1
             plan_ms.append((time.perf_counter() - t0) * 1e3)
             done = cell.execute(trajectory)
             robot_s += done.duration_s

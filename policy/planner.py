@@ -18,7 +18,7 @@ outlook states the proved lower bound beside the set-asides of a plan found gree
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -44,6 +44,8 @@ from pickgraph.policy.table import TableArea, free_spot
 Status = Literal["ok", "done", "deadlock"]
 
 Action = Literal["place", "set_aside"]
+Avoid = Mapping[tuple[str, str | None], str]
+"""Moves a cell cannot carry out: (object id, goal id or None for its set-aside) -> why."""
 
 GUARD_SEARCH_BUDGET = 50_000
 """States the guard's search may visit per decision (~4.5 µs a state here: ~0.25 s at most). On 200
@@ -107,6 +109,10 @@ class _Pending:
     """The placements the guard allows, once it has ruled on the GNN's pair."""
     set_aside: bool = False
     reason: str | None = None
+    avoid: dict[tuple[int, int], str] = field(default_factory=dict)
+    """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
+    stuck: bool = False
+    """No move is left that the cell can carry out."""
 
     @cached_property
     def search(self) -> Feasibility:
@@ -126,6 +132,17 @@ def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.nda
 
 def _sigmoid(logits: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * logits))  # no overflow for large |logits|
+
+
+def _avoided(scene: Scene, avoid: Avoid) -> dict[tuple[int, int], str]:
+    """The moves to avoid as node indices; ids the scene does not have are ignored."""
+    objects = {scene.ids[i]: i for i in range(scene.n_objects)}
+    goals = {scene.ids[i]: i - scene.n_objects for i in range(scene.n_objects, len(scene))}
+    out = {}
+    for (obj, goal), why in avoid.items():
+        if obj in objects and (goal is None or goal in goals):
+            out[objects[obj], -1 if goal is None else goals[goal]] = why
+    return out
 
 
 def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
@@ -176,14 +193,18 @@ class Planner:
     def validate(self, scene: Scene) -> None:
         scene.validate(self.n_types, self.table.workspace)
 
-    def decide(self, scene: Scene, guard: bool | None = None) -> Decision:
-        return self.decide_batch([scene], guard)[0]
+    def decide(self, scene: Scene, guard: bool | None = None, avoid: Avoid | None = None) -> Decision:
+        return self.decide_batch([scene], guard, [avoid] if avoid else None)[0]
 
-    def decide_batch(self, scenes: Sequence[Scene], guard: bool | None = None) -> list[Decision]:
+    def decide_batch(
+        self, scenes: Sequence[Scene], guard: bool | None = None, avoid: Sequence[Avoid | None] | None = None
+    ) -> list[Decision]:
+        """Decisions for ``scenes``; ``avoid`` (per scene) lists moves the cell cannot carry out, which
+        the guard does not choose (an object id with a goal id, or None for its set-aside)."""
         for scene in scenes:
             self.validate(scene)
         states = [TaskState.of(s) for s in scenes]
-        return self._decide(scenes, states, self.guard if guard is None else guard)
+        return self._decide(scenes, states, self.guard if guard is None else guard, avoid)
 
     def _goal_scores(self, pending: Sequence[_Pending]) -> None:
         """Run GNN_goal with each scene's chosen object marked as the only reachable one."""
@@ -195,7 +216,13 @@ class Planner:
             p.p_goal = probs[k, n_o : len(p.features)]
             p.goal = int(p.p_goal.argmax())
 
-    def _decide(self, scenes: Sequence[Scene], states: Sequence[TaskState], guard: bool) -> list[Decision]:
+    def _decide(
+        self,
+        scenes: Sequence[Scene],
+        states: Sequence[TaskState],
+        guard: bool,
+        avoid: Sequence[Avoid | None] | None,
+    ) -> list[Decision]:
         decisions: list[Decision | None] = [None] * len(scenes)
         pending: dict[int, _Pending] = {}
         for k, (scene, state) in enumerate(zip(scenes, states, strict=True)):
@@ -203,6 +230,8 @@ class Planner:
                 decisions[k] = Decision("done", None, None, {}, {})
                 continue
             p = _Pending(scene, state, encode(scene, state, self.n_types))
+            if avoid and avoid[k]:
+                p.avoid = _avoided(scene, avoid[k])  # type: ignore[arg-type]
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -229,6 +258,8 @@ class Planner:
 
     def _decision(self, p: _Pending) -> Decision:
         assert p.p_obj is not None and p.p_goal is not None
+        if p.stuck:
+            return Decision("deadlock", None, None, {}, {}, correction=p.reason, outlook=p.outlook)
         scene, obj = p.scene, p.scene.object(p.obj)
         n_o = scene.n_objects
         scores = (Scores(scene.ids[:n_o], p.p_obj), Scores(scene.ids[n_o:], p.p_goal))
@@ -259,13 +290,19 @@ class Planner:
         set-asides is taken: that is the best-scoring good object, found without ruling on the rest
         (on unfiltered 18-cube tasks most of the guard's time is proving moves bad)."""
         assert p.outlook is not None and p.p_obj is not None
-        state, search, outlook = p.state, p.search, p.outlook
+        state, search, outlook, avoid = p.state, p.search, p.outlook, p.avoid
         scores = p.p_obj
         why = _why_not(state, p.obj, p.goal)
+        if why is None and (p.obj, p.goal) in avoid:
+            move = f"{p.scene.ids[p.obj]} -> {p.scene.goal(p.goal).id}"
+            why = f"the cell cannot carry out {move}: {avoid[p.obj, p.goal]}"
         by_object: dict[int, list[int]] = {}
         for o, g in state.moves():
-            by_object.setdefault(o, []).append(g)
+            if (o, g) not in avoid:
+                by_object.setdefault(o, []).append(g)
         ranked = sorted(by_object, key=lambda o: -scores[o])
+        asides = [o for o in search.set_aside_candidates(state) if (o, -1) not in avoid]
+        asides.sort(key=lambda o: -scores[o])
         try:
             if not outlook.exact:
                 raise SearchBudgetExceeded("the outlook ran out of its budget")
@@ -282,14 +319,19 @@ class Planner:
                 goals = [g for g in by_object[o] if search.finishable(state.apply(o, g), k)]
                 if goals:
                     return self._place_instead(p, o, goals, why)
-            aside = sorted(search.set_aside_candidates(state), key=lambda o: -scores[o])
-            chosen = next(o for o in aside if search.finishable(state, k - 1, aside=1 << o))
+            chosen = next((o for o in asides if search.finishable(state, k - 1, aside=1 << o)), None)
+            if chosen is None:  # the cell refused every move that keeps to the fewest
+                raise SearchBudgetExceeded("no move the cell can carry out keeps to the fewest set-asides")
         except SearchBudgetExceeded:  # keep to valid moves; set aside only when none is left
             if why is None:
                 return False
             if ranked:
                 return self._place_instead(p, ranked[0], by_object[ranked[0]], why)
-            chosen = max(search.set_aside_candidates(state), key=lambda o: scores[o])
+            if not asides:
+                p.stuck = True
+                p.reason = "every move that could finish the task is one the cell cannot carry out"
+                return False
+            chosen = asides[0]
         p.obj, p.set_aside = chosen, True
         p.reason = self._set_aside_reason(p)
         return False

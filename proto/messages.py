@@ -193,6 +193,14 @@ SceneSource = Annotated[
 # --- decide --------------------------------------------------------------------------------------
 
 
+class AvoidMove(_Model):
+    """A move the cell cannot carry out (its motion was refused): the guard chooses another."""
+
+    object: EntityId
+    goal: EntityId | None = Field(None, description="null: the object's set-aside")
+    reason: str = Field("", max_length=512, description="why, for the decision's correction")
+
+
 class DecideOptions(_Model):
     guard: bool | None = Field(
         None, description="check the network's choice against the rules and correct it; null: service default"
@@ -202,6 +210,11 @@ class DecideOptions(_Model):
         True,
         description="the guard may answer a set-aside (r2); false: a client that only places gets "
         "`deadlock` where a set-aside is needed",
+    )
+    avoid: list[AvoidMove] = Field(
+        default_factory=list,
+        max_length=MAX_ENTITIES,
+        description="moves the cell cannot carry out, e.g. refused no_clearance by its motion plugin (r2)",
     )
 
 

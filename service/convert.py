@@ -6,7 +6,15 @@ import numpy as np
 
 from pickgraph.policy.planner import Decision
 from pickgraph.policy.scene import Entity, Scene
-from pickgraph.proto.messages import ChosenEntity, DecideReply, EntityMsg, Outlook, SceneGraph, TargetPose
+from pickgraph.proto.messages import (
+    ChosenEntity,
+    DecideOptions,
+    DecideReply,
+    EntityMsg,
+    Outlook,
+    SceneGraph,
+    TargetPose,
+)
 from pickgraph.proto.world import CUBE_EDGE_M
 
 GOAL_ID_PREFIX = "goal/"
@@ -55,6 +63,11 @@ def _chosen(entity: Entity | None) -> ChosenEntity | None:
     return ChosenEntity(
         id=entity.id, type=entity.type, position=entity.position, orientation=entity.orientation
     )
+
+
+def avoid_of(options: DecideOptions) -> dict[tuple[str, str | None], str]:
+    """The moves a request asks the guard to avoid, as the planner takes them."""
+    return {(a.object, a.goal): a.reason or "refused by the cell" for a in options.avoid}
 
 
 def _outlook(decision: Decision) -> Outlook | None:

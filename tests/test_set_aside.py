@@ -168,3 +168,36 @@ def test_the_service_answers_a_set_aside_with_its_target_and_the_outlook(service
     with client_for(crowded) as client, pytest.raises(PickgraphError) as refused:
         client.decide(graph)
     assert refused.value.code == "no_free_spot" and refused.value.entity == "o1"
+
+
+def test_moves_the_cell_cannot_carry_out_are_avoided():
+    """A cell refuses a motion (e.g. no_clearance): the guard takes the next good move instead."""
+    planner = Planner.random(n_types=4, seed=1)
+    scene = stacks([[0], [0]], [[0]])  # two type-0 cubes, one goal: either placement finishes
+    first = planner.decide(scene)
+    other = "o1" if first.object.id == "o0" else "o0"
+    refused = {(first.object.id, first.goal.id): "no_clearance: the hand passes 3 mm from o9"}
+    second = planner.decide(scene, avoid=refused)
+    assert second.object.id == other and second.corrected and "no_clearance" in second.correction
+    both = {**refused, (other, "g0"): "no_clearance"}
+    stuck = planner.decide(scene, avoid=both)
+    assert stuck.status == "deadlock" and "cannot carry out" in stuck.correction
+    # A refused set-aside: another cube is set aside, or none can be.
+    blocked = stacks([[0, 1], [0, 1]], [[0, 1]])
+    aside = planner.decide(blocked)
+    assert aside.action == "set_aside"
+    again = planner.decide(blocked, avoid={(aside.object.id, None): "unreachable"})
+    assert again.action == "set_aside" and again.object.id != aside.object.id
+
+
+def test_the_service_avoids_the_moves_a_request_names(service_factory):
+    from pickgraph.proto.messages import AvoidMove
+    from pickgraph.service.convert import graph_of
+    from tests.conftest import client_for
+
+    graph = graph_of(stacks([[0], [0]], [[0]]))
+    with client_for(service_factory()) as client:
+        first = client.decide(graph)
+        refused = AvoidMove(object=first.object.id, goal=first.goal.id, reason="no_clearance: o9")
+        second = client.decide(graph, avoid=[refused])
+        assert second.object.id != first.object.id and "no_clearance: o9" in second.correction
