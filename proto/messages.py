@@ -290,8 +290,8 @@ class DecideReply(_Message):
     goal: ChosenEntity | None = None
     target: TargetPose | None = Field(None, description="where to put the object (r2)")
     outlook: Outlook | None = Field(None, description="null when the guard is off (r2)")
-    object_scores: dict[str, float] = Field(default_factory=dict)
-    goal_scores: dict[str, float] = Field(default_factory=dict)
+    object_scores: dict[str, Finite] = Field(default_factory=dict)
+    goal_scores: dict[str, Finite] = Field(default_factory=dict)
     corrected: bool = False
     correction: str | None = None
     model_id: str

@@ -92,3 +92,20 @@ def test_a_wrong_edge_breaks_the_stacks():
 def _scaled(positions: np.ndarray, factor: float) -> np.ndarray:
     centre = np.array([0.5, 0.0, 0.2])
     return centre + (positions - centre) * factor
+
+
+def test_a_reply_never_carries_a_non_finite_number():
+    from pydantic import ValidationError
+
+    from pickgraph.policy.planner import Decision
+    from pickgraph.service.convert import reply_of
+
+    entity = Entity("o0", "object", 0, (0.4, 0, Z0))
+    goal = Entity("g0", "goal", 0, (0.5, 0, Z0))
+    broken = Decision(
+        "ok", entity, goal, {"o0": float("nan")}, {"g0": 0.5}, target=(goal.position, goal.orientation)
+    )
+    with pytest.raises(ValidationError):
+        reply_of(broken, model_id="m", instance="i", scores=True)
+    fine = Decision("ok", entity, goal, {"o0": 0.9}, {"g0": 0.5}, target=(goal.position, goal.orientation))
+    assert reply_of(fine, model_id="m", instance="i", scores=True).object_scores == {"o0": 0.9}
