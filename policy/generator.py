@@ -118,13 +118,32 @@ def stack(
     ]
 
 
-def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None = None) -> Scene:
-    """A completable task drawn from ``spec`` (``n_objects`` overrides the spec's range)."""
+def _type_bag(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None) -> tuple[int, list[int]]:
+    """The number of objects and their types (a multiset, in no order)."""
     n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
     n_types = int(rng.integers(spec.types[0], min(spec.types[1], n, spec.type_slots) + 1))
     type_ids = rng.choice(spec.type_slots, size=n_types, replace=False)
     counts = composition(n, n_types, rng)
-    type_bag = [int(t) for t, c in zip(type_ids, counts, strict=True) for _ in range(c)]
+    return n, [int(t) for t, c in zip(type_ids, counts, strict=True) for _ in range(c)]
+
+
+def _lay_out(
+    goal_columns: list[list[int]], object_columns: list[list[int]], spec: TaskSpec, rng: np.random.Generator
+) -> Scene:
+    """Goal and object stacks (types bottom up) on sites drawn from ``spec``."""
+    sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
+    goals: list[Entity] = []
+    for site, column in zip(sites, goal_columns, strict=False):
+        goals += stack(site, column, "goal", len(goals), spec, rng)
+    objects: list[Entity] = []
+    for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
+        objects += stack(site, column, "object", len(objects), spec, rng)
+    return Scene(tuple(objects), tuple(goals), spec.edge)
+
+
+def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None = None) -> Scene:
+    """A completable task drawn from ``spec`` (``n_objects`` overrides the spec's range)."""
+    n, type_bag = _type_bag(spec, rng, n_objects)
 
     goal_sizes = composition(n, int(rng.integers(spec.goal_stacks[0], min(spec.goal_stacks[1], n) + 1)), rng)
     object_sizes = composition(
@@ -151,14 +170,7 @@ def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None 
         object_columns[s].append(order[move])
     object_columns = [column[::-1] for column in object_columns]
 
-    sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
-    goals: list[Entity] = []
-    for site, column in zip(sites, goal_columns, strict=False):
-        goals += stack(site, column, "goal", len(goals), spec, rng)
-    objects: list[Entity] = []
-    for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
-        objects += stack(site, column, "object", len(objects), spec, rng)
-    return Scene(tuple(objects), tuple(goals), spec.edge)
+    return _lay_out(goal_columns, object_columns, spec, rng)
 
 
 def sample_unfiltered_task(
@@ -170,11 +182,7 @@ def sample_unfiltered_task(
     moves alone (at 12 cubes of 4 types, three in four), and need set-asides. ``spare`` objects
     have no goal (the goal configuration uses the others).
     """
-    n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
-    n_types = int(rng.integers(spec.types[0], min(spec.types[1], n, spec.type_slots) + 1))
-    type_ids = rng.choice(spec.type_slots, size=n_types, replace=False)
-    counts = composition(n, n_types, rng)
-    type_bag = [int(t) for t, c in zip(type_ids, counts, strict=True) for _ in range(c)]
+    n, type_bag = _type_bag(spec, rng, n_objects)
     if not 0 <= spare < n:
         raise ValueError(f"a task of {n} objects can have 0..{n - 1} spare objects, not {spare}")
     columns = []
@@ -184,14 +192,7 @@ def sample_unfiltered_task(
         starts = np.cumsum([0, *sizes])
         columns.append([types[a:b] for a, b in itertools.pairwise(starts.tolist())])
     goal_columns, object_columns = columns
-    sites = stack_sites(len(goal_columns) + len(object_columns), spec, rng)
-    goals: list[Entity] = []
-    for site, column in zip(sites, goal_columns, strict=False):
-        goals += stack(site, column, "goal", len(goals), spec, rng)
-    objects: list[Entity] = []
-    for site, column in zip(sites[len(goal_columns) :], object_columns, strict=True):
-        objects += stack(site, column, "object", len(objects), spec, rng)
-    return Scene(tuple(objects), tuple(goals), spec.edge)
+    return _lay_out(goal_columns, object_columns, spec, rng)
 
 
 def demonstrate(scene: Scene, rng: np.random.Generator) -> list[Step]:

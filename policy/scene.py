@@ -714,7 +714,6 @@ class Feasibility:
         # Bits are walked lowest first (``m & -m``) rather than as index lists: this loop is the
         # guard's cost per decision.
         layout = self.layout
-        blockers, supports = layout.object_blockers, layout.object_supports
         goal_supports, carries = layout.goal_supports, layout.goal_carries
         for objects_of_type, goals_of_type in self._by_type:
             candidates, targets = pickable & objects_of_type, open_goals & goals_of_type
@@ -725,15 +724,8 @@ class Feasibility:
                 candidates ^= taken
                 o = taken.bit_length() - 1
                 left = remaining ^ taken
-                freed = 0
-                if not aside & taken:  # a set-aside object is off its stack: it frees nothing now
-                    blocking = left & ~aside
-                    under = supports[o]
-                    while under:
-                        below = under & -under
-                        under ^= below
-                        if left & below and not blockers[below.bit_length() - 1] & blocking:
-                            freed |= below
+                # A set-aside object is off its stack: taking it frees nothing now.
+                freed = 0 if aside & taken else self._freed_under(o, left, left & ~aside)
                 now_pickable, still_aside = (pickable ^ taken) | freed, aside & ~taken
                 goals = targets
                 while goals:
@@ -751,10 +743,21 @@ class Feasibility:
                         return True
         return False
 
+    def _freed_under(self, o: int, remaining: int, blocking: int) -> int:
+        """The objects under ``o`` still to be moved that nothing in ``blocking`` rests on any more."""
+        blockers = self.layout.object_blockers
+        freed, under = 0, self.layout.object_supports[o]
+        while under:
+            below = under & -under
+            under ^= below
+            if remaining & below and not blockers[below.bit_length() - 1] & blocking:
+                freed |= below
+        return freed
+
     def _set_aside(
         self, remaining: int, occupied: int, aside: int, pickable: int, open_goals: int, fresh: int, k: int
     ) -> bool:
-        blockers, supports = self.layout.object_blockers, self.layout.object_supports
+        supports = self.layout.object_supports
         candidates = fresh & pickable & ~aside & self._resting
         while candidates:
             taken = candidates & -candidates
@@ -763,14 +766,7 @@ class Feasibility:
             if not supports[o] & remaining:
                 continue
             now_aside = aside | taken
-            blocking = remaining & ~now_aside
-            freed = 0
-            under = supports[o]
-            while under:
-                below = under & -under
-                under ^= below
-                if remaining & below and not blockers[below.bit_length() - 1] & blocking:
-                    freed |= below
+            freed = self._freed_under(o, remaining, remaining & ~now_aside)
             if self._search(
                 remaining, occupied, now_aside, pickable | freed, open_goals, (fresh ^ taken) | freed, k - 1
             ):
