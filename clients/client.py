@@ -180,17 +180,19 @@ class PickgraphClient:
         guard: bool | None = None,
         scores: bool = True,
         set_aside: bool = True,
+        avoid: list[m.AvoidMove] | None = None,
         request_id: str | None = None,
     ) -> m.DecideReply:
         """Which object to pick and where to put it: ``scene`` alone, or ``goal`` with ``current``.
-        ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed."""
+        ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed;
+        ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids."""
         writer = FrameWriter()
         sources = [writer.add(s) if isinstance(s, RgbdFrame) else s for s in (goal, current)]
         request = m.DecideRequest(
             scene=scene,
             goal=sources[0],
             current=sources[1],
-            options=m.DecideOptions(guard=guard, scores=scores, set_aside=set_aside),
+            options=m.DecideOptions(guard=guard, scores=scores, set_aside=set_aside, avoid=avoid or []),
             request_id=request_id,
         )
         if any(isinstance(s, RgbdFrame) for s in (goal, current)):

@@ -21,12 +21,31 @@ class InputError(ValueError):
 
 
 def load_scene(path: str | Path) -> SceneGraph:
+    """A scene graph file, or what ``pickgraph perceive --json`` printed (its ``scene`` is taken)."""
     try:
-        return SceneGraph.model_validate_json(Path(path).read_bytes())
+        text = Path(path).read_bytes()
+        raw = json.loads(text)
     except OSError as exc:
         raise InputError(f"{path}: {exc.strerror}") from None
+    except ValueError as exc:
+        raise InputError(f"{path} is not JSON: {exc}") from None
+    if isinstance(raw, dict) and isinstance(raw.get("scene"), dict) and "entities" not in raw:
+        text = json.dumps(raw["scene"]).encode()  # a PerceiveReply
+    try:
+        return SceneGraph.model_validate_json(text)
     except ValidationError as exc:
-        raise InputError(f"{path} is not a scene graph: {exc}") from None
+        raise InputError(
+            f"{path} is not a scene graph: {_first_error(exc)}; give a scene graph "
+            "(pickgraph/examples/*.json) or the output of `pickgraph perceive --json`"
+        ) from None
+
+
+def _first_error(exc: ValidationError) -> str:
+    """pydantic's first complaint on one line (its full report is a screenful per field)."""
+    first = exc.errors()[0]
+    where = ".".join(str(step) for step in first["loc"]) or "top level"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{where}: {first['msg']}{more}"
 
 
 def _read_image(path: Path, flags: int) -> np.ndarray:
@@ -44,18 +63,26 @@ def load_frame(colour: str | Path, depth: str | Path, camera: str | Path) -> Rgb
 
     colour_bgr = _read_image(Path(colour), cv2.IMREAD_COLOR)
     depth_path = Path(depth)
-    depth_array = (
-        np.load(depth_path) if depth_path.suffix == ".npy" else _read_image(depth_path, cv2.IMREAD_UNCHANGED)
-    )
+    if depth_path.suffix == ".npy":
+        try:
+            depth_array = np.load(depth_path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{depth_path}: not a readable NPY array: {exc}") from None
+    else:
+        depth_array = _read_image(depth_path, cv2.IMREAD_UNCHANGED)
     if depth_array.dtype not in (np.uint16, np.float32):
         depth_array = (
             depth_array.astype(np.float32) if depth_array.dtype.kind == "f" else depth_array.astype(np.uint16)
         )
     try:
         raw = json.loads(Path(camera).read_text())
+        if not isinstance(raw, dict):
+            raise ValueError("not a JSON object")
         unit = float(raw.pop("depth_unit_m", 0.001 if depth_array.dtype == np.uint16 else 1.0))
         info = CameraInfo.model_validate(raw)
-    except (OSError, ValueError) as exc:
+    except ValidationError as exc:
+        raise InputError(f"{camera} is not a camera file: {_first_error(exc)}") from None
+    except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{camera} is not a camera file: {exc}") from None
     try:
         return RgbdFrame(cv2.cvtColor(colour_bgr, cv2.COLOR_BGR2RGB), depth_array, info, unit)

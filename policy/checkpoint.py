@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as save_bytes
 
 from pickgraph import __version__
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
@@ -66,7 +67,9 @@ def save(path: str | Path, policy: TwoGNNPolicy, card: dict[str, Any]) -> Path:
     weights, card_path = model_files(path)
     weights.parent.mkdir(parents=True, exist_ok=True)
     tensors = {k: v.detach().contiguous() for k, v in policy.state_dict().items()}
-    save_file(tensors, str(weights), metadata={"format": CARD_FORMAT})
+    # Bytes, then an ordinary write: safetensors' save_file creates its file mode 0600, unlike any
+    # other output (the umask decides here, as for the card).
+    weights.write_bytes(save_bytes(tensors, metadata={"format": CARD_FORMAT}))
     digest = _sha256(weights)
     full = {
         "format": CARD_FORMAT,

@@ -48,15 +48,27 @@ def _source(
 
 def _describe(reply) -> str:
     timing = f"{reply.timings_ms.total:.2f} ms on {reply.instance} (model {reply.model_id})"
+    outlook = reply.outlook
+    needs = ""
+    if outlook is not None:
+        bound = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
+        needs = (
+            "direct moves finish the task"
+            if outlook.direct
+            else f"{outlook.set_asides} set-aside{'' if outlook.set_asides == 1 else 's'}{bound}"
+        )
     if reply.status != "ok":
-        meaning = "every goal is filled" if reply.status == "done" else "no valid move is left"
-        return f"{reply.status}: {meaning}; {timing}"
-    lines = [
-        f"pick  {reply.object.id} (type {reply.object.type}) at {pose_text(reply.object.position)}",
-        f"place {reply.goal.id} (type {reply.goal.type}) at {pose_text(reply.goal.position)}",
-    ]
+        meaning = "every goal is filled" if reply.status == "done" else "no move can finish the task"
+        return f"{reply.status}: {meaning}{'; ' + reply.correction if reply.correction else ''}; {timing}"
+    lines = [f"pick  {reply.object.id} (type {reply.object.type}) at {pose_text(reply.object.position)}"]
+    if reply.goal is not None:
+        lines.append(f"place {reply.goal.id} (type {reply.goal.type}) at {pose_text(reply.goal.position)}")
+    else:
+        lines.append(f"set it aside on the table at {pose_text(reply.target.position)}")
     if reply.corrected:
-        lines.append(f"corrected by the guard: {reply.correction}")
+        lines.append(f"{'why' if reply.goal is None else 'corrected by the guard'}: {reply.correction}")
+    if needs:
+        lines.append(f"outlook: {needs}")
     lines.append(timing)
     return "\n".join(lines)
 
@@ -68,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         scene = _source(args, args.scene, None, None, None)
         goal = _source(args, args.goal, args.goal_colour, args.goal_depth, args.goal_camera)
         current = _source(args, args.current, args.colour, args.depth, args.camera)
-        if (scene is None) == (goal is None or current is None):
+        scene_only = scene is not None and goal is None and current is None
+        if not scene_only and (scene is not None or goal is None or current is None):
             raise InputError("give --scene, or a goal (--goal or a goal frame) and the current cubes")
         with client_of(args) as client:
             return client.decide(scene, goal=goal, current=current, guard=args.guard)

@@ -1,0 +1,122 @@
+"""Run a zenoh router: the fleet's meeting point, so that no planner instance has to be the entry.
+
+Instances (`pickgraph serve --mode client --connect R1 --connect R2`) and clients (`pickgraph
+decide --mode client --connect R1 --connect R2 ...`) attach to routers; two routers that connect to
+each other (`--connect` the other one) are a redundant pair: any one of them, or any one instance,
+can die and new clients still reach every live instance. Multicast scouting is off unless a
+--zenoh-config file says otherwise. SIGTERM or SIGINT stops it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_PORT
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 for every interface)",
+    )
+    parser.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="another router to link with (its pair)"
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        type=Path,
+        metavar="FILE",
+        help="zenoh JSON5 config (TLS, authentication, access control: see serve --init-security)",
+    )
+    parser.add_argument(
+        "--lease-ms",
+        type=int,
+        metavar="MS",
+        help="zenoh lease: how soon the others drop this router when it hangs (zenoh default 10000)",
+    )
+
+
+def router_config(
+    listen: list[str] | None, connect: list[str] | None, config_file: Path | None, lease_ms: int | None
+):  # -> zenoh.Config (zenoh is imported late: --help stays fast)
+    import zenoh
+
+    from pickgraph.proto.transport import session_entries
+
+    config = zenoh.Config.from_file(str(config_file)) if config_file is not None else zenoh.Config()
+    if listen is None and config_file is None:
+        listen = [DEFAULT_ENDPOINT]
+    entries = session_entries("router", listen, connect, defaults=config_file is None)
+    if lease_ms is not None:
+        entries["transport/link/tx/lease"] = str(lease_ms)
+    for key, value in entries.items():
+        config.insert_json5(key, value)
+    return config
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's error text on one line, without the Rust source location it appends (`` at /root/...``);
+    a JSON5 syntax error's caret diagram is folded into the line."""
+    lines = (line.strip(" |") for line in str(exc).split(" at /", 1)[0].splitlines())
+    return " ".join(line for line in lines if line.strip("^-"))
+
+
+def entry_hint(mode: str | None, listen: list[str] | None, connect: list[str] | None) -> str | None:
+    """What to do when an instance started from flags (no config file) cannot open its session."""
+    if mode == "client":
+        if not connect:
+            return "--mode client joins through routers: name them with --connect ENDPOINT (pickgraph router)"
+        return f"no router answers at {', '.join(connect)}: start one there with `pickgraph router --listen`"
+    if mode in (None, "peer") and listen is None:
+        second = f"tcp/127.0.0.1:{DEFAULT_PORT + 1}"
+        return (
+            f"another instance holds {DEFAULT_ENDPOINT}? give this one its own port, linked to the first: "
+            f"--listen {second} --connect {DEFAULT_ENDPOINT} (clients then --connect both), "
+            "or run routers (README: Deploying a fleet)"
+        )
+    return None
+
+
+def _endpoints(text: str) -> list[str]:
+    """Listen endpoints as a config holds them (JSON): one list, or one list per mode."""
+    value = json.loads(text)
+    if isinstance(value, dict):
+        value = value.get("router", [])
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    if args.lease_ms is not None and args.lease_ms <= 0:
+        print(f"pickgraph router: --lease-ms must be positive, not {args.lease_ms}", file=sys.stderr)
+        return 2
+    try:
+        config = router_config(args.listen, args.connect, args.zenoh_config, args.lease_ms)
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        print(f"pickgraph router: bad configuration: {zenoh_reason(exc)}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        print(f"pickgraph router: cannot open the router: {zenoh_reason(exc)}", file=sys.stderr)
+        return 1
+    try:
+        listening = ", ".join(_endpoints(config.get_json("listen/endpoints"))) or "nothing"
+        print(f"pickgraph router: ready; id {session.info.zid()}, listening on {listening}", flush=True)
+        while not stop.wait(0.1):  # a timed wait, so that signal handlers run promptly
+            pass
+    finally:
+        session.close()
+    print("pickgraph router: stopped", flush=True)
+    return 0

@@ -1,0 +1,225 @@
+"""Fleet entry: `pickgraph router`, a fleet that survives the loss of any one member, `info --all`.
+
+Real processes on loopback: routers and instances are `pickgraph router` / `pickgraph serve`
+subprocesses, and every check is a new `pickgraph` CLI process, as a new user would start one.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from pickgraph.proto import messages as m
+from tests.conftest import EXAMPLES, REPO, endpoint, free_port, unique_fleet
+
+pytestmark = pytest.mark.slow
+
+
+class RouterProcess:
+    """``pickgraph router`` in a subprocess; ``wait_ready`` until it printed its ready line."""
+
+    def __init__(self, *args: str):
+        self.args = list(args)
+        command = [sys.executable, "-m", "pickgraph", "router", *args]
+        self.process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip())
+            if line.startswith("pickgraph router: ready"):
+                self._ready.set()
+
+    def wait_ready(self, timeout: float = 20.0) -> RouterProcess:
+        if not self._ready.wait(timeout):
+            self.process.kill()
+            raise AssertionError("pickgraph router did not get ready:\n" + "\n".join(self.lines))
+        return self
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.wait()
+
+
+@pytest.fixture
+def router_process() -> Iterator:
+    started: list[RouterProcess] = []
+
+    def start(*args: str) -> RouterProcess:
+        started.append(RouterProcess(*args))
+        return started[-1]
+
+    yield start
+    for router in started:
+        if router.process.poll() is None:
+            router.kill()
+
+
+def cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "pickgraph", *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
+
+
+def fleet_listing(connection: tuple[str, ...]) -> dict[str, str]:
+    """instance -> health, as a new `pickgraph info --all --json` process sees the fleet."""
+    listed = cli("info", "--all", "--json", *connection)
+    assert listed.returncode == 0, listed.stderr
+    return {member["instance"]: member["health"] for member in json.loads(listed.stdout)["instances"]}
+
+
+def wait_for_listing(connection: tuple[str, ...], expected: set[str], within: float = 15.0) -> None:
+    """Until the fleet lists exactly ``expected``, all healthy (a restarted member takes a moment)."""
+    give_up = time.monotonic() + within
+    while True:
+        listing = fleet_listing(connection)
+        if listing == dict.fromkeys(expected, "ok"):
+            return
+        assert time.monotonic() < give_up, f"the fleet lists {listing}, not {sorted(expected)}"
+        time.sleep(0.3)
+
+
+def assert_new_client_decides(connection: tuple[str, ...], live: set[str]) -> None:
+    decided = cli("decide", "--scene", str(EXAMPLES / "stacks_18.json"), "--json", *connection)
+    assert decided.returncode == 0, decided.stderr
+    reply = m.DecideReply.model_validate_json(decided.stdout)
+    assert reply.status == "ok" and reply.instance in live
+
+
+def test_router_help_ready_and_sigterm(router_process):
+    port = free_port()
+    router = router_process("--listen", endpoint(port)).wait_ready()
+    assert endpoint(port) in router.lines[0]
+    started = time.monotonic()
+    router.process.send_signal(signal.SIGTERM)
+    assert router.process.wait(5) == 0
+    assert time.monotonic() - started < 2.0
+    assert router.lines[-1] == "pickgraph router: stopped"
+    # The port is taken: a one-line error, no traceback.
+    holder = router_process("--listen", endpoint(port)).wait_ready()
+    second = cli("router", "--listen", endpoint(port))
+    assert second.returncode == 1 and "Traceback" not in second.stderr
+    assert second.stderr.count("\n") == 1 and "Address already in use" in second.stderr
+    holder.kill()
+
+
+def test_killing_any_one_router_or_instance_leaves_the_fleet_reachable(router_process, serve_process):
+    """A redundant pair of routers, two instances attached to both: each member in turn is killed
+    (SIGKILL), a new client must still decide and list every live instance, then it comes back."""
+    ports = free_port(), free_port()
+    routers = [endpoint(p) for p in ports]
+    fleet = unique_fleet()
+
+    def start_router(k: int) -> RouterProcess:
+        return router_process("--listen", routers[k], "--connect", routers[1 - k]).wait_ready()
+
+    def start_instance(name: str):
+        process = serve_process(
+            "--mode", "client", "--connect", routers[0], "--connect", routers[1],
+            "--fleet", fleet, "--instance", name,
+        )  # fmt: skip
+        process.wait_ready()
+        return process
+
+    members = {"router-a": start_router(0), "router-b": start_router(1)}
+    members |= {name: start_instance(name) for name in ("alpha", "beta")}
+    instances = {"alpha", "beta"}
+    connection = ("--mode", "client", "--connect", routers[0], "--connect", routers[1], "--fleet", fleet)
+    wait_for_listing(connection, instances)
+
+    for victim in ("alpha", "router-a", "beta", "router-b"):
+        members[victim].process.kill()
+        members[victim].process.wait()
+        live = instances - {victim}
+        assert_new_client_decides(connection, live)
+        wait_for_listing(connection, live)
+        members[victim] = (
+            start_router("ab".index(victim[-1])) if victim.startswith("router") else (start_instance(victim))
+        )
+        wait_for_listing(connection, instances)
+
+
+def test_peer_fleet_without_routers_survives_either_instance(serve_process):
+    """No router: the second instance listens on its own well-known port and links to the first;
+    clients are given both endpoints, so either instance can die."""
+    ports = free_port(), free_port()
+    first, second = endpoint(ports[0]), endpoint(ports[1])
+    fleet = unique_fleet()
+    alpha = serve_process("--listen", first, "--fleet", fleet, "--instance", "alpha")
+    beta = serve_process("--listen", second, "--connect", first, "--fleet", fleet, "--instance", "beta")
+    alpha.wait_ready()
+    beta.wait_ready()
+    connection = ("--connect", first, "--connect", second, "--fleet", fleet)
+    wait_for_listing(connection, {"alpha", "beta"})
+    alpha.process.kill()
+    alpha.process.wait()
+    assert_new_client_decides(connection, {"beta"})
+    wait_for_listing(connection, {"beta"})
+    alpha = serve_process("--listen", first, "--connect", second, "--fleet", fleet, "--instance", "alpha")
+    alpha.wait_ready()
+    wait_for_listing(connection, {"alpha", "beta"})
+    beta.process.kill()
+    beta.process.wait()
+    assert_new_client_decides(connection, {"alpha"})
+
+
+def test_info_all_shows_model_load_and_health(router_process, serve_process):
+    port, fleet = free_port(), unique_fleet()
+    router = endpoint(port)
+    router_process("--listen", router).wait_ready()
+    processes = {
+        name: serve_process("--mode", "client", "--connect", router, "--fleet", fleet, "--instance", name)
+        for name in ("alpha", "beta")
+    }
+    for process in processes.values():
+        process.wait_ready()
+    connection = ("--mode", "client", "--connect", router, "--fleet", fleet, "--timeout", "1")
+    wait_for_listing(connection, {"alpha", "beta"})
+    assert_new_client_decides(connection, {"alpha", "beta"})
+
+    readable = cli("info", "--all", *connection)
+    assert readable.returncode == 0, readable.stderr
+    title, header, *lines = readable.stdout.splitlines()
+    assert title == f"fleet {fleet}: 2 live instances"
+    assert header.split() == ["INSTANCE", "HEALTH", "MODEL", "TYPES", "LOAD"]
+    info = m.InfoReply.model_validate_json(cli("info", "--instance", "alpha", "--json", *connection).stdout)
+    rows = {line.split()[0]: line.split(maxsplit=4) for line in lines}
+    assert set(rows) == {"alpha", "beta"}
+    for _, health, model, types, load in rows.values():
+        assert (health, model, types) == ("ok", info.model_id, str(info.n_types))
+        assert re.fullmatch(r"\d+ req \([\d.]+/s\).*", load), load
+    # The issue's spelling: a bare --fleet lists the (default) fleet.
+    bare = cli("info", "--fleet", "--mode", "client", "--connect", router)
+    assert bare.returncode == 1 and "no live instance in fleet 'default'" in bare.stderr
+
+    # A hung instance keeps its liveliness token until its lease ends: listed, but as not answering.
+    processes["beta"].process.send_signal(signal.SIGSTOP)
+    try:
+        assert fleet_listing(connection) == {"alpha": "ok", "beta": "no reply"}
+    finally:
+        processes["beta"].process.send_signal(signal.SIGCONT)
+
+
+def test_serve_in_client_mode_says_what_to_start():
+    nowhere = endpoint(free_port())
+    for args, hint in (
+        ((), "name them with --connect"),
+        (("--connect", nowhere), f"no router answers at {nowhere}: start one there with `pickgraph router"),
+    ):
+        result = cli("serve", "--mode", "client", "--fleet", unique_fleet(), *args)
+        assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+        (line,) = result.stderr.splitlines()
+        assert line.startswith("pickgraph serve: cannot open the zenoh session: ") and hint in line
