@@ -40,6 +40,7 @@ from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import scenario
 from pickgraph.policy.scene import TaskState
+from pickgraph.policy.threads import configure_threads
 from pickgraph.proto.messages import SceneGraph
 from pickgraph.service.convert import graph_of, scene_of
 
@@ -274,12 +275,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-guard", action="store_true", help="measure without the guard")
     parser.add_argument("--frames", action="store_true", help="also compare raw and PNG frame encoding")
     args = parser.parse_args(argv)
-    torch.set_num_threads(1)
+    configure_threads(1)
     guard = not args.no_guard
 
     with tempfile.TemporaryDirectory() as scratch:
         model, label = model_file(args.model, Path(scratch))
-        planner = Planner.load(model, guard=guard, threads=1)
+        planner = Planner.load(model, guard=guard)
         graph = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
         scene = scene_of(graph)
         table1 = scenario("table1", planner.n_types).points[0]

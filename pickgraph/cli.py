@@ -11,16 +11,22 @@ from collections.abc import Sequence
 COMMANDS = {
     "train": "pickgraph.policy.commands.train",
     "eval": "pickgraph.policy.commands.evaluate",
+    "experiment": "pickgraph.policy.commands.experiment",
     "demo": "pickgraph.demo",
     "serve": "pickgraph.service.commands.serve",
+    "router": "pickgraph.service.commands.router",
     "decide": "pickgraph.clients.commands.decide",
     "perceive": "pickgraph.clients.commands.perceive",
     "info": "pickgraph.clients.commands.info",
     "rollout": "pickgraph.clients.commands.rollout",
+    "calibrate": "pickgraph.calibrate",
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Every subcommand, with the arguments of ``command`` only when one is named (the others'
+    add_arguments may import heavy libraries: the train flags read their defaults from torch-side
+    configs, and a client command should not wait seconds for torch)."""
     parser = argparse.ArgumentParser(
         prog="pickgraph",
         description="Task planning for robot pick-and-place: a two-GNN policy that says which cube "
@@ -37,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
             description=doc,
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        module.add_arguments(sub_parser)
+        if command is None or name == command:
+            module.add_arguments(sub_parser)
         sub_parser.set_defaults(_module=module)
     return parser
 
@@ -49,9 +56,21 @@ def _version() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    command = next((word for word in given if not word.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(given)
+    from pickgraph.clients.inputs import InputError
+    from pickgraph.proto.errors import ProtocolError
+
     try:
         return int(args._module.run(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    # What a command did not report itself: a refusal or an unreachable fleet, a file it cannot use.
+    except ProtocolError as exc:
+        print(f"pickgraph {args.command}: error {exc.code}: {exc.message}", file=sys.stderr)
+        return 1
+    except InputError as exc:
+        print(f"pickgraph {args.command}: {exc}", file=sys.stderr)
+        return 2

@@ -33,7 +33,7 @@ class DataConfig(BaseModel):
     max_stacks: int = Field(
         4, ge=1, description="object stacks and goal stacks are each drawn from 1..max_stacks"
     )
-    random_yaw: bool = True
+    random_yaw: bool = Field(True, description="rotate cubes about z at random (off: unrotated cubes only)")
     validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
     validation_objects: int | None = Field(
         None,
@@ -61,13 +61,13 @@ class TrainConfig(BaseModel):
 
     policy: PolicyConfig = PolicyConfig()
     data: DataConfig = DataConfig()
-    seed: int = 0
+    seed: int = Field(0, description="seed of the demonstrations and of the initial weights")
     epochs: int = Field(200, ge=1, description="upper bound on epochs")
     min_epochs: int = Field(80, ge=0, description="no early stop before this (type matching 'clicks' late)")
     patience: int = Field(30, ge=1, description="epochs without a better validation accuracy before stopping")
-    batch_size: int = Field(64, ge=1)
-    learning_rate: float = Field(1e-3, gt=0)
-    threads: int = Field(1, ge=1, description="torch threads")
+    batch_size: int = Field(64, ge=1, description="states per optimiser step")
+    learning_rate: float = Field(1e-3, gt=0, description="Adam learning rate")
+    threads: int = Field(1, ge=1, description="torch and BLAS threads")
     init: str | None = Field(None, description="start from this model's weights (same architecture)")
 
 

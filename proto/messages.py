@@ -24,10 +24,11 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
-REVISION = 2
+REVISION = 3
 """Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
-task outlook and the scene's cube edge. Every addition is optional with a default, so revision-1
-messages parse unchanged."""
+task outlook and the scene's cube edge; 3 frame sets (several views of one instant), frames that
+name a camera of the service's cell description, and the views of each perceived entity. Every
+addition is optional with a default, so earlier messages parse unchanged."""
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
 MAX_ENTITIES = 256
@@ -68,6 +69,9 @@ ErrorCode = Literal[
     "no_free_spot",  # a set-aside was needed, but no spot of the table is free
     "no_perception_plugin",
     "perception_failed",
+    "views_disagree",  # frames of one instant that cannot show one scene (FrameSet)
+    "missing_link_pose",  # a frame of a wrist camera named by camera_name, without its link's pose
+    "unknown_camera",  # a camera_name that the service's cell description does not have
     "bad_model",  # a pushed model whose weights do not match its card, or do not load
     "not_accepted",  # a model pushed to an instance started without --accept-models
     "wildcard_key",  # a model push or rollback not addressed to one instance by its own key
@@ -160,7 +164,15 @@ class FrameHeader(_Model):
 
     width: StrictInt = Field(ge=1, le=MAX_IMAGE_SIDE)
     height: StrictInt = Field(ge=1, le=MAX_IMAGE_SIDE)
-    camera: CameraInfo
+    camera: CameraInfo | None = Field(
+        None, description="intrinsics and world pose; null: those of camera_name in the service's cell"
+    )
+    camera_name: str | None = Field(
+        None, max_length=64, description="the cell's camera that took the frame; names the view in replies"
+    )
+    link_pose: Pose | None = Field(
+        None, description="world pose of a wrist camera's link when the frame was taken (with camera_name)"
+    )
     colour_format: Literal["rgb8"] = "rgb8"
     depth_format: Literal["uint16", "float32"] = "uint16"
     depth_unit_m: Finite = Field(0.001, gt=0)
@@ -169,6 +181,8 @@ class FrameHeader(_Model):
 
     @model_validator(mode="after")
     def _size(self) -> FrameHeader:
+        if self.camera is None and self.camera_name is None:
+            raise PydanticCustomError("invalid_request", "a frame needs camera or camera_name")
         if self.width * self.height > MAX_IMAGE_PIXELS:
             raise PydanticCustomError(
                 "image_too_large",
@@ -178,15 +192,35 @@ class FrameHeader(_Model):
         return self
 
 
+MAX_VIEWS = 8
+"""Frames in one FrameSet."""
+
+
+class FrameSet(_Model):
+    """Several frames of one instant (a fixed camera and wrist views), fused into one scene graph:
+    a cube seen in several is one cube. Added to pickgraph/1 compatibly: a service without it
+    refuses the field."""
+
+    frames: list[FrameHeader] = Field(min_length=1, max_length=MAX_VIEWS)
+
+
 def _source_tag(value: Any) -> str:
-    """A scene source is a frame when it looks like one (``width`` or ``colour``), else a graph."""
+    """A scene source is a frame set when it has ``frames``, a frame when it looks like one
+    (``width`` or ``colour``), else a graph."""
     if isinstance(value, dict):
+        if "frames" in value:
+            return "frames"
         return "frame" if "width" in value or "colour" in value else "graph"
+    if isinstance(value, FrameSet):
+        return "frames"
     return "frame" if isinstance(value, FrameHeader) else "graph"
 
 
 SceneSource = Annotated[
-    Annotated[SceneGraph, Tag("graph")] | Annotated[FrameHeader, Tag("frame")], Discriminator(_source_tag)
+    Annotated[SceneGraph, Tag("graph")]
+    | Annotated[FrameHeader, Tag("frame")]
+    | Annotated[FrameSet, Tag("frames")],
+    Discriminator(_source_tag),
 ]
 
 
@@ -223,7 +257,8 @@ class DecideRequest(_Message):
 
     Either ``scene`` (objects and goals in one graph), or ``goal`` (the goal configuration, shown once:
     its cubes become the goals, ids prefixed with ``goal/``) with ``current`` (the cubes to move: all
-    become objects). ``goal`` and ``current`` may each be a scene graph or an RGB-D frame.
+    become objects). ``goal`` and ``current`` may each be a scene graph, an RGB-D frame or a FrameSet
+    (several frames of one instant).
     """
 
     scene: SceneGraph | None = None
@@ -305,10 +340,18 @@ class DecideReply(_Message):
 
 
 class PerceiveRequest(_Message):
-    """Turn one RGB-D frame into a scene graph (how a client memorises a goal configuration)."""
+    """Turn one RGB-D frame, or a set of frames of one instant, into a scene graph (how a client
+    memorises a goal configuration)."""
 
-    frame: FrameHeader
+    frame: FrameHeader | None = None
+    frames: FrameSet | None = None
     request_id: str | None = Field(None, max_length=128)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PerceiveRequest:
+        if (self.frame is None) == (self.frames is None):
+            raise PydanticCustomError("invalid_request", "give either frame or frames")
+        return self
 
 
 class PerceiveTimings(_Model):
@@ -324,6 +367,9 @@ class PerceiveReply(_Message):
     instance: str
     request_id: str | None = None
     timings_ms: PerceiveTimings = Field(default_factory=PerceiveTimings)
+    views: dict[str, list[str]] | None = Field(
+        None, description="for frames: entity id -> the views (camera_name, else frames.N) that saw it"
+    )
 
 
 # --- model roll-out --------------------------------------------------------------------------------

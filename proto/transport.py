@@ -20,11 +20,36 @@ DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 """The embedded default: the service listens here, clients connect here (one machine, no router)."""
 
-ENDPOINTS = ("decide", "perceive", "info", "model")
+ENDPOINTS = ("decide", "perceive", "info", "model", "metrics")
 SHARED_ENDPOINTS = ("decide", "perceive")
 """Also declared fleet-wide (complete queryables: exactly one live instance answers)."""
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+METRICS_ENCODING = "text/plain; version=0.0.4"
+"""What the ``metrics`` endpoint answers: Prometheus' text exposition format."""
+
+
+def deadline_attachment(timeout_s: float) -> bytes:
+    """A request's zenoh attachment: how long its sender waits, ``{"timeout_ms": N}`` (JSON).
+
+    A relative budget, not a time of day, so that the two machines' clocks need not agree: the
+    service counts it from the request's arrival and drops the work once it has run out.
+    """
+    return json.dumps({"timeout_ms": round(timeout_s * 1e3, 3)}).encode()
+
+
+def timeout_of_attachment(raw: bytes) -> float | None:
+    """Seconds from :func:`deadline_attachment` (None: no timeout given); ValueError if malformed."""
+    fields = json.loads(raw)
+    if not isinstance(fields, dict):
+        raise ValueError("the attachment must be a JSON object")
+    timeout_ms = fields.get("timeout_ms")
+    if timeout_ms is None:
+        return None
+    if isinstance(timeout_ms, bool) or not isinstance(timeout_ms, int | float) or not timeout_ms > 0:
+        raise ValueError(f"timeout_ms must be a positive number, not {timeout_ms!r}")
+    return float(timeout_ms) / 1e3
 
 
 def check_chunk(name: str, what: str) -> str:

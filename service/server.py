@@ -1,73 +1,64 @@
-"""The planner service: zenoh queryables in front of a Planner and an optional perception plugin.
+"""The planner service: a Planner and an optional perception plugin behind a transport.
+
+Layout: service.zenoh_adapter turns queries into service.jobs.Job (no zenoh type goes further);
+this module checks each job on arrival (size, deadline), queues it, and answers it from its
+workers; service.batching gathers decide jobs into forward passes; service.requests decodes them
+into scenes (one path for scene graphs and frames); service.models checks and keeps pushed models.
 
 Threads: zenoh delivers queries to callbacks that only enqueue them (bounded queues: a full one is
-answered ``overloaded`` at once, never a hang). One decide worker drains its queue into batches and
-runs one ``decide_batch`` per batch; one perception worker decodes frames and runs the plugin,
-then hands decide requests on to the decide queue. ``info`` is answered from the callback.
+answered ``overloaded`` at once, never a hang). One decide worker runs one ``decide_batch`` per
+batch; one perception worker decodes frames and runs the plugin, then hands decide requests on to
+the decide queue. ``info`` and ``metrics`` are answered from the callback; a model push loads on a
+thread of its own and swaps in between two batches.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import tempfile
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
-import torch
-import zenoh
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 
 from pickgraph import __version__
 from pickgraph.plugins import registry
 from pickgraph.policy import checkpoint
 from pickgraph.policy.planner import Decision, Planner
-from pickgraph.policy.scene import Scene, SceneError
+from pickgraph.policy.scene import SceneError
+from pickgraph.policy.threads import configure_worker_thread
 from pickgraph.proto import messages as m
-from pickgraph.proto.codec import base_encoding, decode_request
-from pickgraph.proto.errors import ProtocolError, from_validation_error
-from pickgraph.proto.frames import FramesPayload
+from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.plugins import PerceptionPlugin
-from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, JSON_ENCODING, SHARED_ENDPOINTS
-from pickgraph.service.convert import reply_of, scene_of, scene_of_goal
+from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, METRICS_ENCODING, SHARED_ENDPOINTS
+from pickgraph.service import metrics
+from pickgraph.service.batching import Batcher
+from pickgraph.service.convert import avoid_of, reply_of
+from pickgraph.service.jobs import Job
+from pickgraph.service.memory import LARGE_PAYLOAD_BYTES, TRIM_INTERVAL_S, release_freed_memory
+from pickgraph.service.models import ModelStore, check_compatible, write_model
+from pickgraph.service.requests import RequestPreparer, check_envelope, decode, is_frames
 from pickgraph.service.settings import ServiceSettings
 from pickgraph.service.stats import ServiceStats
+from pickgraph.service.zenoh_adapter import ZenohTransport
 
 log = logging.getLogger("pickgraph.service")
 
 _POLL_S = 0.05
 """How often idle workers look at the stop flag (a get() wakes at once when work arrives)."""
-_JSON = zenoh.Encoding(JSON_ENCODING)
 
 
-@dataclass
-class _Job:
-    """One query on its way through the service."""
-
-    query: zenoh.Query
-    endpoint: str
-    received: float
-    scene: Scene | None = None
-    request: m.DecideRequest | None = None
-    parse_ms: float = 0.0
-    perceive_ms: float = 0.0
-    prepared_ms: float = 0.0
-    """Time in the perception worker before the decide queue (frames requests only)."""
-    answered: bool = False
-
-    def elapsed_ms(self, since: float | None = None) -> float:
-        return (time.perf_counter() - (self.received if since is None else since)) * 1e3
-
-    def payload(self) -> bytes:
-        return self.query.payload.to_bytes() if self.query.payload is not None else b""
-
-    def encoding(self) -> str:
-        return str(self.query.encoding)
+def _refusal(exc: Exception) -> ProtocolError | None:
+    """The protocol error for a refused request, or None for a bug."""
+    if isinstance(exc, ProtocolError):
+        return exc
+    if isinstance(exc, SceneError):
+        return ProtocolError(exc.code, exc.message, entity=exc.entity)
+    return None
 
 
 class PlannerService:
@@ -82,68 +73,72 @@ class PlannerService:
     ):
         self.planner = planner
         self.settings = settings or ServiceSettings()
-        self.perception = perception
         self.perception_name = perception_name or (type(perception).__name__ if perception else None)
         self.stats = ServiceStats()
-        self._decide_queue: queue.Queue[_Job] = queue.Queue(self.settings.queue_size)
-        self._perceive_queue: queue.Queue[_Job] = queue.Queue(self.settings.perceive_queue_size)
+        self._available = registry.available("perception")
+        self._prepare = RequestPreparer(
+            perception, self.perception_name, self._available, self.settings.instance
+        )
+        self._decide_queue: queue.Queue[Job] = queue.Queue(self.settings.queue_size)
+        self._perceive_queue: queue.Queue[Job] = queue.Queue(self.settings.perceive_queue_size)
+        self._batcher = Batcher(self._decide_queue, self.settings.max_batch, self.settings.batch_wait_ms)
         self._stopping = threading.Event()
-        self._last_batch = 1
-        self._session: zenoh.Session | None = None
-        self._declared: list[Any] = []
+        self._trim_due = threading.Event()
+        self._transport: ZenohTransport | None = None
+        self._metrics_server: metrics.MetricsServer | None = None
         self._workers: list[threading.Thread] = []
         self._started = 0.0
-        self._available = registry.available("perception")
         self._loading = threading.Lock()
         """Held while a pushed model loads: one roll-out step at a time."""
+        self._previous: Planner | None = None
+        """The model before the current one, for a rollback."""
+        self.store = ModelStore(self.settings.model_store) if self.settings.model_store else None
+
+    @property
+    def perception(self) -> PerceptionPlugin | None:
+        return self._prepare.perception
 
     # Lifecycle ------------------------------------------------------------------------------------
 
     def start(self) -> PlannerService:
-        settings, keys = self.settings, self.settings.keys
-        self._session = zenoh.open(settings.zenoh_config_object())
         self._started = time.monotonic()
+        self._workers = [
+            threading.Thread(target=self._decide_loop, name="pickgraph-decide", daemon=True),
+            threading.Thread(target=self._perceive_loop, name="pickgraph-perceive", daemon=True),
+        ]
+        for worker in self._workers:
+            worker.start()
         try:
-            self._workers = [
-                threading.Thread(target=self._decide_loop, name="pickgraph-decide", daemon=True),
-                threading.Thread(target=self._perceive_loop, name="pickgraph-perceive", daemon=True),
-            ]
-            for worker in self._workers:
-                worker.start()
+            if self.settings.metrics_port is not None:
+                self._metrics_server = metrics.MetricsServer(
+                    self.settings.metrics_host, self.settings.metrics_port, self.metrics_page
+                )
             handlers = {
                 "decide": self._on_decide,
                 "perceive": self._on_perceive,
                 "info": self._on_info,
                 "model": self._on_model,
+                "metrics": self._on_metrics,
             }
-            for endpoint, handler in handlers.items():
-                self._declare(keys.instance(settings.instance, endpoint), handler)
-                if endpoint in SHARED_ENDPOINTS:
-                    self._declare(keys.shared(endpoint), handler)
-            # Last: a client that sees the token finds every queryable already there.
-            self._declared.append(self._session.liveliness().declare_token(keys.alive(settings.instance)))
+            self._transport = ZenohTransport(self.settings, handlers)
         except BaseException:
             self.close()
             raise
         return self
 
-    def _declare(self, key: str, handler: Any) -> None:
-        assert self._session is not None
-        self._declared.append(self._session.declare_queryable(key, handler, complete=True))
+    @property
+    def metrics_port(self) -> int | None:
+        """The port the metrics HTTP server listens on (the real one when started with port 0)."""
+        return self._metrics_server.port if self._metrics_server else None
 
     def close(self) -> None:
         """Stop answering: undeclare, finish the batch in hand, refuse what is queued, close the session."""
-        if self._session is None:
-            return
+        if self._transport is not None:
+            self._transport.stop_answering()
         self._stopping.set()
-        for declared in reversed(self._declared):
-            try:
-                declared.undeclare()
-            except Exception:  # already gone with a closing session
-                log.debug("undeclare failed", exc_info=True)
-        self._declared.clear()
         for worker in self._workers:
             worker.join(timeout=1.0)
+        self._workers = []
         for pending in (self._decide_queue, self._perceive_queue):
             while True:
                 try:
@@ -151,8 +146,12 @@ class PlannerService:
                 except queue.Empty:
                     break
                 self._fail(job, ProtocolError("shutting_down", "the instance is shutting down; retry"))
-        self._session.close()
-        self._session = None
+        if self._metrics_server is not None:
+            self._metrics_server.close()
+            self._metrics_server = None
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
 
     def __enter__(self) -> PlannerService:
         return self.start()
@@ -160,14 +159,22 @@ class PlannerService:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    @property
-    def session(self) -> zenoh.Session:
-        assert self._session is not None, "the service is not started"
-        return self._session
+    # Arrival: check and enqueue only (zenoh's callback thread) -------------------------------------
 
-    # Zenoh callbacks: enqueue only ----------------------------------------------------------------
+    def _arrived(self, job: Job) -> bool:
+        """Count the job and check its envelope; False when it was refused."""
+        self.stats.received(job.endpoint)
+        try:
+            check_envelope(job)
+        except ProtocolError as error:
+            self._fail(job, error)
+            return False
+        finally:
+            if job.size >= LARGE_PAYLOAD_BYTES:
+                self._trim_due.set()  # by the idle decide worker, once the payload is gone
+        return True
 
-    def _enqueue(self, target: queue.Queue[_Job], job: _Job) -> None:
+    def _enqueue(self, target: queue.Queue[Job], job: Job) -> None:
         try:
             target.put_nowait(job)
         except queue.Full:
@@ -175,109 +182,85 @@ class PlannerService:
                 job, ProtocolError("overloaded", f"{job.endpoint} queue is full; retry later or elsewhere")
             )
 
-    def _on_decide(self, query: zenoh.Query) -> None:
-        job = _Job(query, "decide", time.perf_counter())
-        self.stats.received("decide")
-        frames = base_encoding(job.encoding()) == FRAMES_ENCODING
-        self._enqueue(self._perceive_queue if frames else self._decide_queue, job)
+    def _on_decide(self, job: Job) -> None:
+        if self._arrived(job):
+            self._enqueue(self._perceive_queue if is_frames(job) else self._decide_queue, job)
 
-    def _on_perceive(self, query: zenoh.Query) -> None:
-        self.stats.received("perceive")
-        self._enqueue(self._perceive_queue, _Job(query, "perceive", time.perf_counter()))
+    def _on_perceive(self, job: Job) -> None:
+        if self._arrived(job):
+            self._enqueue(self._perceive_queue, job)
 
-    def _on_info(self, query: zenoh.Query) -> None:
-        job = _Job(query, "info", time.perf_counter())
-        self.stats.received("info")
+    def _on_info(self, job: Job) -> None:
+        if self._arrived(job):
+            self._answer(job, self.info)
+
+    def _on_metrics(self, job: Job) -> None:
+        if self._arrived(job):
+            self.stats.answered(job.endpoint, job.elapsed_ms())
+            job.reply(self.metrics_page().encode(), encoding=METRICS_ENCODING)
+            job.answered = True
+
+    def _answer(self, job: Job, build: Callable[[], BaseModel]) -> None:
         try:
-            self._send(job, self.info())
+            self._send(job, build())
         except Exception as exc:
-            log.exception("info failed")
-            self._fail(job, ProtocolError("internal", f"info failed: {exc}"))
+            log.exception("%s failed", job.endpoint)
+            self._fail(job, ProtocolError("internal", f"{job.endpoint} failed: {exc}"))
 
-    def _on_model(self, query: zenoh.Query) -> None:
-        job = _Job(query, "model", time.perf_counter())
-        self.stats.received("model")
-        if not self.settings.accept_models:
+    def _on_model(self, job: Job) -> None:
+        if not self._arrived(job):
+            return
+        if job.key != job.declared_key:  # a wildcard would reach every instance at once
+            message = f"models go to one instance at a time, on its own key {job.declared_key}; got {job.key}"
+            self._fail(job, ProtocolError("wildcard_key", message, "key"))
+        elif not self.settings.accept_models:
             message = "this instance does not take models over zenoh (start it with --accept-models)"
             self._fail(job, ProtocolError("not_accepted", message))
         elif not self._loading.acquire(blocking=False):
             self._fail(job, ProtocolError("overloaded", "another model is loading; retry"))
         else:  # loading takes ~0.1 s: not on zenoh's thread
             threading.Thread(
-                target=self._load_model, args=(job,), name="pickgraph-model", daemon=True
+                target=self._change_model, args=(job,), name="pickgraph-model", daemon=True
             ).start()
-
-    def _load_model(self, job: _Job) -> None:
-        """Check and load a pushed model, then swap it in: the batch in hand finishes on the old one."""
-        try:
-            start = time.perf_counter()
-            push, data = decode_request(m.ModelPush, job.payload(), job.encoding())
-            if data is None:
-                raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
-            with tempfile.TemporaryDirectory() as scratch:
-                weights = Path(scratch) / "model.safetensors"
-                weights.write_bytes(data.blob(push.weights, "weights"))
-                weights.with_suffix(".json").write_text(json.dumps(push.card))
-                try:
-                    planner = Planner.load(weights, guard=self.planner.guard, threads=self.settings.threads)
-                except checkpoint.ModelFileError as exc:
-                    raise ProtocolError("bad_model", str(exc).replace(str(weights), weights.name)) from None
-            previous, self.planner = self.planner, planner
-            log.warning("model %s replaces %s", planner.model_id, previous.model_id)
-            reply = m.ModelReply(
-                model_id=planner.model_id,
-                previous_model_id=previous.model_id,
-                instance=self.settings.instance,
-                load_ms=(time.perf_counter() - start) * 1e3,
-            )
-            self._send(job, reply)
-        except ProtocolError as error:
-            self._fail(job, error)
-        except Exception as exc:
-            log.exception("model push failed")
-            self._fail(job, ProtocolError("internal", f"model push failed: {exc}"))
-        finally:
-            self._loading.release()
 
     # Replies ----------------------------------------------------------------------------------------
 
     # Statistics are counted before the reply leaves: a client that asks ``info`` right after its
     # answer must find that answer counted.
 
-    def _send(self, job: _Job, reply: BaseModel) -> None:
-        self.stats.answered(job.endpoint, job.elapsed_ms())
-        try:
-            job.query.reply(job.query.key_expr, reply.model_dump_json().encode(), encoding=_JSON)
-        except Exception:  # the querier is gone or the session closing: nobody to tell
-            log.debug("reply failed", exc_info=True)
-        finally:
-            job.query.drop()
-            job.answered = True
+    def _send(self, job: Job, reply: BaseModel) -> None:
+        elapsed = job.elapsed_ms()
+        self.stats.answered(job.endpoint, elapsed)
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("%s %s answered in %.2f ms", job.endpoint, job.key, elapsed)
+        job.reply(reply.model_dump_json().encode())
+        job.answered = True
 
-    def _fail(self, job: _Job, error: ProtocolError) -> None:
-        self.stats.answered(job.endpoint, job.elapsed_ms(), error.code)
-        try:
-            payload = error.reply(self.settings.instance).model_dump_json().encode()
-            job.query.reply_err(payload, encoding=_JSON)
-        except Exception:
-            log.debug("error reply failed", exc_info=True)
-        finally:
-            job.query.drop()
-            job.answered = True
+    def _fail(self, job: Job, error: ProtocolError) -> None:
+        elapsed = job.elapsed_ms()
+        self.stats.answered(job.endpoint, elapsed, error.code)
+        log.info(
+            "%s %s refused in %.2f ms: %s: %s%s",
+            job.endpoint, job.key, elapsed, error.code, error.message,
+            f" [entity {error.entity}]" if error.entity else "",
+        )  # fmt: skip
+        job.reply(error.reply(self.settings.instance).model_dump_json().encode(), error=True)
+        job.answered = True
 
     # Decide -------------------------------------------------------------------------------------------
 
     def _decide_loop(self) -> None:
-        # Torch's thread count and denormal flushing are per OS thread (OpenMP, MXCSR): a fresh thread
-        # would run on every core and, beside another busy process, ~100x slower.
-        torch.set_num_threads(self.settings.threads)
-        torch.set_flush_denormal(True)
+        configure_worker_thread(self.settings.threads)
+        last_trim = time.monotonic()
         while not self._stopping.is_set():
-            try:
-                first = self._decide_queue.get(timeout=_POLL_S)
-            except queue.Empty:
+            batch = self._batcher.next_batch(_POLL_S)
+            if not batch:
+                now = time.monotonic()
+                if self._trim_due.is_set() or now - last_trim > TRIM_INTERVAL_S:
+                    self._trim_due.clear()
+                    release_freed_memory()
+                    last_trim = now
                 continue
-            batch = self._gather(first)
             try:
                 self._decide_batch(batch)
             except Exception as exc:  # a bug must cost this batch, not the service
@@ -286,46 +269,25 @@ class PlannerService:
                     if not job.answered:
                         self._fail(job, ProtocolError("internal", f"decide failed: {exc}"))
 
-    def _gather(self, first: _Job) -> list[_Job]:
-        """Everything already waiting, up to max_batch; under concurrent load, wait briefly for more.
+    def _expired(self, job: Job) -> bool:
+        """Refuse a job whose sender stopped waiting: its work would be thrown away."""
+        if job.expired():
+            self._fail(job, ProtocolError("expired", "the request's deadline passed before it was worked on"))
+            return True
+        return False
 
-        A lone client never waits: lingering only starts when this batch or the last one held
-        several requests, so sequential latency stays that of one forward pass.
-        """
-        batch, limit = [first], self.settings.max_batch
-        while len(batch) < limit:
-            try:
-                batch.append(self._decide_queue.get_nowait())
-            except queue.Empty:
-                break
-        if len(batch) < limit and (len(batch) > 1 or self._last_batch > 1):
-            deadline = time.perf_counter() + self.settings.batch_wait_ms / 1e3
-            while len(batch) < limit and (remaining := deadline - time.perf_counter()) > 0:
-                try:
-                    batch.append(self._decide_queue.get(timeout=remaining))
-                except queue.Empty:
-                    break
-        self._last_batch = len(batch)
-        return batch
-
-    def _parse_decide(self, job: _Job) -> None:
-        """Fill ``job.request`` and ``job.scene`` from a JSON decide request."""
-        start = time.perf_counter()
-        request, _ = decode_request(m.DecideRequest, job.payload(), job.encoding())
-        job.request = request
-        job.scene = self._scene(request, None, job)
-        job.parse_ms = job.elapsed_ms(start)
-
-    def _decide_batch(self, batch: list[_Job]) -> None:
+    def _decide_batch(self, batch: list[Job]) -> None:
         planner = self.planner  # one model answers the whole batch, even if a roll-out swaps it now
         started = time.perf_counter()
-        groups: dict[bool, list[_Job]] = defaultdict(list)
+        groups: dict[bool, list[Job]] = defaultdict(list)
         for job in batch:
+            if self._expired(job):
+                continue
             try:
                 if job.scene is None:
-                    self._parse_decide(job)
-            except ProtocolError as error:
-                self._fail(job, error)
+                    self._prepare.prepare_decide(job)
+            except (ProtocolError, SceneError) as exc:
+                self._fail(job, _refusal(exc))  # type: ignore[arg-type]
                 continue
             assert job.request is not None
             guard = job.request.options.guard
@@ -339,6 +301,10 @@ class PlannerService:
             policy_ms = (time.perf_counter() - policy_start) * 1e3
             for job, decision in zip(jobs, decisions, strict=True):
                 assert job.request is not None
+                if decision.refusal is not None:  # e.g. a set-aside with no free spot on the table
+                    refusal = decision.refusal
+                    self._fail(job, ProtocolError(refusal.code, refusal.message, entity=refusal.entity))
+                    continue
                 timings = m.DecideTimings(
                     queue=(started - job.received) * 1e3 - job.prepared_ms,
                     parse=job.parse_ms,
@@ -353,6 +319,7 @@ class PlannerService:
                         model_id=planner.model_id,
                         instance=self.settings.instance,
                         scores=job.request.options.scores,
+                        set_aside=job.request.options.set_aside,
                         batch_size=len(jobs),
                         request_id=job.request.request_id,
                         timings_ms=timings,
@@ -360,15 +327,16 @@ class PlannerService:
                 )
 
     def _decide_group(
-        self, planner: Planner, jobs: list[_Job], guard: bool
-    ) -> tuple[list[_Job], list[Decision]]:
+        self, planner: Planner, jobs: list[Job], guard: bool
+    ) -> tuple[list[Job], list[Decision]]:
         """One forward pass for the group; the jobs it answered and their decisions.
 
         decide_batch checks every scene itself: only when one is refused are the scenes checked one
         by one, so that each bad request gets its own error and the good ones still get planned.
         """
         try:
-            return jobs, planner.decide_batch([job.scene for job in jobs], guard)  # type: ignore[misc]
+            avoid = [avoid_of(job.request.options) for job in jobs]  # type: ignore[union-attr]
+            return jobs, planner.decide_batch([job.scene for job in jobs], guard, avoid)  # type: ignore[misc]
         except SceneError:
             valid = []
             for job in jobs:
@@ -377,7 +345,8 @@ class PlannerService:
                     valid.append(job)
                 except SceneError as error:
                     self._fail(job, ProtocolError(error.code, error.message, entity=error.entity))
-            decisions = planner.decide_batch([job.scene for job in valid], guard) if valid else []  # type: ignore[misc]
+            avoid = [avoid_of(job.request.options) for job in valid]  # type: ignore[union-attr]
+            decisions = planner.decide_batch([job.scene for job in valid], guard, avoid) if valid else []  # type: ignore[misc]
             return valid, decisions
 
     # Perception -----------------------------------------------------------------------------------------
@@ -388,90 +357,100 @@ class PlannerService:
                 job = self._perceive_queue.get(timeout=_POLL_S)
             except queue.Empty:
                 continue
+            if self._expired(job):
+                continue
             try:
                 if job.endpoint == "perceive":
-                    self._perceive(job)
+                    self._send(job, self._prepare.perceive(job))
                 else:
                     start = time.perf_counter()
-                    self._parse_decide_frames(job)
+                    self._prepare.prepare_decide(job)
                     job.prepared_ms = job.elapsed_ms(start)
                     self._enqueue(self._decide_queue, job)
-            except ProtocolError as error:
-                self._fail(job, error)
-            except SceneError as error:
-                self._fail(job, ProtocolError(error.code, error.message, entity=error.entity))
             except Exception as exc:
-                log.exception("%s failed", job.endpoint)
-                self._fail(job, ProtocolError("internal", f"{job.endpoint} failed: {exc}"))
+                error = _refusal(exc)
+                if error is None:
+                    log.exception("%s failed", job.endpoint)
+                    error = ProtocolError("internal", f"{job.endpoint} failed: {exc}")
+                self._fail(job, error)
 
-    def _run_plugin(
-        self, frames: FramesPayload | None, header: m.FrameHeader, field: str, job: _Job
-    ) -> m.SceneGraph:
-        if frames is None:
-            raise ProtocolError("bad_frame", f"a frame needs the encoding {FRAMES_ENCODING}", field)
-        frame = frames.frame(header, field)
-        if self.perception is None:
-            installed = ", ".join(self._available) or "none installed"
-            raise ProtocolError(
-                "no_perception_plugin",
-                f"this instance has no perception plugin (start it with --perception NAME; {installed})",
-                field,
-            )
-        start = time.perf_counter()
+    # Models -------------------------------------------------------------------------------------------
+
+    def _change_model(self, job: Job) -> None:
+        """A push (frames: a new model) or a rollback (JSON); the batch in hand finishes on the old model."""
         try:
-            graph = self.perception.perceive(frame)
-            if not isinstance(graph, m.SceneGraph):
-                graph = m.SceneGraph.model_validate(graph)
-        except ValidationError as exc:
-            error = from_validation_error(exc)
-            raise ProtocolError(
-                "perception_failed", f"the plugin returned a bad scene graph: {error.message}"
-            ) from None
+            start = time.perf_counter()
+            previous = self.planner
+            planner = self._load_pushed(job) if is_frames(job) else self._roll_back(job)
+            self._previous, self.planner = previous, planner
+            log.warning("model %s replaces %s", planner.model_id, previous.model_id)
+            reply = m.ModelReply(
+                model_id=planner.model_id,
+                previous_model_id=previous.model_id,
+                instance=self.settings.instance,
+                load_ms=(time.perf_counter() - start) * 1e3,
+            )
+            self._send(job, reply)
+        except ProtocolError as error:
+            self._fail(job, error)
         except Exception as exc:
-            raise ProtocolError("perception_failed", f"{self.perception_name}: {exc}", field) from None
+            log.exception("model change failed")
+            self._fail(job, ProtocolError("internal", f"model change failed: {exc}"))
         finally:
-            job.perceive_ms += job.elapsed_ms(start)
-        return graph
+            self._loading.release()
 
-    def _scene(self, request: m.DecideRequest, frames: FramesPayload | None, job: _Job) -> Scene:
-        if request.scene is not None:
-            return scene_of(request.scene)
-        graphs = []
-        for field, source in (("goal", request.goal), ("current", request.current)):
-            if isinstance(source, m.FrameHeader):
-                source = self._run_plugin(frames, source, field, job)
-            assert isinstance(source, m.SceneGraph)
-            graphs.append(source)
-        return scene_of_goal(*graphs)
+    def _load_pushed(self, job: Job) -> Planner:
+        push, data = decode(m.ModelPush, job)
+        if data is None:
+            raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
+        weights = data.blob(push.weights, "weights")
+        if self.store is None:
+            with tempfile.TemporaryDirectory() as scratch:
+                return self._checked(write_model(Path(scratch) / "model", weights, push.card))
+        stem = self.store.write_incoming(weights, push.card)
+        try:
+            planner = self._checked(stem)
+        except BaseException:
+            self.store.discard_incoming()
+            raise
+        self.store.commit_incoming()
+        return planner
 
-    def _parse_decide_frames(self, job: _Job) -> None:
-        start = time.perf_counter()
-        request, frames = decode_request(m.DecideRequest, job.payload(), job.encoding())
-        job.request = request
-        job.scene = self._scene(request, frames, job)
-        job.parse_ms = job.elapsed_ms(start) - job.perceive_ms
+    def _checked(self, stem: Path) -> Planner:
+        """Load the model at ``stem`` and check that it fits this instance."""
+        try:
+            planner = Planner.load(stem, guard=self.planner.guard)
+        except checkpoint.ModelFileError as exc:
+            raise ProtocolError("bad_model", str(exc).replace(str(stem.parent) + "/", "")) from None
+        check_compatible(self.planner, planner)
+        return planner
 
-    def _perceive(self, job: _Job) -> None:
-        start = time.perf_counter()
-        request, frames = decode_request(m.PerceiveRequest, job.payload(), job.encoding())
-        decode_ms = job.elapsed_ms(start)
-        graph = self._run_plugin(frames, request.frame, "frame", job)
-        timings = m.PerceiveTimings(
-            queue=(start - job.received) * 1e3,
-            decode=decode_ms,
-            perceive=job.perceive_ms,
-            total=job.elapsed_ms(),
-        )
-        reply = m.PerceiveReply(
-            scene=graph,
-            plugin=self.perception_name or "",
+    def _roll_back(self, job: Job) -> Planner:
+        decode(m.ModelRollback, job)
+        previous = self._previous
+        if previous is None and self.store is not None and self.store.has("previous"):
+            try:
+                previous = Planner.load(self.store.stem("previous"), guard=self.planner.guard)
+            except checkpoint.ModelFileError as exc:
+                raise ProtocolError(
+                    "no_previous_model", f"the stored previous model does not load: {exc}"
+                ) from None
+        if previous is None:
+            raise ProtocolError("no_previous_model", "this instance has no earlier model to go back to")
+        if self.store is not None and self.store.has("previous"):
+            self.store.swap_back()
+        return previous
+
+    # Info and metrics -----------------------------------------------------------------------------------
+
+    def metrics_page(self) -> str:
+        return metrics.render(
+            self.stats.snapshot(),
             instance=self.settings.instance,
-            request_id=request.request_id,
-            timings_ms=timings,
+            fleet=self.settings.fleet,
+            model_id=self.planner.model_id,
+            uptime_s=time.monotonic() - self._started,
         )
-        self._send(job, reply)
-
-    # Info ---------------------------------------------------------------------------------------------
 
     def info(self) -> m.InfoReply:
         settings, keys = self.settings, self.settings.keys
@@ -493,6 +472,7 @@ class PlannerService:
                 "max_entities": m.MAX_ENTITIES,
                 "max_json_bytes": m.MAX_JSON_BYTES,
                 "max_frames_bytes": m.MAX_FRAMES_BYTES,
+                "max_model_bytes": m.MAX_MODEL_BYTES,
                 "max_image_side": m.MAX_IMAGE_SIDE,
                 "max_image_pixels": m.MAX_IMAGE_PIXELS,
             },

@@ -62,7 +62,7 @@ def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path | None:
 def planner(model_path: Path | None):
     from pickgraph.policy.planner import Planner
 
-    return Planner.load(model_path, guard=True, threads=1)
+    return Planner.load(model_path, guard=True)
 
 
 # --- a perception plugin the tests define: marker pixels back-projected through the camera --------
@@ -236,3 +236,21 @@ def serve_process(model_path) -> Iterator:
 
 
 # ==== end of planner service fixtures ==============================================================
+
+
+# --- one rendering SAPIEN cell for every test that renders -------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def rendering_cell():
+    """A ``sapien`` cell drawing with SAPIEN's renderer, shared by every rendering test: the first
+    picture of a process costs 10-20 s. Tests reset it to their own task; skipped (saying why) on a
+    machine without a Vulkan device, where the cell falls back to ray casting."""
+    from pickgraph.plugins.sim.sapien_cell import SapienCell
+
+    cell = SapienCell(render=True)
+    cell.reset(SceneGraph(entities=[]))
+    if cell.renderer != "sapien":
+        pytest.skip("no Vulkan device: SAPIEN's renderer needs Mesa >= 24.3 (./dev setup installs it)")
+    yield cell
+    cell.close()

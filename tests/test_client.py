@@ -27,10 +27,10 @@ from tests.conftest import (
 
 def test_refusal_is_a_typed_error(service):
     graph = example_scene("small_4")
-    unbalanced = m.SceneGraph(entities=[e for e in graph.entities if e.id != "g0"])
+    unbalanced = m.SceneGraph(entities=[e for e in graph.entities if e.id != "o0"])
     with client_for(service) as client, pytest.raises(PickgraphError) as caught:
         client.decide(unbalanced)
-    assert caught.value.code == "count_mismatch" and caught.value.entity is not None
+    assert caught.value.code == "goals_exceed_objects" and caught.value.entity is not None
 
 
 def test_no_service_is_unavailable_quickly():
@@ -123,7 +123,7 @@ def test_cli_decide_readable_and_json(service):
 def test_cli_reports_refusals(service, tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text(
-        json.dumps({"entities": [{"id": "a", "kind": "object", "type": 0, "position": [0.4, 0, 0.21]}]})
+        json.dumps({"entities": [{"id": "a", "kind": "goal", "type": 0, "position": [0.4, 0, 0.21]}]})
     )
     result = _cli(
         "decide",
@@ -136,7 +136,7 @@ def test_cli_reports_refusals(service, tmp_path):
         service.settings.fleet,
     )
     assert result.returncode == 1
-    assert json.loads(result.stdout)["error"]["code"] == "count_mismatch"
+    assert json.loads(result.stdout)["error"]["code"] == "goals_exceed_objects"
 
 
 def test_plain_zenoh_example(service):

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -214,3 +215,85 @@ def test_hsv_plugin_serves_the_cli_with_the_shipped_frames(serve_process):
     assert reply.status == "ok" and reply.object is not None and reply.goal is not None
     assert reply.object.type == reply.goal.type and reply.object.position[2] > 0.22  # a stack's top
     assert reply.timings_ms.perceive > 0
+
+
+def _rss_mib(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_under_16_client_load_ends_the_process_within_2_s(serve_process, sig):
+    port, fleet = free_port(), unique_fleet()
+    process = serve_process("--listen", endpoint(port), "--fleet", fleet, "--instance", "loaded")
+    process.wait_ready()
+    stop, answered = threading.Event(), [0] * 16
+
+    def keep_asking(k: int) -> None:
+        with PickgraphClient(
+            fleet=fleet, connect=[endpoint(port)], timeout=2.0, retries=0, wait=0.2
+        ) as client:
+            while not stop.is_set():
+                try:
+                    client.decide(example_scene(), scores=False)
+                    answered[k] += 1
+                except PickgraphError:
+                    pass
+
+    clients = [threading.Thread(target=keep_asking, args=(k,)) for k in range(16)]
+    for thread in clients:
+        thread.start()
+    give_up = time.monotonic() + 20
+    while min(answered) == 0 and time.monotonic() < give_up:
+        time.sleep(0.05)
+    try:
+        assert min(answered) > 0, answered  # every client is being served: the service is under load
+        took = process.stop(sig)
+    finally:
+        stop.set()
+        for thread in clients:
+            thread.join(10)
+    assert process.process.returncode == 0 and "pickgraph serve: stopped" in process.lines, process.lines
+    print(f"{sig.name} under 16 clients ({sum(answered)} answered): the process was gone {took:.2f} s later")
+    assert took < 2.0, f"{took:.2f} s"
+
+
+def test_an_oversized_message_is_cut_off_by_the_transport_and_memory_returns(serve_process):
+    """Above zenoh's message-size bound the message is dropped as it arrives (no reply); below it but
+    over the endpoint's limit it is refused ``payload_too_large`` uncopied. Either way the service
+    goes on, and its memory comes back near where it was."""
+    import zenoh
+
+    from pickgraph.service.settings import TRANSPORT_MAX_MESSAGE_BYTES
+
+    port, fleet = free_port(), unique_fleet()
+    process = serve_process(
+        "--listen", endpoint(port), "--fleet", fleet, "--instance", "bounded", "--accept-models"
+    )
+    process.wait_ready()
+    config = zenoh.Config()
+    config.insert_json5("connect/endpoints", json.dumps([endpoint(port)]))
+    config.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    model_key = f"pickgraph/{fleet}/bounded/model"
+    frames = zenoh.Encoding("application/x-pickgraph-frames")
+    with (
+        zenoh.open(config) as session,
+        PickgraphClient(fleet=fleet, connect=[endpoint(port)], wait=5.0) as client,
+    ):
+        client.decide(example_scene())
+        baseline = _rss_mib(process.process.pid)
+        too_big = bytes(TRANSPORT_MAX_MESSAGE_BYTES + (8 << 20))
+        replies = list(session.get(model_key, payload=too_big, encoding=frames, timeout=3.0))
+        assert all(r.ok is None for r in replies)  # nothing accepted: at most zenoh's own Timeout
+        over_limit = bytes(m.MAX_MODEL_BYTES + 1)
+        (reply,) = list(session.get(model_key, payload=over_limit, encoding=frames, timeout=10.0))
+        del too_big, over_limit
+        assert m.ErrorReply.model_validate_json(reply.err.payload.to_bytes()).code == "payload_too_large"
+        assert client.decide(example_scene()).status == "ok"
+        time.sleep(0.5)
+        after = _rss_mib(process.process.pid)
+    print(f"service RSS {baseline:.0f} MiB before, {after:.0f} MiB after")
+    assert after - baseline < 32, (baseline, after)

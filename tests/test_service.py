@@ -94,7 +94,7 @@ BAD_INPUTS = {
     "malformed_json": (b'{"scene": [', "application/json"),
     "invalid_request": (_scene([{**OBJECT, "type": "red"}, GOAL]), "application/json"),
     "non_finite": (_scene([{**OBJECT, "position": [float("nan"), 0.0, 0.21]}, GOAL]), "application/json"),
-    "count_mismatch": (_scene([OBJECT, GOAL, _entity(1, "goal", 1, 0.5)]), "application/json"),
+    "goals_exceed_objects": (_scene([OBJECT, GOAL, _entity(1, "goal", 1, 0.5)]), "application/json"),
     "too_many_entities": (
         _scene([_entity(i, "object", 0, 0.3 + 0.001 * i) for i in range(m.MAX_ENTITIES + 1)]),
         "application/json",
@@ -257,9 +257,9 @@ class SlowPlanner:
     def __getattr__(self, name):
         return getattr(self._planner, name)
 
-    def decide_batch(self, scenes, guard=None):
+    def decide_batch(self, scenes, *args, **kwargs):
         time.sleep(0.2)
-        return self._planner.decide_batch(scenes, guard)
+        return self._planner.decide_batch(scenes, *args, **kwargs)
 
 
 def test_full_queue_is_refused_not_hung(service_factory, planner):
@@ -274,7 +274,7 @@ def test_full_queue_is_refused_not_hung(service_factory, planner):
 
 def test_a_bad_scene_in_a_batch_fails_alone(service, raw_session):
     key = service.settings.keys.shared("decide")
-    bad = BAD_INPUTS["count_mismatch"][0]
+    bad = BAD_INPUTS["goals_exceed_objects"][0]
     results: list[tuple[str, dict]] = [("", {})] * 12
     start = threading.Barrier(12)
 
@@ -288,4 +288,6 @@ def test_a_bad_scene_in_a_batch_fails_alone(service, raw_session):
     for thread in threads:
         thread.join(20)
     for k, (kind, body) in enumerate(results):
-        assert (kind, body.get("code")) == (("error", "count_mismatch") if k % 2 else ("ok", None)), body
+        assert (kind, body.get("code")) == (("error", "goals_exceed_objects") if k % 2 else ("ok", None)), (
+            body
+        )

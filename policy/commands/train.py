@@ -17,26 +17,26 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pickgraph.policy.network import PolicyConfig
+    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.proto.flags import add_flag
+
     parser.add_argument(
         "--out", type=Path, required=True, help="output path stem (OUT.safetensors, OUT.json)"
     )
-    parser.add_argument("--types", type=int, default=5, help="types the model handles (N; default 5)")
-    parser.add_argument("--demos", type=int, default=1000, help="training demonstrations (default 1000)")
-    parser.add_argument("--max-objects", type=int, default=12, help="objects per demonstration, at most")
-    parser.add_argument(
-        "--max-stacks", type=int, default=4, help="object and goal stacks, at most (default 4)"
-    )
-    parser.add_argument(
-        "--conv", choices=("sage", "gat"), default="sage", help="message passing (default sage)"
-    )
-    parser.add_argument("--layers", type=int, default=8, help="message-passing layers (default 8)")
-    parser.add_argument("--hidden", type=int, default=100, help="hidden units per layer (default 100)")
-    parser.add_argument("--epochs", type=int, default=200, help="at most this many epochs (default 200)")
-    parser.add_argument("--min-epochs", type=int, default=80, help="never stop early before (default 80)")
-    parser.add_argument(
-        "--patience", type=int, default=30, help="early-stopping patience in epochs (default 30)"
-    )
-    parser.add_argument("--batch-size", type=int, default=64)
+    # Defaults and help come from the configs that the run records in the model card.
+    add_flag(parser, "--types", PolicyConfig, "n_types", dest="types")
+    add_flag(parser, "--demos", DataConfig, "demos")
+    add_flag(parser, "--max-objects", DataConfig, "max_objects")
+    add_flag(parser, "--max-stacks", DataConfig, "max_stacks")
+    add_flag(parser, "--conv", PolicyConfig, "conv", help="message passing")
+    add_flag(parser, "--layers", PolicyConfig, "layers")
+    add_flag(parser, "--hidden", PolicyConfig, "hidden", help="hidden units per layer")
+    add_flag(parser, "--epochs", TrainConfig, "epochs")
+    add_flag(parser, "--min-epochs", TrainConfig, "min_epochs")
+    add_flag(parser, "--patience", TrainConfig, "patience")
+    add_flag(parser, "--batch-size", TrainConfig, "batch_size")
+    add_flag(parser, "--lr", TrainConfig, "learning_rate", dest="lr")
     parser.add_argument(
         "--grow-objects",
         type=int,
@@ -46,20 +46,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--grow-epochs", type=int, default=30, help="epochs of the second stage (default 30)")
     parser.add_argument("--grow-lr", type=float, default=3e-4, help="learning rate of the second stage")
-    parser.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
-    parser.add_argument("--no-yaw", action="store_true", help="train on unrotated cubes only")
-    parser.add_argument(
-        "--val-objects",
-        type=int,
-        default=None,
-        help="validate (and early-stop) on tasks of exactly this many objects from the whole "
-        "workspace, instead of held-out training demonstrations",
-    )
-    parser.add_argument(
-        "--init", type=Path, default=None, help="fine-tune from this model (same architecture)"
-    )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_flag(parser, "--no-yaw", DataConfig, "random_yaw", negate=True)
+    add_flag(parser, "--val-objects", DataConfig, "validation_objects", dest="val_objects")
+    add_flag(parser, "--init", TrainConfig, "init", type=Path)
+    add_flag(parser, "--seed", TrainConfig, "seed")
+    add_flag(parser, "--threads", TrainConfig, "threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -68,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     from pickgraph.policy import checkpoint
     from pickgraph.policy.network import PolicyConfig
+    from pickgraph.policy.threads import configure_threads
     from pickgraph.policy.training import DataConfig, TrainConfig, train
 
     config = TrainConfig(
@@ -77,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
             max_types=args.types,
             max_objects=args.max_objects,
             max_stacks=args.max_stacks,
-            random_yaw=not args.no_yaw,
+            random_yaw=args.random_yaw,
             validation_objects=args.val_objects,
         ),
         seed=args.seed,
@@ -89,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         init=str(args.init) if args.init else None,
     )
+    configure_threads(config.threads)
     stages = [config]
     if args.grow_objects:
         data = config.data.model_copy(

@@ -1,9 +1,10 @@
-"""Serve the planner over zenoh: decide, perceive, info and model roll-out for one fleet instance.
+"""Serve the planner over zenoh: decide, perceive, info, metrics and model roll-out for one fleet instance.
 
 The default needs nothing else: peer mode, listening on tcp/127.0.0.1:7447, multicast scouting off,
 so clients on the same machine connect to it directly. Across machines use --listen/--connect or
 --mode client with a router; --zenoh-config FILE passes a zenoh JSON5 config through (TLS,
 authentication, access control); --lease-ms bounds how long peers keep routing to a hung instance.
+--metrics-port serves Prometheus metrics; --model-store DIR keeps pushed models across restarts.
 SIGTERM or SIGINT stops it within 2 s.
 """
 
@@ -12,78 +13,91 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_FLEET, DEFAULT_NAMESPACE
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.transport import DEFAULT_NAMESPACE
+from pickgraph.service.settings import ServiceSettings
+
+LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
+
+
+class ServeOptions(BaseModel):
+    """What ``pickgraph serve`` needs beyond the instance's settings: the model and the plugin."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Path | None = Field(None, description="model weights (default: the shipped model, or the store's)")
+    guard: bool = Field(
+        True, description="answer with the network's raw choice by default (the guard off; clients may ask)"
+    )
+    perception: str | None = Field(None, description="perception plugin (entry point) for RGB-D input")
+    perception_option: tuple[str, ...] = Field(
+        (), description="KEY=VALUE option for the plugin's factory, repeatable; VALUE is JSON, or a string"
+    )
+    log_level: LogLevel = Field(
+        "WARNING", description="DEBUG: a line per request; INFO: a line per refused request"
+    )
+
+
+_FLAGS = {
+    "network": [
+        ("--namespace", "namespace"), ("--fleet", "fleet"), ("--instance", "instance"), ("--mode", "mode"),
+        ("--listen", "listen"), ("--connect", "connect"), ("--zenoh-config", "zenoh_config"),
+        ("--lease-ms", "lease_ms"),
+    ],
+    "policy": [
+        ("--threads", "threads"), ("--accept-models", "accept_models"), ("--model-store", "model_store"),
+    ],
+    "batching": [
+        ("--max-batch", "max_batch"), ("--batch-wait-ms", "batch_wait_ms"), ("--queue-size", "queue_size"),
+    ],
+    "metrics": [("--metrics-port", "metrics_port"), ("--metrics-host", "metrics_host")],
+}  # fmt: skip
+"""Flag -> ServiceSettings field, by help group: defaults and help come from the field."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    net = parser.add_argument_group("network")
-    net.add_argument(
-        "--namespace", default=DEFAULT_NAMESPACE, help="first key chunk(s) (default %(default)s)"
+    groups = {name: parser.add_argument_group(name) for name in _FLAGS}
+    metavars = {"listen": "ENDPOINT", "connect": "ENDPOINT", "zenoh_config": "FILE", "model_store": "DIR"}
+    for name, flags in _FLAGS.items():
+        for flag, field in flags:
+            extra = {"metavar": metavars[field]} if field in metavars else {}
+            add_flag(groups[name], flag, ServiceSettings, field, default=None, **extra)
+    add_flag(groups["policy"], "--model", ServeOptions, "model", metavar="PATH")
+    add_flag(groups["policy"], "--no-guard", ServeOptions, "guard", negate=True)
+    perception = parser.add_argument_group("perception")
+    add_flag(perception, "--perception", ServeOptions, "perception", metavar="NAME")
+    add_flag(perception, "--perception-option", ServeOptions, "perception_option", metavar="KEY=VALUE")
+    add_flag(parser, "--log-level", ServeOptions, "log_level", type=str.upper)
+    security = parser.add_argument_group("security (write the files, then exit)")
+    security.add_argument(
+        "--init-security",
+        type=Path,
+        metavar="DIR",
+        help="write a CA, router certificate, users and TLS + password + access-control configs to DIR",
     )
-    net.add_argument(
-        "--fleet", default=DEFAULT_FLEET, help="fleet name: instances that share keys (%(default)s)"
-    )
-    net.add_argument("--instance", help="this instance's name (default <host>-<pid>)")
-    net.add_argument("--mode", choices=("peer", "client", "router"), help="zenoh mode (default peer)")
-    net.add_argument(
-        "--listen",
+    security.add_argument(
+        "--router-endpoint",
         action="append",
-        metavar="ENDPOINT",
-        help=f"zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})",
+        metavar="tls/HOST:PORT",
+        help="with --init-security: where the routers will be (repeatable; default tls/localhost:7447)",
     )
-    net.add_argument("--connect", action="append", metavar="ENDPOINT", help="zenoh endpoint to connect to")
-    net.add_argument("--zenoh-config", type=Path, metavar="FILE", help="zenoh JSON5 config, passed through")
-    net.add_argument(
-        "--lease-ms",
-        type=int,
-        metavar="MS",
-        help="zenoh lease: a hung instance is dropped by its peers after this long (zenoh default 10000)",
-    )
-    policy = parser.add_argument_group("policy")
-    policy.add_argument("--model", type=Path, help="model weights (default: the shipped model)")
-    policy.add_argument(
-        "--no-guard", action="store_true", help="answer with the network's raw choice by default"
-    )
-    policy.add_argument("--threads", type=int, default=1, help="torch and BLAS threads (default %(default)s)")
-    policy.add_argument(
-        "--accept-models",
-        action="store_true",
-        help="take new models pushed over zenoh (pickgraph rollout); off: refuse them",
-    )
-    plugins = parser.add_argument_group("perception")
-    plugins.add_argument(
-        "--perception", metavar="NAME", help="perception plugin (entry point) for RGB-D input"
-    )
-    plugins.add_argument(
-        "--perception-option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="option for the plugin's factory; VALUE is JSON, or a string",
-    )
-    batching = parser.add_argument_group("batching")
-    batching.add_argument(
-        "--max-batch", type=int, default=32, help="decide requests per forward pass (%(default)s)"
-    )
-    batching.add_argument(
-        "--batch-wait-ms", type=float, default=1.0, help="wait for more requests under load (%(default)s ms)"
-    )
-    batching.add_argument("--queue-size", type=int, default=256, help="waiting requests before 'overloaded'")
-    parser.add_argument("--log-level", default="WARNING", help="logging level (default %(default)s)")
 
 
-def _options(pairs: list[str]) -> dict[str, Any]:
+def _options(pairs: tuple[str, ...]) -> dict[str, Any]:
     options: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep:
-            raise SystemExit(f"--perception-option wants KEY=VALUE, got {pair!r}")
+            raise ValueError(f"--perception-option wants KEY=VALUE, got {pair!r}")
         try:
             options[key] = json.loads(value)
         except ValueError:
@@ -91,36 +105,50 @@ def _options(pairs: list[str]) -> dict[str, Any]:
     return options
 
 
-def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    from pickgraph.plugins import registry
-    from pickgraph.policy.checkpoint import ModelFileError
-    from pickgraph.policy.planner import Planner
-    from pickgraph.service.server import PlannerService
-    from pickgraph.service.settings import ServiceSettings, default_instance_name
+def _exit_now(code: int) -> None:
+    """Leave without the interpreter's teardown (2.5-2.8 s under load: torch, zenoh's threads): the
+    service is closed and every output flushed, so nothing is left for it to do."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
+
+def run(args: argparse.Namespace) -> int:
+    if args.init_security is not None:
+        from pickgraph.service.security import init_security
+
+        return init_security(args.init_security, args.router_endpoint, args.namespace or DEFAULT_NAMESPACE)
+    flags = {field: flag for group in _FLAGS.values() for flag, field in group}
     try:
-        settings = ServiceSettings(
-            namespace=args.namespace,
-            fleet=args.fleet,
-            instance=args.instance or default_instance_name(),
-            mode=args.mode,
-            listen=tuple(args.listen) if args.listen else None,
-            connect=tuple(args.connect) if args.connect else None,
-            zenoh_config=args.zenoh_config,
-            lease_ms=args.lease_ms,
-            max_batch=args.max_batch,
-            batch_wait_ms=args.batch_wait_ms,
-            queue_size=args.queue_size,
-            threads=args.threads,
-            accept_models=args.accept_models,
-        )
-        settings.keys.instance(settings.instance, "decide")  # names are checked before anything opens
-        planner = Planner.load(args.model, guard=not args.no_guard, threads=args.threads)
+        settings = ServiceSettings(**values(args, ServiceSettings))
+        options = ServeOptions(**values(args, ServeOptions))
+    except ValidationError as exc:
+        print(f"pickgraph serve: {flag_error(exc, flags)}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=options.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from pickgraph.plugins import registry
+    from pickgraph.policy.checkpoint import DEFAULT_MODEL, ModelFileError
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.threads import configure_threads
+    from pickgraph.service.models import ModelStore
+    from pickgraph.service.server import PlannerService
+
+    configure_threads(settings.threads)
+    try:
+        model = options.model or DEFAULT_MODEL
+        if settings.model_store is not None:
+            store = ModelStore(settings.model_store)
+            store.adopt(model)
+            model = store.stem("current")  # the last model pushed here, or the one given
+        plugin_options = _options(options.perception_option)
+        if plugin_options and not options.perception:
+            raise ValueError("--perception-option needs --perception NAME")
+        planner = Planner.load(model, guard=options.guard)
         perception = None
-        if args.perception:
-            perception = registry.load("perception", args.perception, **_options(args.perception_option))
-    except (ValueError, ModelFileError, registry.PluginError) as exc:
+        if options.perception:
+            perception = registry.load("perception", options.perception, **plugin_options)
+    except (ValueError, OSError, ModelFileError, registry.PluginError) as exc:
         print(f"pickgraph serve: {exc}", file=sys.stderr)
         return 2
 
@@ -128,21 +156,23 @@ def run(args: argparse.Namespace) -> int:
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        service = PlannerService(planner, settings, perception, args.perception).start()
+        service = PlannerService(planner, settings, perception, options.perception).start()
     except Exception as exc:  # zenoh refuses the config or the endpoint (port in use...)
-        print(f"pickgraph serve: cannot open the zenoh session: {exc}", file=sys.stderr)
-        if settings.listen is None and settings.zenoh_config is None:
-            print(
-                f"(another instance on {DEFAULT_ENDPOINT}? start this one with "
-                f"--listen tcp/127.0.0.1:0 --connect {DEFAULT_ENDPOINT})",
-                file=sys.stderr,
-            )
+        from pickgraph.service.commands.router import entry_hint, zenoh_reason
+
+        hint = None
+        if settings.zenoh_config is None:  # a config file's own endpoints are its author's
+            connect = list(settings.connect) if settings.connect is not None else None
+            hint = entry_hint(settings.mode, settings.listen and list(settings.listen), connect)
+        reason = zenoh_reason(exc) + (f"; {hint}" if hint else "")
+        print(f"pickgraph serve: cannot open the zenoh session: {reason}", file=sys.stderr)
         return 1
     try:
         keys = settings.keys
+        metrics = f", metrics on port {service.metrics_port}" if service.metrics_port is not None else ""
         print(
             f"pickgraph serve: ready; instance {settings.instance}, model {planner.model_id}, "
-            f"keys {keys.shared('decide')} and {keys.instance(settings.instance, '*')}",
+            f"keys {keys.shared('decide')} and {keys.instance(settings.instance, '*')}{metrics}",
             flush=True,
         )
         while not stop.wait(0.1):  # a timed wait, so that signal handlers run promptly
@@ -150,4 +180,5 @@ def run(args: argparse.Namespace) -> int:
     finally:
         service.close()
     print("pickgraph serve: stopped", flush=True)
+    _exit_now(0)
     return 0

@@ -1,0 +1,102 @@
+"""Pushed models: the compatibility check before a swap, and the store that outlives a restart.
+
+A model fits a serving instance when it reads the same features: the same number of types N and so
+the same node feature vector of 2N+9 entries. A client that sends the 5-type encoding to a 4-type
+model would be refused (``type_out_of_range``) or, worse, mis-read; so the swap is refused first.
+
+The store is a directory with up to three models, each a ``<slot>.safetensors`` beside its
+``<slot>.json`` card: ``current`` (what the instance serves, loaded again after a restart),
+``previous`` (what rollback returns to) and ``incoming`` (a push being checked). Files are
+written with the process's normal permissions, like any other output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Literal
+
+from pickgraph.policy.features import feature_size
+from pickgraph.policy.planner import Planner
+from pickgraph.proto.errors import ProtocolError
+from pickgraph.proto.messages import model_files
+
+Slot = Literal["current", "previous", "incoming"]
+
+
+def check_compatible(serving: Planner, pushed: Planner) -> None:
+    """Refuse a model that reads other features than the one it would replace."""
+    if pushed.n_types != serving.n_types:
+        raise ProtocolError(
+            "incompatible_model",
+            f"model {pushed.model_id} handles {pushed.n_types} types; this instance serves "
+            f"{serving.n_types} (its clients send {serving.n_types}-type scenes)",
+            "card.config.n_types",
+        )
+    widths = _input_width(serving), _input_width(pushed)
+    if widths[0] != widths[1]:
+        raise ProtocolError(
+            "incompatible_model",
+            f"model {pushed.model_id} reads {widths[1]} features per node; this instance encodes "
+            f"{widths[0]} ({feature_size(serving.n_types)} for {serving.n_types} types)",
+            "weights",
+        )
+
+
+def _input_width(planner: Planner) -> int:
+    """Features per node that the network's first layer reads (from the weights, not the card)."""
+    return int(planner.policy.gnn_obj.convs[0].root.in_features)
+
+
+def write_model(stem: Path, weights: bytes, card: dict[str, Any]) -> Path:
+    """A pushed model's files, as sent (the card's sha256 is checked when they load); the stem."""
+    weights_path, card_path = model_files(stem)
+    weights_path.write_bytes(weights)
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    return stem
+
+
+class ModelStore:
+    def __init__(self, directory: Path):
+        self.directory = directory
+
+    def stem(self, slot: Slot) -> Path:
+        return self.directory / slot
+
+    def has(self, slot: Slot) -> bool:
+        return all(path.exists() for path in model_files(self.stem(slot)))
+
+    def write_incoming(self, weights: bytes, card: dict[str, Any]) -> Path:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        return write_model(self.stem("incoming"), weights, card)
+
+    def _move(self, source: Slot, target: Slot) -> None:
+        for src, dst in zip(model_files(self.stem(source)), model_files(self.stem(target)), strict=True):
+            os.replace(src, dst)
+
+    def adopt(self, model: Path) -> None:
+        """Keep a copy of the model an instance starts with as ``current`` when the store is empty,
+        so that the first push has a model to roll back to, even after a restart."""
+        if self.has("current"):
+            return
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for src, dst in zip(model_files(model), model_files(self.stem("current")), strict=True):
+            shutil.copyfile(src, dst)  # the process's own permissions, not the source's
+
+    def commit_incoming(self) -> None:
+        """incoming becomes current; the current one becomes previous."""
+        if self.has("current"):
+            self._move("current", "previous")
+        self._move("incoming", "current")
+
+    def swap_back(self) -> None:
+        """previous and current trade places (a second rollback goes forward again)."""
+        self._move("current", "incoming")
+        self._move("previous", "current")
+        self._move("incoming", "previous")
+
+    def discard_incoming(self) -> None:
+        for path in model_files(self.stem("incoming")):
+            path.unlink(missing_ok=True)
