@@ -10,9 +10,10 @@ import json
 import sys
 from pathlib import Path
 
-from pickgraph.proto import messages, motion
+from pickgraph.proto import cell, messages, motion
 
-MESSAGES = (*messages.MESSAGES, *motion.MESSAGES)
+MESSAGES = (*messages.MESSAGES, *motion.MESSAGES, cell.CellDescription)
+"""The wire messages, and the cell description users write (``pickgraph.proto.cell``)."""
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
 

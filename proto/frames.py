@@ -33,8 +33,17 @@ from typing import TypeVar
 import numpy as np
 from pydantic import BaseModel, ValidationError
 
+from pickgraph.proto.cell import CellDescription, CellError
 from pickgraph.proto.errors import ProtocolError, from_validation_error
-from pickgraph.proto.messages import MAX_FRAMES_BYTES, MAX_IMAGE_PIXELS, BlobRef, CameraInfo, FrameHeader
+from pickgraph.proto.messages import (
+    ERROR_CODES,
+    MAX_FRAMES_BYTES,
+    MAX_IMAGE_PIXELS,
+    BlobRef,
+    CameraInfo,
+    FrameHeader,
+    Pose,
+)
 
 MAGIC = b"PGF1"
 _PREFIX = struct.Struct("<4sI")
@@ -102,11 +111,17 @@ class FrameWriter:
         """Any other blob (a model's weights): where it will lie in the data section."""
         return self._blob(np.frombuffer(data, dtype=np.uint8))
 
-    def add(self, frame: RgbdFrame) -> FrameHeader:
+    def add(
+        self, frame: RgbdFrame, camera_name: str | None = None, link_pose: Pose | None = None
+    ) -> FrameHeader:
+        """The header of ``frame``; with ``camera_name`` it names the cell's camera instead of
+        sending the frame's (a wrist camera's with the world pose of its link, ``link_pose``)."""
         return FrameHeader(
             width=frame.width,
             height=frame.height,
-            camera=frame.camera,
+            camera=None if camera_name else frame.camera,
+            camera_name=camera_name,
+            link_pose=link_pose,
             depth_format=frame.depth.dtype.name,  # type: ignore[arg-type]
             depth_unit_m=frame.depth_unit_m,
             colour=self._blob(frame.colour),
@@ -133,8 +148,12 @@ class FramesPayload:
 
     data: memoryview
 
-    def frame(self, header: FrameHeader, field: str = "frame") -> RgbdFrame:
-        """The frame a header describes; ``field`` names it in errors."""
+    def frame(
+        self, header: FrameHeader, field: str = "frame", cell: CellDescription | None = None
+    ) -> RgbdFrame:
+        """The frame a header describes; ``field`` names it in errors. A header without ``camera``
+        takes the camera ``camera_name`` of ``cell`` (a wrist camera's pose from ``link_pose``)."""
+        camera = header.camera or _camera_of(header, field, cell)
         pixels = header.width * header.height
         if pixels > MAX_IMAGE_PIXELS:  # the model checks this too; arrays are never built past it
             raise ProtocolError("image_too_large", f"{field} has {pixels} pixels", field)
@@ -144,7 +163,7 @@ class FramesPayload:
         return RgbdFrame(
             colour=colour.reshape(header.height, header.width, 3),
             depth=depth.reshape(header.height, header.width),
-            camera=header.camera,
+            camera=camera,
             depth_unit_m=header.depth_unit_m,
         )
 
@@ -163,6 +182,25 @@ class FramesPayload:
                 "bad_frame", f"{field} has {ref.length} bytes; its shape needs {expected}", field
             )
         return np.frombuffer(self.blob(ref, field), dtype=dtype, count=count)
+
+
+def _camera_of(header: FrameHeader, field: str, cell: CellDescription | None) -> CameraInfo:
+    """The camera of a header that names one of the cell's cameras instead of sending its own."""
+    where = f"{field}.camera_name"
+    if cell is None:
+        raise ProtocolError(
+            "unknown_camera", f"{field} names camera {header.camera_name!r}; send camera", where
+        )
+    try:
+        spec = cell.camera(str(header.camera_name))
+        camera = spec.camera_info(header.link_pose)
+    except CellError as exc:
+        code = exc.code if exc.code in ERROR_CODES else "invalid_request"
+        raise ProtocolError(code, f"{field}: {exc.message}", f"{field}.{exc.field}") from None
+    if (spec.width, spec.height) != (header.width, header.height):
+        size = f"{header.width}x{header.height}, camera {spec.name!r} takes {spec.width}x{spec.height}"
+        raise ProtocolError("bad_frame", f"{field} is {size}", field)
+    return camera
 
 
 def decode_frames(model: type[M], payload: bytes, limit: int = MAX_FRAMES_BYTES) -> tuple[M, FramesPayload]:

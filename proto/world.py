@@ -28,3 +28,7 @@ TYPE_COLOURS_RGB: tuple[tuple[int, int, int], ...] = (
 )
 """The colour of each cube type (sRGB): what a camera sees and what perception looks for. Hues
 are at least 23° apart and saturation high, so that hue alone tells the types apart."""
+
+TABLE_RGB: tuple[int, int, int] = (150, 150, 145)
+"""The table top's colour (sRGB) under the light the type colours are given for: perception
+white-balances each picture so that the table shows this colour."""

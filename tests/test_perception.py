@@ -10,10 +10,11 @@ import pytest
 
 from pickgraph.plugins import registry
 from pickgraph.plugins.perception.hsv import HsvDepthPerception
-from pickgraph.plugins.sim.camera import RayCastCamera, default_camera
+from pickgraph.plugins.sim.camera import RayCastCamera, default_camera, under_light
 from pickgraph.policy.generator import TaskSpec, sample_task
 from pickgraph.policy.scenarios import pyramid_goals
 from pickgraph.proto import messages as m
+from pickgraph.proto.cell import CellDescription, TypeColour, look_at
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.geometry import quaternion_to_matrix, wrap_quarter_turn, yaw_quaternion
 from pickgraph.proto.plugins import PerceptionPlugin
@@ -24,8 +25,33 @@ from tests.conftest import client_for
 NOISY = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005)
 
 
-def cube(name: str, t: int, x: float, y: float, level: int = 0, yaw: float = 0.0, table: float = TABLE_Z_M):
-    z = table + CUBE_EDGE_M * (level + 0.5)
+def low_camera(width: int = 640, height: int = 480) -> RayCastCamera:
+    """The cells' camera before the cell description: lower and nearer, so that stacks hide more of
+    each other and side faces near it span many pixels."""
+    focal = 0.9 * width
+    return RayCastCamera(
+        m.CameraInfo(
+            intrinsics=m.Intrinsics(fx=focal, fy=focal, cx=width / 2, cy=height / 2),
+            pose=look_at((0.5, -0.42, TABLE_Z_M + 0.45), (0.5, 0.0, TABLE_Z_M)),
+        ),
+        width,
+        height,
+        colour_noise=2.0,
+        depth_noise_m=0.0005,
+    )
+
+
+def cube(
+    name: str,
+    t: int,
+    x: float,
+    y: float,
+    level: int = 0,
+    yaw: float = 0.0,
+    table: float = TABLE_Z_M,
+    edge: float = CUBE_EDGE_M,
+):
+    z = table + edge * (level + 0.5)
     return m.EntityMsg(id=name, kind="object", type=t, position=(x, y, z), orientation=yaw_quaternion(yaw))
 
 
@@ -34,14 +60,16 @@ def yaw_of(entity: m.EntityMsg) -> float:
     return math.atan2(rotation[1, 0], rotation[0, 0])
 
 
-def assert_read_back(truth: list[m.EntityMsg], seen: list[m.EntityMsg], tol_m: float = 3e-3) -> None:
-    """Every true cube is seen once, with its type, within ``tol_m`` and 3 degrees of yaw."""
+def assert_read_back(
+    truth: list[m.EntityMsg], seen: list[m.EntityMsg], tol_m: float = 3e-3, yaw_tol_deg: float = 3.0
+) -> None:
+    """Every true cube is seen once, with its type, within ``tol_m`` and ``yaw_tol_deg``."""
     assert len(seen) == len(truth), (truth, seen)
     for t in truth:
         close = [s for s in seen if np.linalg.norm(np.subtract(s.position, t.position)) < tol_m]
         assert len(close) == 1, (t, seen)
         assert close[0].type == t.type
-        assert abs(math.degrees(wrap_quarter_turn(yaw_of(close[0]) - yaw_of(t)))) < 3.0
+        assert abs(math.degrees(wrap_quarter_turn(yaw_of(close[0]) - yaw_of(t)))) < yaw_tol_deg
 
 
 def test_stacks_and_lone_cubes_are_read_back_with_types_positions_and_yaws():
@@ -58,15 +86,14 @@ def test_stacks_and_lone_cubes_are_read_back_with_types_positions_and_yaws():
     assert all(e.kind == "object" for e in seen.entities)
 
 
-@pytest.mark.parametrize("size", [(640, 480), (2560, 1920)])
+@pytest.mark.parametrize("size", [(640, 480), pytest.param((2560, 1920), marks=pytest.mark.slow)])
 def test_a_stack_reaching_up_near_the_camera_keeps_its_layers(size):
     """Near the camera, or in a larger image, a side face spans many pixels: its height changes
     little from one pixel to the next, yet it must not pass for a top face (it is steep, not level)."""
     rng = np.random.default_rng(2)
     types = [0, 1, 4, 3, 0, 1, 4, 3, 0, 1, 4, 0, 1, 3, 4, 0]
     truth = [cube(f"o{k}", t, 0.5, -0.18, k, yaw=rng.uniform(-0.7, 0.7)) for k, t in enumerate(types)]
-    camera = RayCastCamera(default_camera(*size), *size, colour_noise=2.0, depth_noise_m=0.0005)
-    seen = HsvDepthPerception(types=5).perceive(camera.render(m.SceneGraph(entities=truth)))
+    seen = HsvDepthPerception(types=5).perceive(low_camera(*size).render(m.SceneGraph(entities=truth)))
     assert_read_back(truth, seen.entities)
 
 
@@ -168,3 +195,351 @@ def test_float_depth_in_metres_and_colours_of_no_type():
     metres[:5] = np.nan  # a few rows without measurement
     as_float = RgbdFrame(colour, metres, frame.camera, depth_unit_m=1.0)
     assert_read_back(truth, HsvDepthPerception(types=5).perceive(as_float).entities)
+
+
+def stack(name: str, types: list[int], x: float, y: float, yaws_deg: list[float], edge: float = CUBE_EDGE_M):
+    return [
+        cube(f"{name}{k}", t, x, y, k, math.radians(yaw), edge=edge)
+        for k, (t, yaw) in enumerate(zip(types, yaws_deg, strict=True))
+    ]
+
+
+def test_a_cube_seen_in_pieces_behind_another_stack_is_one_cube():
+    """Generated task 1 (12 cubes, 4 types), as the earlier low camera saw it: the stack in front
+    hides the middle of a red side face of the stack behind; the piece right of it was read as a
+    phantom red cube 18 mm behind (and the task refused with count_mismatch)."""
+    behind_xy, front_xy = (0.5429412544001553, 0.158573127820543), (0.5469261071042502, 0.10513958345007324)
+    behind = stack(
+        "b", [0, 4, 4, 0, 3, 1, 3], *behind_xy, [-71.149, 68.877, 29.359, -52.118, -49.938, -44.447, 169.887]
+    )
+    front = stack("f", [0, 4, 4, 4, 3], *front_xy, [53.252, -64.934, -114.017, -76.645, 68.982])
+    truth = behind + front
+    seen = HsvDepthPerception(n_types=5).perceive(low_camera().render(m.SceneGraph(entities=truth)))
+    assert_read_back(truth, seen.entities, tol_m=6e-3, yaw_tol_deg=6.0)
+
+
+@pytest.mark.parametrize("height", [2, 6, 12, 18])
+def test_stacks_of_mixed_yaws_are_one_cube_each_at_every_height(height):
+    """The generator makes stacks up to its task size (18 cubes) with a random yaw per cube; the
+    default camera sees them whole at the back corners of the workspace and in front. (A covered
+    cube in a tall stack may show only a few dozen side-face pixels: yaws within 5°.)"""
+    rng = np.random.default_rng(height)
+    truth = []
+    for name, (x, y) in zip("abc", [(0.32, 0.18), (0.68, 0.18), (0.5, -0.15)], strict=True):
+        types = rng.integers(0, 5, height).tolist()
+        truth += stack(name, types, x, y, rng.uniform(0.0, 360.0, height).tolist())
+    reading = HsvDepthPerception(n_types=5).read(NOISY.render(m.SceneGraph(entities=truth)))
+    assert reading.cut == []
+    assert_read_back(truth, reading.graph().entities, yaw_tol_deg=5.0)
+
+
+@pytest.mark.parametrize(("u", "v"), [(0.0, 240.0), (320.0, 0.0), (320.0, 479.0)])
+def test_a_cube_cut_by_the_picture_edge_is_left_out_and_reported(u, v):
+    """A cube whose top face's centre lies on the picture's border (left, top, bottom). At the
+    bottom the seen half put it 10 mm off; now it is left out of the graph and reported as cut."""
+    camera = default_camera()
+    rotation = quaternion_to_matrix(camera.pose.orientation)
+    k = camera.intrinsics
+    ray = rotation @ np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
+    origin = np.asarray(camera.pose.position)
+    top_centre = origin + ray * (TABLE_Z_M + CUBE_EDGE_M - origin[2]) / ray[2]
+    whole = cube("whole", 2, 0.5, 0.0)
+    cut = cube("cut", 1, float(top_centre[0]), float(top_centre[1]))
+    reading = HsvDepthPerception(n_types=5).read(NOISY.render(m.SceneGraph(entities=[whole, cut])))
+    assert_read_back([whole], reading.graph().entities)
+    assert len(reading.cut) == 1 and reading.cut[0].type == 1 and reading.cut[0].cut
+
+
+SCENE_OF_EVERY_TYPE = [
+    *(cube(f"lone{t}", t, 0.36 + 0.04 * t, -0.1 + 0.02 * (t % 2), yaw=0.2 * t) for t in range(8)),
+    *stack("s", [4, 7, 0, 6], 0.45, 0.1, [0.0, 30.0, 10.0, 70.0]),
+    *stack("r", [3, 5, 1, 2], 0.6, 0.08, [15.0, 50.0, 5.0, 80.0]),
+]
+
+
+@pytest.mark.parametrize(
+    ("kelvin", "brightness"), [(3000, 1.0), (3600, 1.0), (4500, 1.0), (6500, 1.0), (3000, 0.4), (6500, 0.4)]
+)
+def test_every_palette_type_is_read_under_warm_cold_and_dim_light(kelvin, brightness):
+    """All eight palette colours, white-balanced from the table. Without white balance a warm
+    light (3600 K) loses magenta and mixes up red, orange and yellow."""
+    frame = under_light(NOISY.render(m.SceneGraph(entities=SCENE_OF_EVERY_TYPE)), kelvin, brightness)
+    seen = HsvDepthPerception(n_types=8).perceive(frame)
+    assert_read_back(SCENE_OF_EVERY_TYPE, seen.entities)
+
+
+def test_without_white_balance_a_warm_light_loses_types():
+    """The test above can fail: the same scene at 3600 K, not balanced, is misread."""
+    frame = under_light(NOISY.render(m.SceneGraph(entities=SCENE_OF_EVERY_TYPE)), 3600, 1.0)
+    seen = HsvDepthPerception(n_types=8, white_balance=False).perceive(frame).entities
+    read = sum(
+        any(s.type == t.type and np.linalg.norm(np.subtract(s.position, t.position)) < 3e-3 for s in seen)
+        for t in SCENE_OF_EVERY_TYPE
+    )
+    assert read < len(SCENE_OF_EVERY_TYPE) - 2
+
+
+@pytest.mark.parametrize("edge", [0.025, 0.04, 0.05])
+def test_cubes_of_the_cells_edge_are_read_back(edge):
+    """The cube edge comes from the cell description: stacks and lone cubes of 2.5 to 5 cm."""
+    cell = CellDescription.default().model_copy(update={"cube_edge_m": edge})
+    camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005, cell=cell)
+    scale = edge / CUBE_EDGE_M
+    truth = [
+        *stack("a", [0, 2, 1, 3], 0.5 - 0.06 * scale, 0.0, [10.0, 40.0, 70.0, 20.0], edge=edge),
+        cube("b", 4, 0.5 + 0.05 * scale, -0.08, yaw=0.5, edge=edge),
+        *stack("c", [1, 1], 0.5 + 0.06 * scale, 0.09, [0.0, 30.0], edge=edge),
+    ]
+    seen = HsvDepthPerception(cell=cell, n_types=5).perceive(camera.render(m.SceneGraph(entities=truth)))
+    assert_read_back(truth, seen.entities, tol_m=3e-3 * scale)
+
+
+def test_the_palette_comes_from_the_cell():
+    """Two types of colours not in the default palette; the old option name ``types`` still works."""
+    palette = [TypeColour(name="teal", rgb=(0, 128, 128)), TypeColour(name="pink", rgb=(250, 80, 160))]
+    cell = CellDescription.default().with_palette(palette)
+    camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005, cell=cell)
+    truth = [cube("a", 0, 0.45, 0.0), cube("b", 1, 0.55, 0.05, yaw=0.4), cube("c", 1, 0.55, 0.05, 1)]
+    seen = HsvDepthPerception(cell=cell).perceive(camera.render(m.SceneGraph(entities=truth)))
+    assert_read_back(truth, seen.entities)
+    with pytest.raises(ValueError, match=r"1\.\.2"):
+        HsvDepthPerception(cell=cell, n_types=3)
+    assert HsvDepthPerception(types=3).n_types == 3
+
+
+KNOWN_CUBES = [cube(f"k{t}", t, 0.36 + 0.04 * t, 0.05 * (t % 2), yaw=0.1 * t) for t in range(8)]
+
+
+def test_calibration_learns_the_palette_under_the_pictures_light():
+    """One picture, under a warm dim light (3200 K, 0.7), of one cube per type of a cell whose
+    colours are not the default palette's: the learnt hues are the cubes' (within 4°), and the
+    learnt cell reads a new scene of those types under the warm light and under a cold one."""
+    from pickgraph.plugins.perception.calibrate import learn_palette
+
+    palette = [
+        TypeColour(name="teal", rgb=(0, 128, 128)),
+        TypeColour(name="pink", rgb=(250, 80, 160)),
+        TypeColour(name="lime", rgb=(150, 220, 30)),
+    ]
+    true_cell = CellDescription.default().with_palette(palette)
+    camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005, cell=true_cell)
+    known = KNOWN_CUBES[:3]
+    warm = under_light(camera.render(m.SceneGraph(entities=known)), 3200, 0.7)
+    cell = learn_palette(warm, m.SceneGraph(entities=known), CellDescription.default(), ["a", "b", "c"])
+    assert [c.name for c in cell.palette] == ["a", "b", "c"]
+    for learnt, true in zip(cell.palette, palette, strict=True):
+        assert abs((learnt.hue_deg - true.hue_deg + 180.0) % 360.0 - 180.0) < 4.0, (learnt, true)
+    scene = [cube("a", 0, 0.45, 0.0), cube("b", 1, 0.55, 0.05, yaw=0.4), cube("c", 2, 0.55, 0.05, 1)]
+    perception = HsvDepthPerception(cell=cell)
+    for kelvin, brightness in ((3200, 0.7), (6500, 1.0)):
+        frame = under_light(camera.render(m.SceneGraph(entities=scene)), kelvin, brightness)
+        assert_read_back(scene, perception.perceive(frame).entities)
+
+
+def test_pickgraph_calibrate_writes_a_cell_file_and_refuses_two_types_of_one_colour(tmp_path):
+    import cv2
+
+    from pickgraph.cli import main
+    from pickgraph.proto.cell import load_cell
+
+    frame = NOISY.render(m.SceneGraph(entities=KNOWN_CUBES[:3]))
+    cv2.imwrite(str(tmp_path / "c.png"), frame.colour[..., ::-1])
+    cv2.imwrite(str(tmp_path / "d.png"), frame.depth)
+    (tmp_path / "camera.json").write_text(frame.camera.model_dump_json())
+    (tmp_path / "cubes.json").write_text(m.SceneGraph(entities=KNOWN_CUBES[:3]).model_dump_json())
+    files = ["--colour", "c.png", "--depth", "d.png", "--camera", "camera.json"]
+    arguments = [str(tmp_path / a) if a.endswith((".png", ".json")) else a for a in files]
+    out = tmp_path / "cell.json"
+    assert (
+        main(
+            [
+                "calibrate",
+                *arguments,
+                "--cubes",
+                str(tmp_path / "cubes.json"),
+                "--names",
+                "r,g,b",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert [c.name for c in load_cell(out).palette] == ["r", "g", "b"]
+    # Both cubes are red; the file says they are types 0 and 1.
+    twice_red = [
+        KNOWN_CUBES[0],
+        KNOWN_CUBES[0].model_copy(update={"id": "other", "type": 1, "position": (0.5, 0.1, 0.21)}),
+    ]
+    frame = NOISY.render(m.SceneGraph(entities=[KNOWN_CUBES[0], twice_red[1].model_copy(update={"type": 0})]))
+    cv2.imwrite(str(tmp_path / "c.png"), frame.colour[..., ::-1])
+    cv2.imwrite(str(tmp_path / "d.png"), frame.depth)
+    (tmp_path / "cubes.json").write_text(m.SceneGraph(entities=twice_red).model_dump_json())
+    bad = tmp_path / "bad.json"
+    assert main(["calibrate", *arguments, "--cubes", str(tmp_path / "cubes.json"), "--out", str(bad)]) == 2
+    assert not bad.exists()
+
+
+# --- several views of one instant ----------------------------------------------------------------
+
+HIDDEN = [*stack("t", [0, 1, 2, 3] * 3, 0.5, -0.05, [7.0 * k for k in range(12)]), cube("h", 4, 0.5, 0.02)]
+"""A 12-cube stack with a lone cube 7 cm behind it, where the fixed camera cannot see it."""
+
+
+def wrist_picture(scene: list[m.EntityMsg], cell: CellDescription | None = None):
+    cell = cell or CellDescription.default()
+
+    def take(camera: str, link_pose: m.Pose) -> RgbdFrame:
+        return RayCastCamera.of(cell, camera, link_pose, colour_noise=2.0, depth_noise_m=0.0005).render(
+            m.SceneGraph(entities=scene)
+        )
+
+    return take
+
+
+def test_looking_again_from_the_wrist_finds_a_cube_hidden_behind_a_stack():
+    from pickgraph.looking import look_again
+
+    perception = HsvDepthPerception(n_types=5)
+    fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
+    assert len(perception.perceive(fixed).entities) == 12  # the fixed camera alone misses one
+    expected = {t: sum(e.type == t for e in HIDDEN) for t in range(5)}
+    result = look_again(perception, [("fixed", fixed)], wrist_picture(HIDDEN), expected)
+    assert result.complete and result.looks, result
+    graph = result.scene.graph()
+    assert_read_back(HIDDEN, graph.entities, yaw_tol_deg=5.0)
+    views = result.scene.views()
+    hidden = next(e.id for e in graph.entities if e.type == 4)
+    assert "fixed" not in views[hidden] and views[hidden]
+    assert any("fixed" in v and len(v) > 1 for v in views.values())  # seen by both: merged once
+
+
+def test_looking_again_says_what_is_still_in_doubt_when_the_poses_run_out():
+    from pickgraph.looking import look_again
+
+    perception = HsvDepthPerception(n_types=5)
+    fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
+    expected = {t: sum(e.type == t for e in HIDDEN) + (t == 2) for t in range(5)}  # one too many
+    result = look_again(perception, [("fixed", fixed)], wrist_picture(HIDDEN), expected, max_looks=3)
+    assert not result.complete and result.doubts == ["type 2: 3 seen, 4 expected"]
+    assert len(result.looks) == 3
+
+
+def test_a_cube_cut_in_one_view_and_whole_in_another_counts_once():
+    from pickgraph.plugins.perception.fusion import perceive_views
+
+    camera = default_camera()
+    rotation, k = quaternion_to_matrix(camera.pose.orientation), camera.intrinsics
+    ray = rotation @ np.array([0.0, (479.0 - k.cy) / k.fy, 1.0])
+    origin = np.asarray(camera.pose.position)
+    top_centre = origin + ray * (TABLE_Z_M + CUBE_EDGE_M - origin[2]) / ray[2]
+    scene = [cube("cut", 1, float(top_centre[0]), float(top_centre[1])), cube("whole", 2, 0.5, 0.0)]
+    fixed = NOISY.render(m.SceneGraph(entities=scene))
+    from pickgraph.looking import wrist_link_poses
+
+    pose = wrist_link_poses(CellDescription.default(), "wrist", np.asarray(scene[0].position), 0.3)[0]
+    wrist = wrist_picture(scene)("wrist", pose)
+    fused = perceive_views(HsvDepthPerception(n_types=5), [("fixed", fixed), ("wrist", wrist)])
+    assert fused.cut == []
+    assert_read_back(scene, fused.graph().entities, yaw_tol_deg=5.0)
+
+
+def test_views_that_disagree_are_refused():
+    from pickgraph.plugins.perception.fusion import ViewsDisagree, perceive_views
+
+    perception = HsvDepthPerception(n_types=5)
+    one = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    other = NOISY.render(m.SceneGraph(entities=[cube("a", 3, 0.5, 0.0)]))
+    with pytest.raises(ViewsDisagree, match="type 1") as caught:
+        perceive_views(perception, [("fixed", one), ("later", other)])
+    assert caught.value.code == "views_disagree" and set(caught.value.views) == {"fixed", "later"}
+    raised = RayCastCamera(default_camera(), table_z=0.26).render(m.SceneGraph(entities=[]))
+    with pytest.raises(ViewsDisagree, match="table"):
+        perceive_views(perception, [("fixed", one), ("raised", raised)])
+
+
+def _frame_set_request(views):
+    """A FrameWriter holding ``views`` ((frame, camera_name or None, link_pose or None) each) and
+    the FrameSet of their headers."""
+    from pickgraph.proto.frames import FrameWriter
+
+    writer = FrameWriter()
+    frame_set = m.FrameSet(
+        frames=[writer.add(f, camera_name=name, link_pose=pose) for f, name, pose in views]
+    )
+    return writer, frame_set
+
+
+def test_the_service_perceives_a_frame_set_naming_the_cells_wrist_camera(service_factory):
+    """The fixed frame sends its camera; the wrist frame names the cell's wrist camera and gives its
+    link's pose, and the service places it. The reply says which views saw each cube."""
+    from pickgraph.looking import wrist_link_poses
+    from pickgraph.proto.transport import FRAMES_ENCODING
+
+    service = service_factory(perception=HsvDepthPerception(n_types=5), instance="views")
+    fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
+    pose = wrist_link_poses(CellDescription.default(), "wrist", np.array([0.5, 0.0, 0.3]), 0.55)[0]
+    wrist = wrist_picture(HIDDEN)("wrist", pose)
+    writer, frame_set = _frame_set_request([(fixed, None, None), (wrist, "wrist", pose)])
+    with client_for(service) as client:
+        reply = client._call(
+            "perceive", writer.encode(m.PerceiveRequest(frames=frame_set)), FRAMES_ENCODING, m.PerceiveReply
+        )
+    assert_read_back(HIDDEN, reply.scene.entities, yaw_tol_deg=5.0)
+    assert reply.views is not None and set(reply.views) == {e.id for e in reply.scene.entities}
+    assert {"frames.frames.0", "wrist"} <= {v for seen_by in reply.views.values() for v in seen_by}
+
+
+@pytest.mark.parametrize("fault", ["no_link_pose", "disagree", "unknown_camera"])
+def test_the_service_refuses_frame_sets_that_cannot_be_one_instant(service_factory, fault):
+    from pickgraph.clients.client import PickgraphError
+    from pickgraph.looking import wrist_link_poses
+    from pickgraph.proto.transport import FRAMES_ENCODING
+
+    service = service_factory(perception=HsvDepthPerception(n_types=5), instance="views")
+    fixed = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    pose = wrist_link_poses(CellDescription.default(), "wrist", np.array([0.5, 0.0, 0.21]), 0.3)[0]
+    scene = [cube("a", 3 if fault == "disagree" else 1, 0.5, 0.0)]
+    wrist = wrist_picture(scene)("wrist", pose)
+    name = "ceiling" if fault == "unknown_camera" else "wrist"
+    writer, frame_set = _frame_set_request(
+        [(fixed, None, None), (wrist, name, None if fault == "no_link_pose" else pose)]
+    )
+    goal = m.SceneGraph(entities=[m.EntityMsg(id="g", kind="goal", type=1, position=(0.6, 0.1, 0.21))])
+    request = m.DecideRequest(goal=goal, current=frame_set)
+    expected = {
+        "no_link_pose": "missing_link_pose",
+        "disagree": "views_disagree",
+        "unknown_camera": "unknown_camera",
+    }
+    with client_for(service) as client, pytest.raises(PickgraphError) as caught:
+        client._call("decide", writer.encode(request), FRAMES_ENCODING, m.DecideReply)
+    assert caught.value.code == expected[fault]
+    assert caught.value.field is not None and caught.value.field.startswith("current")
+
+
+def test_the_service_decides_from_a_frame_set(service_factory):
+    from pickgraph.proto.transport import FRAMES_ENCODING
+
+    service = service_factory(perception=HsvDepthPerception(n_types=5), instance="views")
+    current = [cube("o0", 1, 0.40, -0.1, 0)]
+    goal = m.SceneGraph(entities=[m.EntityMsg(id="g", kind="goal", type=1, position=(0.6, 0.1, 0.21))])
+    writer, frame_set = _frame_set_request([(NOISY.render(m.SceneGraph(entities=current)), None, None)] * 2)
+    with client_for(service) as client:
+        reply = client._call(
+            "decide",
+            writer.encode(m.DecideRequest(goal=goal, current=frame_set)),
+            FRAMES_ENCODING,
+            m.DecideReply,
+        )
+    assert reply.status == "ok" and reply.object is not None
+    assert np.allclose(reply.object.position, current[0].position, atol=3e-3)
+
+
+def test_a_frame_header_needs_a_camera_or_a_camera_name():
+    from pydantic import ValidationError
+
+    blob = m.BlobRef(offset=0, length=0)
+    with pytest.raises(ValidationError, match="camera or camera_name"):
+        m.FrameHeader(width=4, height=4, colour=blob, depth=blob)
+    assert m.FrameHeader(width=4, height=4, colour=blob, depth=blob, camera_name="fixed").camera is None

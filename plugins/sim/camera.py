@@ -2,58 +2,92 @@
 
 Each pixel's ray (OpenCV camera axes: x right, y down, z forward; ``depth`` is the z coordinate in
 the camera frame, as RGB-D cameras report it) is intersected with the table plane and with every
-cube, a box of edge ``CUBE_EDGE_M`` turned by its yaw. Colours are the types' colours of
-``pickgraph.proto.world`` under one directional light; optional noise makes the picture less ideal.
-Only cubes resting on a face are drawn (their yaw is kept, any tilt ignored).
+cube, a box of the cell's cube edge turned by its yaw. Colours are the cell's palette and table
+colour (``pickgraph.proto.cell``) under one directional light; optional noise makes the picture
+less ideal, and ``under_light`` recolours a picture as a warmer or colder, dimmer or brighter light
+would. Only cubes resting on a face are drawn (their yaw is kept, any tilt ignored).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from pickgraph.proto.cell import CellDescription, default_fixed_camera
 from pickgraph.proto.frames import RgbdFrame
-from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix
-from pickgraph.proto.messages import CameraInfo, EntityMsg, Intrinsics, Pose, SceneGraph
-from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M, TYPE_COLOURS_RGB
+from pickgraph.proto.geometry import quaternion_to_matrix
+from pickgraph.proto.messages import CameraInfo, EntityMsg, Pose, SceneGraph
 
-TABLE_RGB = (150, 150, 145)
 LIGHT = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
 AMBIENT = 0.45
 
 
-def look_at(position: tuple[float, float, float], target: tuple[float, float, float]) -> Pose:
-    """The camera-to-world pose of a camera at ``position`` whose optical axis points at ``target``
-    (image x stays horizontal)."""
-    forward = np.subtract(target, position)
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    rotation = np.stack([right, down, forward], axis=1)  # columns: camera axes in the world
-    quaternion = tuple(matrix_to_quaternion(rotation).tolist())
-    return Pose(position=position, orientation=quaternion)  # type: ignore[arg-type]
-
-
 def default_camera(width: int = 640, height: int = 480) -> CameraInfo:
-    """In front of the workspace, 0.45 m above the table, looking down at its centre at ~45°."""
-    focal = 0.9 * width
-    return CameraInfo(
-        intrinsics=Intrinsics(fx=focal, fy=focal, cx=width / 2, cy=height / 2),
-        pose=look_at((0.5, -0.42, TABLE_Z_M + 0.45), (0.5, 0.0, TABLE_Z_M)),
-    )
+    """The default cell's fixed camera (``pickgraph.proto.cell.default_fixed_camera``)."""
+    return default_fixed_camera(width, height).camera_info()
+
+
+_XYZ_TO_LINEAR_SRGB = np.array(
+    [[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]]
+)
+
+
+def blackbody_rgb(kelvin: float) -> np.ndarray:
+    """The white point of a black body at ``kelvin`` (1667-25000 K) in linear sRGB, scaled so that
+    its largest channel is 1 (sRGB's own white, D65, is about 6500 K). The Planckian locus in CIE
+    xy is Kim et al.'s cubic fit (2002), accurate to ~1e-3 in x and y."""
+    if not 1667.0 <= kelvin <= 25000.0:
+        raise ValueError(f"kelvin must be 1667..25000, got {kelvin}")
+    t = kelvin
+    if t <= 4000.0:
+        x = -0.2661239e9 / t**3 - 0.2343589e6 / t**2 + 0.8776956e3 / t + 0.179910
+    else:
+        x = -3.0258469e9 / t**3 + 2.1070379e6 / t**2 + 0.2226347e3 / t + 0.240390
+    if t <= 2222.0:
+        y = -1.1063814 * x**3 - 1.34811020 * x**2 + 2.18555832 * x - 0.20219683
+    elif t <= 4000.0:
+        y = -0.9549476 * x**3 - 1.37418593 * x**2 + 2.09137015 * x - 0.16748867
+    else:
+        y = 3.0817580 * x**3 - 5.87338670 * x**2 + 3.75112997 * x - 0.37001483
+    rgb = _XYZ_TO_LINEAR_SRGB @ np.array([x / y, 1.0, (1.0 - x - y) / y])
+    return np.asarray(rgb / rgb.max())
+
+
+def under_light(frame: RgbdFrame, kelvin: float = 6500.0, brightness: float = 1.0) -> RgbdFrame:
+    """The frame as a light of colour temperature ``kelvin`` and relative ``brightness`` would show
+    it (the pictures are taken under sRGB's white): each channel of linear light times the black
+    body's white point, then encoded again as sRGB (clipped at 255, as a sensor saturates)."""
+    encoded = frame.colour.astype(np.float64) / 255.0
+    linear = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    linear *= blackbody_rgb(kelvin) * brightness
+    linear = np.clip(linear, 0.0, 1.0)
+    out = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    colour = np.round(out * 255.0).astype(np.uint8)
+    return RgbdFrame(colour=colour, depth=frame.depth, camera=frame.camera, depth_unit_m=frame.depth_unit_m)
 
 
 @dataclass(frozen=True)
 class RayCastCamera:
+    """``camera`` (intrinsics and world pose) and picture size; the cube edge, palette, table colour
+    and (unless ``table_z``) table height come from ``cell``."""
+
     camera: CameraInfo
     width: int = 640
     height: int = 480
-    table_z: float = TABLE_Z_M
+    table_z: float | None = None
     colour_noise: float = 0.0
     """Standard deviation of the colour noise, in 8-bit counts."""
     depth_noise_m: float = 0.0
+    cell: CellDescription = field(default_factory=CellDescription.default)
+
+    @classmethod
+    def of(
+        cls, cell: CellDescription, name: str, link_pose: Pose | None = None, **noise: float
+    ) -> RayCastCamera:
+        """The cell's camera ``name`` (a wrist camera needs the world pose of its link)."""
+        spec = cell.camera(name)
+        return cls(spec.camera_info(link_pose), spec.width, spec.height, cell=cell, **noise)
 
     def render(self, graph: SceneGraph, rng: np.random.Generator | None = None) -> RgbdFrame:
         """The picture of every entity of ``graph`` (objects and goals alike) as a cube."""
@@ -66,12 +100,13 @@ class RayCastCamera:
         nearest = np.full(len(rays), np.inf)
         normal = np.zeros((len(rays), 3))
         base = np.zeros((len(rays), 3))
+        table_z = self.cell.table_z_m if self.table_z is None else self.table_z
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_table = (self.table_z - origin[2]) / rays[:, 2]
+            t_table = (table_z - origin[2]) / rays[:, 2]
         on_table = t_table > 0
         nearest[on_table] = t_table[on_table]
         normal[on_table] = (0.0, 0.0, 1.0)
-        base[on_table] = TABLE_RGB
+        base[on_table] = self.cell.table_rgb
         for entity in graph.entities:
             pixels = self._footprint(np.asarray(entity.position, dtype=float), rotation.T, origin)
             self._cast_cube(entity, pixels, origin, rays, nearest, normal, base)
@@ -109,7 +144,7 @@ class RayCastCamera:
         to_box = np.array([[np.cos(yaw), np.sin(yaw), 0.0], [-np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]])
         o = to_box @ (origin - np.asarray(entity.position))
         d = rays[pixels] @ to_box.T
-        half = CUBE_EDGE_M / 2
+        half = self.cell.cube_edge_m / 2
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (-half - o) / d, (half - o) / d
         t_near = np.minimum(t1, t2)
@@ -124,13 +159,14 @@ class RayCastCamera:
         index = pixels[hit]
         nearest[index] = t_enter[hit]
         normal[index] = local @ to_box  # back to the world frame
-        base[index] = TYPE_COLOURS_RGB[entity.type % len(TYPE_COLOURS_RGB)]
+        palette = self.cell.colours
+        base[index] = palette[entity.type % len(palette)]
 
     def _footprint(self, centre: np.ndarray, to_camera: np.ndarray, origin: np.ndarray) -> np.ndarray:
         """Flat indices of the pixels inside the image of a sphere around the cube (all if behind)."""
         k = self.camera.intrinsics
         x, y, z = to_camera @ (centre - origin)
-        radius = CUBE_EDGE_M  # > half the cube's diagonal
+        radius = self.cell.cube_edge_m  # > half the cube's diagonal
         if z <= radius:
             return np.arange(self.width * self.height)
         reach_u, reach_v = k.fx * radius / (z - radius), k.fy * radius / (z - radius)

@@ -1,0 +1,52 @@
+"""Learn a cell's type palette from one RGB-D picture of known cubes, and write a cell file.
+
+Lay out at least one cube of every type where the camera sees it (not stacked), write down where
+they are as a scene graph (types 0..n-1: positions, and yaws if turned), take one picture, then:
+
+    pickgraph calibrate --colour c.png --depth d.png --camera camera.json --cubes known.json \\
+        --names red,green,blue --out cell.json
+
+Each type's colour and the table's colour are measured under the picture's light; the cell file
+keeps the other fields of ``--cell`` (default: today's world). Give the file to the service and
+the plugins (``pickgraph.proto.cell.load_cell``; plugin factories take ``cell=``); perception
+white-balances later pictures against this table colour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--colour", type=Path, required=True, help="colour image (PNG, JPEG, ...)")
+    parser.add_argument("--depth", type=Path, required=True, help="depth image (16-bit PNG, mm) or NPY")
+    parser.add_argument("--camera", type=Path, required=True, help="camera JSON (intrinsics and pose)")
+    parser.add_argument("--cubes", type=Path, required=True, help="scene graph JSON of the known cubes")
+    parser.add_argument(
+        "--cell", type=Path, default=None, help="cell file to start from (default: today's world)"
+    )
+    parser.add_argument("--names", default=None, help="comma-separated type names, type 0 first")
+    parser.add_argument("--out", type=Path, required=True, help="cell file to write (.json)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pickgraph.clients.inputs import InputError, load_frame, load_scene
+    from pickgraph.plugins.perception.calibrate import learn_palette
+    from pickgraph.proto.cell import CellDescription, CellError, load_cell, save_cell
+
+    try:
+        base = load_cell(args.cell) if args.cell else CellDescription.default()
+        frame = load_frame(args.colour, args.depth, args.camera)
+        cubes = load_scene(args.cubes)
+        names = [n.strip() for n in args.names.split(",")] if args.names else None
+        cell = learn_palette(frame, cubes, base, names)
+        save_cell(cell, args.out)
+    except (InputError, CellError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for colour in cell.palette:
+        print(f"{colour.name:>10}: rgb {colour.rgb}, hue {colour.hue_deg:.0f} deg")
+    print(f"table rgb {cell.table_rgb}; wrote {args.out}")
+    return 0

@@ -1,0 +1,137 @@
+"""Looking again: when the scene the cameras give cannot be right, views from other wrist poses.
+
+A scene cannot be right when a cube is cut by a picture's border (a stack's top out of view is
+one) or when its counts per type differ from what is expected (the memorised goal configuration:
+each goal needs one object of its type). Then ``look_again`` asks for pictures of the wrist camera
+from poses around the place in doubt (a cut cube; else every stack, from behind and the sides,
+where a taller stack may hide a cube from the fixed camera), fuses them with what was seen
+(``pickgraph.plugins.perception.fusion``), and stops when nothing is in doubt or the poses run out.
+It says what it did, one line per picture. The caller takes the pictures (a simulated camera, or
+the arm moved to the pose) and may decline a pose it cannot reach.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pickgraph.plugins.perception.fusion import FusedScene, fuse
+from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading
+from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
+from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.messages import Pose
+
+TakePicture = Callable[[str, Pose], RgbdFrame | None]
+"""(camera name, world pose of its link) -> the picture from there, or None where the arm cannot go."""
+
+AZIMUTHS_DEG = (90.0, 0.0, 180.0, 45.0, 135.0)
+"""Where to look from, around the target (degrees from the world's x axis): behind first (+y, the
+far side from the default fixed camera), then the sides."""
+
+
+@dataclass
+class LookResult:
+    """The fused scene, what was done (one line per extra picture) and what is still in doubt."""
+
+    scene: FusedScene
+    looks: list[str] = field(default_factory=list)
+    doubts: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return not self.doubts
+
+
+def doubts_of(scene: FusedScene, expected: dict[int, int] | None) -> list[str]:
+    """Why ``scene`` cannot be right: cut cubes, and counts per type unlike ``expected``."""
+    out = [
+        f"a type-{c.type} cube near ({', '.join(f'{x:.3f}' for x in c.position)}) is cut by {view!r}'s border"
+        for view, c in scene.cut
+    ]
+    if expected is not None:
+        seen = Counter(c.type for c in scene.cubes)
+        for t in sorted(set(seen) | set(expected)):
+            if seen[t] != expected.get(t, 0):
+                out.append(f"type {t}: {seen[t]} seen, {expected.get(t, 0)} expected")
+    return out
+
+
+def wrist_link_poses(cell: CellDescription, camera: str, target: np.ndarray, distance: float) -> list[Pose]:
+    """Poses of the wrist camera's link from which the camera looks at ``target`` from ``distance``
+    metres, 55° above the horizon, from each of ``AZIMUTHS_DEG``."""
+    spec = cell.camera(camera)
+    if spec.mount_pose is None:
+        raise ValueError(f"camera {camera!r} is not a wrist camera")
+    camera_to_link = np.linalg.inv(pose_matrix(spec.mount_pose))
+    elevation = math.radians(55.0)
+    poses = []
+    for azimuth in np.radians(AZIMUTHS_DEG):
+        offset = distance * np.array(
+            [
+                math.cos(elevation) * math.cos(azimuth),
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+            ]
+        )
+        position = tuple(float(v) for v in target + offset)
+        camera_pose = look_at(position, tuple(float(v) for v in target))  # type: ignore[arg-type]
+        poses.append(matrix_pose(pose_matrix(camera_pose) @ camera_to_link))
+    return poses
+
+
+def _targets(scene: FusedScene, edge: float) -> list[tuple[np.ndarray, float]]:
+    """Where to look, with how far from: each cut cube, then each stack (its middle; farther for
+    taller stacks so that the picture holds it)."""
+    targets = [(c.position.copy(), 0.3) for _, c in scene.cut]
+    stacks: list[list[np.ndarray]] = []
+    for cube in scene.cubes:
+        for stack in stacks:
+            if np.linalg.norm(stack[0][:2] - cube.position[:2]) < 0.5 * edge:
+                stack.append(cube.position)
+                break
+        else:
+            stacks.append([cube.position])
+    for stack in stacks:
+        low, high = min(p[2] for p in stack), max(p[2] for p in stack)
+        middle = np.array([stack[0][0], stack[0][1], 0.5 * (low + high)])
+        targets.append((middle, 0.3 + (high - low)))
+    return targets
+
+
+def look_again(
+    perception: HsvDepthPerception,
+    frames: list[tuple[str, RgbdFrame]],
+    take: TakePicture,
+    expected: dict[int, int] | None = None,
+    camera: str = "wrist",
+    max_looks: int = 8,
+) -> LookResult:
+    """Fuse the named ``frames``; while the scene is in doubt and fewer than ``max_looks`` extra
+    pictures were taken, take one from the next wrist pose (see the module's docstring)."""
+    cell, edge = perception.cell, perception.cell.cube_edge_m
+    readings: list[tuple[str, Reading]] = [(name, perception.read(frame)) for name, frame in frames]
+    result = LookResult(fuse(readings, edge))
+    result.doubts = doubts_of(result.scene, expected)
+    taken = 0
+    for target, distance in _targets(result.scene, edge):
+        for pose in wrist_link_poses(cell, camera, target, distance):
+            if result.complete or taken == max_looks:
+                return result
+            frame = take(camera, pose)
+            where = f"toward ({', '.join(f'{x:.3f}' for x in target)})"
+            if frame is None:
+                result.looks.append(f"{camera}: pose {where} declined (out of reach)")
+                continue
+            taken += 1
+            name = f"{camera}#{taken}"
+            readings.append((name, perception.read(frame)))
+            result.scene = fuse(readings, edge)
+            result.doubts = doubts_of(result.scene, expected)
+            result.looks.append(
+                f"{name}: looked {where}: {len(result.scene.cubes)} cubes, {len(result.doubts)} in doubt"
+            )
+    return result
