@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import inspect
 import typing
+from collections.abc import Mapping
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
@@ -98,8 +99,13 @@ class _Checked:
         return checked
 
 
-def load(kind: str, name: str, **options: Any) -> Any:
-    """Build the plugin ``name`` of ``kind`` with ``options``, checked against its Protocol."""
+def load(kind: str, name: str, context: Mapping[str, Any] | None = None, **options: Any) -> Any:
+    """Build the plugin ``name`` of ``kind`` with ``options``, checked against its Protocol.
+
+    ``context`` is what pickgraph knows of the cell (``cell``: the cell description, ``n_types``:
+    the model's types): each entry is given to a factory that takes a parameter of that name (or
+    ``**kwargs``), so a backend needs no options by hand for what the cell already says, and a
+    backend that wants none of it is built as before. ``options`` win over ``context``."""
     group = _group(kind)
     eps = _entry_points(kind)
     label = f"{group[10:]} plugin {name!r}"
@@ -110,6 +116,7 @@ def load(kind: str, name: str, **options: Any) -> Any:
         factory = eps[name].load()
     except Exception as exc:  # a broken backend must not take the caller down with an obscure trace
         raise PluginError(f"{label} failed to import: {exc}") from exc
+    options = {**_accepted(factory, context or {}), **options}
     try:
         plugin = factory(**options)
     except Exception as exc:
@@ -132,3 +139,14 @@ def _has_member(plugin: Any, member: str) -> bool:
     except AttributeError:
         return False
     return True
+
+
+def _accepted(factory: Any, context: Mapping[str, Any]) -> dict[str, Any]:
+    """The entries of ``context`` that ``factory`` takes by name."""
+    try:
+        parameters = inspect.signature(factory).parameters
+    except (TypeError, ValueError):  # a builtin or C factory: give it nothing it did not ask for
+        return {}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        return dict(context)
+    return {k: v for k, v in context.items() if k in parameters}

@@ -174,10 +174,12 @@ class Planner:
         self._gnn_goal = inference(policy.gnn_goal)
 
     @classmethod
-    def load(cls, path: str | Path | None = None, guard: bool = True) -> Planner:
+    def load(
+        cls, path: str | Path | None = None, guard: bool = True, table: TableArea | None = None
+    ) -> Planner:
         """The model at ``path`` (the shipped default when None); threads: ``policy.threads``."""
         model = checkpoint.load(path)
-        return cls(model.policy, model.card, guard=guard)
+        return cls(model.policy, model.card, guard=guard, table=table)
 
     @classmethod
     def random(cls, n_types: int = 5, seed: int = 0, guard: bool = True) -> Planner:

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pickgraph.policy.scene import Scene, Workspace
+from pickgraph.proto.cell import CellDescription
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,11 @@ class TableArea:
     """Spots this clear are preferred, nearest first; below it, the most open spot is taken."""
     step_m: float = 0.005
     """Grid of candidate spots."""
+
+
+def table_of(cell: CellDescription) -> TableArea:
+    """The table area of a cell description (its workspace; the hand's clearances as above)."""
+    return TableArea(Workspace(cell.workspace_x_m, cell.workspace_y_m))
 
 
 def free_spot(scene: Scene, obj: int, area: TableArea) -> tuple[float, float, float] | None:

@@ -113,8 +113,9 @@ class RequestPreparer:
         )
 
     def _scene(self, request: m.DecideRequest, frames: FramesPayload | None, job: Job) -> Scene:
+        edge = self.cell.cube_edge_m  # unless a graph carries its own
         if request.scene is not None:
-            return scene_of(request.scene)
+            return scene_of(request.scene, edge)
         graphs = []
         for field, source in (("goal", request.goal), ("current", request.current)):
             if isinstance(source, m.FrameHeader):
@@ -123,7 +124,7 @@ class RequestPreparer:
                 source, _ = self._run_plugin_views(frames, source, field, job)
             assert isinstance(source, m.SceneGraph)
             graphs.append(source)
-        return scene_of_goal(*graphs)
+        return scene_of_goal(*graphs, edge=edge)
 
     def _run_plugin(
         self, frames: FramesPayload | None, header: m.FrameHeader, field: str, job: Job

@@ -32,6 +32,7 @@ from pickgraph.policy.planner import Decision, Planner
 from pickgraph.policy.scene import SceneError
 from pickgraph.policy.threads import configure_worker_thread
 from pickgraph.proto import messages as m
+from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.plugins import PerceptionPlugin
 from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, METRICS_ENCODING, SHARED_ENDPOINTS
@@ -70,6 +71,7 @@ class PlannerService:
         settings: ServiceSettings | None = None,
         perception: PerceptionPlugin | None = None,
         perception_name: str | None = None,
+        cell: CellDescription | None = None,
     ):
         self.planner = planner
         self.settings = settings or ServiceSettings()
@@ -77,7 +79,7 @@ class PlannerService:
         self.stats = ServiceStats()
         self._available = registry.available("perception")
         self._prepare = RequestPreparer(
-            perception, self.perception_name, self._available, self.settings.instance
+            perception, self.perception_name, self._available, self.settings.instance, cell
         )
         self._decide_queue: queue.Queue[Job] = queue.Queue(self.settings.queue_size)
         self._perceive_queue: queue.Queue[Job] = queue.Queue(self.settings.perceive_queue_size)

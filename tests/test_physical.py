@@ -109,3 +109,38 @@ def test_a_reply_never_carries_a_non_finite_number():
         reply_of(broken, model_id="m", instance="i", scores=True)
     fine = Decision("ok", entity, goal, {"o0": 0.9}, {"g0": 0.5}, target=(goal.position, goal.orientation))
     assert reply_of(fine, model_id="m", instance="i", scores=True).object_scores == {"o0": 0.9}
+
+
+def test_the_service_takes_the_cube_edge_from_its_cell_or_the_scene():
+    """A 4 cm scene sent without its edge: refused by a 2 cm cell (no cube rests on another),
+    planned by a 4 cm cell, and by any cell when the scene graph carries cube_edge_m."""
+    from pickgraph.clients.client import PickgraphClient, PickgraphError
+    from pickgraph.proto.cell import CellDescription
+    from pickgraph.service.convert import graph_of
+    from pickgraph.service.server import PlannerService
+    from pickgraph.service.settings import ServiceSettings
+    from tests.conftest import endpoint, free_port, unique_fleet
+
+    low, high = 0.22, 0.26  # centres of 4 cm cubes on the table (0.2) and on one of them
+    big = Scene(
+        (Entity("o0", "object", 0, (0.45, -0.05, low)), Entity("o1", "object", 1, (0.45, -0.05, high))),
+        (Entity("g0", "goal", 1, (0.55, 0.05, low)), Entity("g1", "goal", 0, (0.55, 0.05, high))),
+    )
+    bare = graph_of(big)
+    tagged = bare.model_copy(update={"cube_edge_m": 0.04})
+    planner = Planner.random(n_types=4, seed=1)
+    for edge in (0.02, 0.04):
+        settings = ServiceSettings(fleet=unique_fleet(), instance="cell", listen=(endpoint(free_port()),))
+        cell = CellDescription(cube_edge_m=edge)
+        with (
+            PlannerService(planner, settings, cell=cell) as service,
+            PickgraphClient(fleet=settings.fleet, connect=list(settings.listen), timeout=5.0) as client,
+        ):
+            assert client.decide(tagged).object.id == "o1"
+            if edge == 0.02:
+                with pytest.raises(PickgraphError) as refused:
+                    client.decide(bare)
+                assert refused.value.code == "floating"
+            else:
+                assert client.decide(bare).object.id == "o1"
+            del service

@@ -38,6 +38,11 @@ class ServeOptions(BaseModel):
     guard: bool = Field(
         True, description="answer with the network's raw choice by default (the guard off; clients may ask)"
     )
+    cell: Path | None = Field(
+        None,
+        description="the cell description (JSON or TOML: cube edge, table, workspace, palette, cameras; "
+        "see proto/cell.py); default: the world of proto/world.py",
+    )
     perception: str | None = Field(None, description="perception plugin (entry point) for RGB-D input")
     perception_option: tuple[str, ...] = Field(
         (), description="KEY=VALUE option for the plugin's factory, repeatable; VALUE is JSON, or a string"
@@ -74,6 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(groups["policy"], "--model", ServeOptions, "model", metavar="PATH")
     add_flag(groups["policy"], "--no-guard", ServeOptions, "guard", negate=True)
     perception = parser.add_argument_group("perception")
+    add_flag(perception, "--cell", ServeOptions, "cell", metavar="FILE")
     add_flag(perception, "--perception", ServeOptions, "perception", metavar="NAME")
     add_flag(perception, "--perception-option", ServeOptions, "perception_option", metavar="KEY=VALUE")
     add_flag(parser, "--log-level", ServeOptions, "log_level", type=str.upper)
@@ -130,7 +136,9 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.plugins import registry
     from pickgraph.policy.checkpoint import DEFAULT_MODEL, ModelFileError
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
     from pickgraph.policy.threads import configure_threads
+    from pickgraph.proto.cell import CellDescription, load_cell
     from pickgraph.service.models import ModelStore
     from pickgraph.service.server import PlannerService
 
@@ -144,10 +152,12 @@ def run(args: argparse.Namespace) -> int:
         plugin_options = _options(options.perception_option)
         if plugin_options and not options.perception:
             raise ValueError("--perception-option needs --perception NAME")
-        planner = Planner.load(model, guard=options.guard)
+        cell = load_cell(options.cell) if options.cell else CellDescription.default()
+        planner = Planner.load(model, guard=options.guard, table=table_of(cell))
         perception = None
         if options.perception:
-            perception = registry.load("perception", options.perception, **plugin_options)
+            context = {"cell": cell, "n_types": planner.n_types}
+            perception = registry.load("perception", options.perception, context, **plugin_options)
     except (ValueError, OSError, ModelFileError, registry.PluginError) as exc:
         print(f"pickgraph serve: {exc}", file=sys.stderr)
         return 2
@@ -156,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        service = PlannerService(planner, settings, perception, options.perception).start()
+        service = PlannerService(planner, settings, perception, options.perception, cell).start()
     except Exception as exc:  # zenoh refuses the config or the endpoint (port in use...)
         from pickgraph.service.commands.router import entry_hint, zenoh_reason
 
