@@ -10,9 +10,12 @@ it carried where. Each step is printed; the end compares the cell with the goal 
 Tasks are drawn as a user sets them up (object stacks, goal stacks and types independent: three
 in four 12-cube tasks need set-asides); ``--filtered`` draws only tasks direct moves can finish.
 
-With ``--rgbd`` the client sees the cell only through a camera (the ray-casting camera of
-``pickgraph.plugins.sim.camera``): the service's ``hsv`` perception plugin reads the picture of the
+With ``--rgbd`` the client sees the cell only through the cameras of its cell description (ray-cast
+by ``pickgraph.plugins.sim.camera``): the service's ``hsv`` perception plugin reads the picture of the
 goal configuration once (``perceive``), and each step's decision is asked with the current picture.
+When the fixed camera's picture cannot be right (a cube cut by its border, or fewer cubes of a type
+than the goals need: a cube hidden behind a stack), the loop looks again with the wrist camera from
+poses around the stacks (``pickgraph.looking``), says what it did, and asks with the fused scene.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import argparse
 import socket
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 MAX_DEMO_OBJECTS = 40
@@ -43,15 +47,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="sapien",
         help="robot cell: a pickgraph.sim plugin (default sapien, physics; kinematic moves cubes exactly)",
     )
+    parser.add_argument(
+        "--cell-file",
+        type=Path,
+        default=None,
+        help="the cell description (JSON or TOML; see proto/cell.py): cube edge, table, palette, cameras; "
+        "default: the world of proto/world.py",
+    )
     parser.add_argument("--motion", default="panda", help="motion backend: a pickgraph.motion plugin")
     parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
     parser.add_argument("--no-guard", action="store_true", help="execute the raw GNN's decisions")
     parser.add_argument(
         "--rgbd",
         action="store_true",
-        help="show the service pictures, not scene graphs: RGB-D frames of a ray-cast camera, read by "
-        "the service's hsv perception plugin",
+        help="show the service pictures, not scene graphs: RGB-D frames of the cell's cameras (ray-cast), "
+        "read by the service's hsv perception plugin; when the fixed camera's view cannot be right, the "
+        "loop looks again with the wrist camera",
     )
+    parser.add_argument(
+        "--fault",
+        choices=("knock", "drop"),
+        default=None,
+        help="sapien cell: knock a stack over (knock) or drop the carried cube on its way (drop) at "
+        "step --fault-step, seeded by --seed; the loop looks again and goes on",
+    )
+    parser.add_argument("--fault-step", type=int, default=3, help="the step --fault happens at (default 3)")
+
+
+def _report(sight) -> None:  # type: ignore[no-untyped-def]
+    """Say what looking again did, and what is still in doubt."""
+    for line in sight.result.looks:
+        print(f"  looked again: {line}")
+    for doubt in sight.result.doubts:
+        print(f"  still in doubt: {doubt}")
 
 
 def _free_port() -> int:
@@ -64,15 +92,17 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pickgraph.clients.client import PickgraphClient, PickgraphError
+    from pickgraph.looking import CellCameras
     from pickgraph.plugins import registry
-    from pickgraph.plugins.sim.camera import RayCastCamera, default_camera
+    from pickgraph.plugins.perception.hsv import HsvDepthPerception
     from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
     from pickgraph.policy.threads import configure_threads
+    from pickgraph.proto.cell import CellDescription, CellError, load_cell
     from pickgraph.proto.frames import RgbdFrame
     from pickgraph.proto.messages import AvoidMove, SceneGraph
     from pickgraph.proto.motion import MotionRequest
-    from pickgraph.proto.world import CUBE_EDGE_M
     from pickgraph.service.convert import graph_of
     from pickgraph.service.server import PlannerService
     from pickgraph.service.settings import ServiceSettings
@@ -83,8 +113,14 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.types <= args.objects:
         print(f"error: --types must be 1..{args.objects} (the cubes), got {args.types}", file=sys.stderr)
         return 2
+    try:
+        description = load_cell(args.cell_file) if args.cell_file else CellDescription.default()
+    except CellError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     configure_threads(1)
-    planner = Planner.load(args.model)
+    planner = Planner.load(args.model, table=table_of(description))
+    context = {"cell": description, "n_types": planner.n_types}  # for plugin factories that take them
     if args.types > planner.n_types:
         print(
             f"error: the model knows {planner.n_types} types, the task asks for {args.types}", file=sys.stderr
@@ -92,37 +128,57 @@ def run(args: argparse.Namespace) -> int:
         return 2
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     spec = TaskSpec(
-        type_slots=planner.n_types, types=(args.types,) * 2, objects=(args.objects,) * 2, region="anywhere"
+        type_slots=planner.n_types,
+        types=(args.types,) * 2,
+        objects=(args.objects,) * 2,
+        region="anywhere",
+        edge=description.cube_edge_m,
+        table_z=description.table_z_m,
     )
     draw = sample_task if args.filtered else sample_unfiltered_task
     task = draw(spec, np.random.default_rng(args.seed))
     graph = graph_of(task)
     try:
-        cell = registry.load("sim", args.cell)
-        motion = registry.load("motion", args.motion)
+        cell = registry.load("sim", args.cell, context, **({"fault_seed": args.seed} if args.fault else {}))
+        motion = registry.load("motion", args.motion, context)
     except registry.PluginError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
-    perception = registry.load("perception", "hsv", types=planner.n_types) if args.rgbd else None
-    camera = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005) if args.rgbd else None
+    perception = registry.load("perception", "hsv", context) if args.rgbd else None
+    eyes = (
+        CellCameras(description, HsvDepthPerception(cell=description, n_types=planner.n_types))
+        if args.rgbd
+        else None
+    )
     print(f"service on {endpoint} with model {planner.model_id}; cell {args.cell!r}, motion {args.motion!r}")
     decide_ms, plan_ms, robot_s = [], [], 0.0
     with (
-        PlannerService(planner, settings, perception, "hsv" if args.rgbd else None) as _,
+        PlannerService(planner, settings, perception, "hsv" if args.rgbd else None, description) as _,
         PickgraphClient(connect=[endpoint], timeout=10.0) as client,
     ):
         cell.reset(graph)
         goal = cell.goal_configuration()  # the one-shot picture of the goal configuration
-        # With a camera, the client memorises the goal configuration as the service reads it, once.
-        shown = client.perceive(camera.render(goal)).scene if camera else goal
+        # With cameras, the client memorises the goal configuration as the service reads it, once.
+        shown = goal
+        if eyes:
+            sight = eyes.see(goal)
+            _report(sight)
+            shown = sight.result.scene.graph() if sight.looked_again else client.perceive(sight.frame).scene
+        expected = Counter(e.type for e in shown.entities)  # each goal needs one cube of its type
         print(f"task: {args.objects} cubes of {args.types} types, {len(goal.entities)} goals shown once")
         set_asides, outlook = 0, None
         for step in range(1, 2 * args.objects + 2):  # a plan sets each cube aside at most once
+            if args.fault and step == args.fault_step:
+                moved = cell.knock() if args.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
+                print(f"  fault: {args.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
             current: SceneGraph | RgbdFrame = cell.observe()
-            if camera:  # the client knows the cubes only from the picture, as the service reads it
-                current = camera.render(current)
-                seen = client.perceive(current).scene
+            around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
+            if eyes:  # the client knows the cubes only from the pictures
+                sight = eyes.see(current, expected)
+                _report(sight)
+                around = sight.result.scene.graph()
+                current = around if sight.looked_again else sight.frame
             avoid: list[AvoidMove] = []  # moves whose motion was refused at this step
             while True:
                 t0 = time.perf_counter()
@@ -131,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
                         goal=shown, current=current, guard=not args.no_guard, scores=False, avoid=avoid
                     )
                 except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
-                    hint = " (one camera view: a cube may be hidden behind a stack)" if camera else ""
+                    hint = " (after looking again: see the doubts above)" if eyes else ""
                     print(f"  service refused the step: {error.code}: {error.message}{hint}")
                     return 1
                 decide_ms.append((time.perf_counter() - t0) * 1e3)
@@ -149,7 +205,9 @@ def run(args: argparse.Namespace) -> int:
                     place={"position": reply.target.position, "orientation": reply.target.orientation},
                     joint_positions=cell.joint_positions,
                     gripper_width=0.08,
-                    obstacles=[e.position for e in (seen if camera else current).entities],  # type: ignore[union-attr]
+                    obstacles=[e.position for e in around.entities],
+                    obstacle_orientations=[e.orientation for e in around.entities],
+                    obstacle_ids=[e.id for e in around.entities],
                 )
                 t0 = time.perf_counter()
                 try:
@@ -160,10 +218,11 @@ def run(args: argparse.Namespace) -> int:
                     print(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
                     if len(avoid) >= MAX_REFUSALS_PER_STEP:
                         return 1
+                    # A refused set-aside rules out its spot; a refused placement, the move.
                     goal_id = reply.goal.id if reply.goal is not None else None
-                    avoid.append(
-                        AvoidMove(object=reply.object.id, goal=goal_id, reason=f"{code}: {exc}"[:500])
-                    )
+                    spot = reply.target.position if goal_id is None else None
+                    why = f"{code}: {exc}"[:500]
+                    avoid.append(AvoidMove(object=reply.object.id, goal=goal_id, target=spot, reason=why))
             if reply.status != "ok":
                 print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
                 break
@@ -181,7 +240,10 @@ def run(args: argparse.Namespace) -> int:
     cell.close()
     cubes = [(np.array(e.position), e.type) for e in final.entities]
     filled = sum(
-        any(t == g.type and np.linalg.norm(p - np.array(g.position)) < CUBE_EDGE_M / 2 for p, t in cubes)
+        any(
+            t == g.type and np.linalg.norm(p - np.array(g.position)) < description.cube_edge_m / 2
+            for p, t in cubes
+        )
         for g in goal.entities
     )
     planned = f" of {outlook.set_asides} planned" if outlook is not None else ""

@@ -23,7 +23,7 @@ from pickgraph.plugins.perception.fusion import FusedScene, fuse
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading
 from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
 from pickgraph.proto.frames import RgbdFrame
-from pickgraph.proto.messages import Pose
+from pickgraph.proto.messages import Pose, SceneGraph
 
 TakePicture = Callable[[str, Pose], RgbdFrame | None]
 """(camera name, world pose of its link) -> the picture from there, or None where the arm cannot go."""
@@ -135,3 +135,59 @@ def look_again(
                 f"{name}: looked {where}: {len(result.scene.cubes)} cubes, {len(result.doubts)} in doubt"
             )
     return result
+
+
+PANDA_SHOULDER_M = (0.0, 0.0, 0.333)
+PANDA_REACH_M = 0.8
+"""The Panda reaches ~0.855 m from its shoulder; wrist poses beyond 0.8 m are declined."""
+
+
+@dataclass
+class Sight:
+    """What the cell's cameras showed of one instant: the fixed camera's frame, and the scene fused
+    from it and any wrist pictures taken because the fixed view could not be right."""
+
+    frame: RgbdFrame
+    result: LookResult
+
+    @property
+    def looked_again(self) -> bool:
+        return bool(self.result.looks)
+
+
+@dataclass
+class CellCameras:
+    """A simulated cell's cameras (ray-cast from its cell description): the first fixed camera, and
+    the wrist camera at any link pose within the Panda's reach above the table."""
+
+    cell: CellDescription
+    perception: HsvDepthPerception
+    colour_noise: float = 2.0
+    depth_noise_m: float = 0.0005
+
+    def _render(self, name: str, graph: SceneGraph, link_pose: Pose | None = None) -> RgbdFrame:
+        from pickgraph.plugins.sim.camera import RayCastCamera
+
+        camera = RayCastCamera.of(
+            self.cell, name, link_pose, colour_noise=self.colour_noise, depth_noise_m=self.depth_noise_m
+        )
+        return camera.render(graph)
+
+    def see(self, graph: SceneGraph, expected: dict[int, int] | None = None) -> Sight:
+        """The fixed camera's picture of ``graph``, and wrist pictures while it is in doubt."""
+        fixed = self.cell.fixed_cameras()[0].name
+        frame = self._render(fixed, graph)
+
+        def take(camera: str, link_pose: Pose) -> RgbdFrame | None:
+            position = np.asarray(link_pose.position)
+            reach = np.linalg.norm(position - np.asarray(PANDA_SHOULDER_M))
+            if reach > PANDA_REACH_M or position[2] < self.cell.table_z_m + 0.05:
+                return None
+            return self._render(camera, graph, link_pose)
+
+        wrists = self.cell.wrist_cameras()
+        if not wrists:  # nothing to look again with: the fixed view is all there is
+            return Sight(
+                frame, LookResult(fuse([(fixed, self.perception.read(frame))], self.cell.cube_edge_m))
+            )
+        return Sight(frame, look_again(self.perception, [(fixed, frame)], take, expected, wrists[0].name))

@@ -44,8 +44,6 @@ from pickgraph.policy.table import TableArea, free_spot
 Status = Literal["ok", "done", "deadlock"]
 
 Action = Literal["place", "set_aside"]
-Avoid = Mapping[tuple[str, str | None], str]
-"""Moves a cell cannot carry out: (object id, goal id or None for its set-aside) -> why."""
 
 GUARD_SEARCH_BUDGET = 50_000
 """States the guard's search may visit per decision (~4.5 µs a state here: ~0.25 s at most). On 200
@@ -111,6 +109,7 @@ class _Pending:
     reason: str | None = None
     avoid: dict[tuple[int, int], str] = field(default_factory=dict)
     """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
+    refused_spots: Sequence[tuple[float, float, float]] = ()
     stuck: bool = False
     """No move is left that the cell can carry out."""
 
@@ -134,7 +133,17 @@ def _sigmoid(logits: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * logits))  # no overflow for large |logits|
 
 
-def _avoided(scene: Scene, avoid: Avoid) -> dict[tuple[int, int], str]:
+@dataclass(frozen=True)
+class Avoid:
+    """What a cell cannot carry out (its motions were refused): ``moves`` maps (object id, goal id,
+    or None for the object's set-aside) to why; ``spots`` are table spots where a set-aside was
+    refused (a set-aside then goes elsewhere)."""
+
+    moves: Mapping[tuple[str, str | None], str] = field(default_factory=dict)
+    spots: Sequence[tuple[float, float, float]] = ()
+
+
+def _avoided(scene: Scene, avoid: Mapping[tuple[str, str | None], str]) -> dict[tuple[int, int], str]:
     """The moves to avoid as node indices; ids the scene does not have are ignored."""
     objects = {scene.ids[i]: i for i in range(scene.n_objects)}
     goals = {scene.ids[i]: i - scene.n_objects for i in range(scene.n_objects, len(scene))}
@@ -232,8 +241,9 @@ class Planner:
                 decisions[k] = Decision("done", None, None, {}, {})
                 continue
             p = _Pending(scene, state, encode(scene, state, self.n_types))
-            if avoid and avoid[k]:
-                p.avoid = _avoided(scene, avoid[k])  # type: ignore[arg-type]
+            if avoid and avoid[k] is not None:
+                p.avoid = _avoided(scene, avoid[k].moves)  # type: ignore[union-attr]
+                p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -271,7 +281,7 @@ class Planner:
                 "ok", obj, goal, *scores, corrected=p.reason is not None, correction=p.reason,
                 target=(goal.position, goal.orientation), outlook=p.outlook,
             )  # fmt: skip
-        spot = free_spot(scene, p.obj, self.table)
+        spot = free_spot(scene, p.obj, self.table, p.refused_spots)
         refusal = None
         if spot is None:
             refusal = SceneError(

@@ -8,11 +8,12 @@ will need the space — so that the hand reaches it past its neighbours. Of the 
 shortest carry); when there is none, the most open spot.
 
 The clearances are the hand's, not the cube's: the Panda's fingers open to twice the edge and
-pass ~2.5 cm beside the cube, and its hand reaches 10 cm across the finger axis.
+pass ~2.5 cm beside the cube, and its hand reaches 10 cm along the fingers' travel.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,8 +29,9 @@ class TableArea:
     workspace: Workspace = field(default_factory=Workspace)
     clearance_m: float = 0.05
     """Smallest horizontal centre distance from a spot to any cube of the scene."""
-    preferred_clearance_m: float = 0.08
-    """Spots this clear are preferred, nearest first; below it, the most open spot is taken."""
+    preferred_clearance_m: float = 0.12
+    """Spots this clear are preferred, nearest first; below it, the most open spot is taken. The
+    Panda's hand reaches 10 cm from the finger axis: at 12 cm no neighbour is under it."""
     step_m: float = 0.005
     """Grid of candidate spots."""
 
@@ -39,8 +41,11 @@ def table_of(cell: CellDescription) -> TableArea:
     return TableArea(Workspace(cell.workspace_x_m, cell.workspace_y_m))
 
 
-def free_spot(scene: Scene, obj: int, area: TableArea) -> tuple[float, float, float] | None:
-    """A free table spot for object ``obj`` of ``scene``, or None when the table has none left.
+def free_spot(
+    scene: Scene, obj: int, area: TableArea, refused: Sequence[Sequence[float]] = ()
+) -> tuple[float, float, float] | None:
+    """A free table spot for object ``obj`` of ``scene``, or None when the table has none left;
+    spots within ``clearance_m`` of a ``refused`` one (where the cell could not set a cube) are not.
 
     Shapes:
         scene positions [n, 3]; the grid of candidates [k, 2] with k ~ (0.4 / step)^2.
@@ -53,6 +58,8 @@ def free_spot(scene: Scene, obj: int, area: TableArea) -> tuple[float, float, fl
         return None
     grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
     others = np.delete(scene.positions[:, :2], obj, axis=0)
+    if len(refused):
+        others = np.concatenate([others, np.asarray(refused, dtype=float).reshape(-1, 3)[:, :2]])
     if len(others):
         gap = np.sqrt(((grid[:, None, :] - others[None, :, :]) ** 2).sum(axis=-1)).min(axis=1)
     else:

@@ -232,6 +232,9 @@ class AvoidMove(_Model):
 
     object: EntityId
     goal: EntityId | None = Field(None, description="null: the object's set-aside")
+    target: Vec3 | None = Field(
+        None, description="a set-aside's refused table spot: the object may still go to another spot"
+    )
     reason: str = Field("", max_length=512, description="why, for the decision's correction")
 
 

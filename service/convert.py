@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pickgraph.policy.planner import Decision
+from pickgraph.policy.planner import Avoid, Decision
 from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import (
     ChosenEntity,
@@ -65,9 +65,18 @@ def _chosen(entity: Entity | None) -> ChosenEntity | None:
     )
 
 
-def avoid_of(options: DecideOptions) -> dict[tuple[str, str | None], str]:
-    """The moves a request asks the guard to avoid, as the planner takes them."""
-    return {(a.object, a.goal): a.reason or "refused by the cell" for a in options.avoid}
+def avoid_of(options: DecideOptions) -> Avoid | None:
+    """What a request asks the guard to avoid, as the planner takes it: a set-aside refused at a
+    given spot only rules out that spot."""
+    if not options.avoid:
+        return None
+    spots = [a.target for a in options.avoid if a.goal is None and a.target is not None]
+    moves = {
+        (a.object, a.goal): a.reason or "refused by the cell"
+        for a in options.avoid
+        if a.goal is not None or a.target is None
+    }
+    return Avoid(moves, spots)
 
 
 def _outlook(decision: Decision) -> Outlook | None:

@@ -7,7 +7,7 @@ import pytest
 
 from pickgraph.policy.evaluation import play
 from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
-from pickgraph.policy.planner import Planner
+from pickgraph.policy.planner import Avoid, Planner
 from pickgraph.policy.scene import Feasibility, Layout, SceneError, TaskState
 from pickgraph.policy.table import TableArea, free_spot
 from tests.helpers import stacks
@@ -177,17 +177,22 @@ def test_moves_the_cell_cannot_carry_out_are_avoided():
     first = planner.decide(scene)
     other = "o1" if first.object.id == "o0" else "o0"
     refused = {(first.object.id, first.goal.id): "no_clearance: the hand passes 3 mm from o9"}
-    second = planner.decide(scene, avoid=refused)
+    second = planner.decide(scene, avoid=Avoid(refused))
     assert second.object.id == other and second.corrected and "no_clearance" in second.correction
     both = {**refused, (other, "g0"): "no_clearance"}
-    stuck = planner.decide(scene, avoid=both)
+    stuck = planner.decide(scene, avoid=Avoid(both))
     assert stuck.status == "deadlock" and "cannot carry out" in stuck.correction
     # A refused set-aside: another cube is set aside, or none can be.
     blocked = stacks([[0, 1], [0, 1]], [[0, 1]])
     aside = planner.decide(blocked)
     assert aside.action == "set_aside"
-    again = planner.decide(blocked, avoid={(aside.object.id, None): "unreachable"})
+    again = planner.decide(blocked, avoid=Avoid({(aside.object.id, None): "unreachable"}))
     assert again.action == "set_aside" and again.object.id != aside.object.id
+    # A set-aside refused at its spot: the same cube goes to another spot, clear of the refused one.
+    elsewhere = planner.decide(blocked, avoid=Avoid(spots=[aside.target[0]]))
+    assert elsewhere.object.id == aside.object.id
+    gap = np.linalg.norm(np.subtract(elsewhere.target[0][:2], aside.target[0][:2]))
+    assert gap >= TableArea().clearance_m
 
 
 def test_the_service_avoids_the_moves_a_request_names(service_factory):
