@@ -222,7 +222,12 @@ def run(args: argparse.Namespace) -> int:
                     goal_id = reply.goal.id if reply.goal is not None else None
                     spot = reply.target.position if goal_id is None else None
                     why = f"{code}: {exc}"[:500]
-                    avoid.append(AvoidMove(object=reply.object.id, goal=goal_id, target=spot, reason=why))
+                    blocker = getattr(exc, "entity", None)  # the cube in the way, if the refusal names one
+                    avoid.append(
+                        AvoidMove(
+                            object=reply.object.id, goal=goal_id, target=spot, blocker=blocker, reason=why
+                        )
+                    )
             if reply.status != "ok":
                 print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
                 break

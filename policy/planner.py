@@ -110,6 +110,7 @@ class _Pending:
     avoid: dict[tuple[int, int], str] = field(default_factory=dict)
     """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
     refused_spots: Sequence[tuple[float, float, float]] = ()
+    blockers: Sequence[str] = ()
     stuck: bool = False
     """No move is left that the cell can carry out."""
 
@@ -141,6 +142,8 @@ class Avoid:
 
     moves: Mapping[tuple[str, str | None], str] = field(default_factory=dict)
     spots: Sequence[tuple[float, float, float]] = ()
+    blockers: Sequence[str] = ()
+    """Cubes the refusals named as in the way: set aside when no other move is left."""
 
 
 def _avoided(scene: Scene, avoid: Mapping[tuple[str, str | None], str]) -> dict[tuple[int, int], str]:
@@ -244,6 +247,7 @@ class Planner:
             if avoid and avoid[k] is not None:
                 p.avoid = _avoided(scene, avoid[k].moves)  # type: ignore[union-attr]
                 p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
+                p.blockers = avoid[k].blockers  # type: ignore[union-attr]
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -340,12 +344,29 @@ class Planner:
             if ranked:
                 return self._place_instead(p, ranked[0], by_object[ranked[0]], why)
             if not asides:
-                p.stuck = True
-                p.reason = "every move that could finish the task is one the cell cannot carry out"
-                return False
+                return self._clear_the_way(p)
             chosen = asides[0]
         p.obj, p.set_aside = chosen, True
         p.reason = self._set_aside_reason(p)
+        return False
+
+    @staticmethod
+    def _clear_the_way(p: _Pending) -> bool:
+        """Every move left was refused: set aside the best-scoring pickable cube a refusal named as in
+        the way (one more set-aside than planned), or say that nothing is left."""
+        assert p.p_obj is not None
+        ids = {p.scene.ids[o]: o for o in p.state.pickable()}
+        in_way = [ids[b] for b in p.blockers if b in ids and (ids[b], -1) not in p.avoid]
+        if not in_way:
+            p.stuck = True
+            p.reason = "every move that could finish the task is one the cell cannot carry out"
+            return False
+        p.obj = max(in_way, key=lambda o: p.p_obj[o])  # type: ignore[index]
+        p.set_aside = True
+        p.reason = (
+            f"every move left was refused by the cell; {p.scene.ids[p.obj]} is in the way of one: "
+            "it is set aside to clear it"
+        )
         return False
 
     @staticmethod

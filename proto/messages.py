@@ -235,6 +235,9 @@ class AvoidMove(_Model):
     target: Vec3 | None = Field(
         None, description="a set-aside's refused table spot: the object may still go to another spot"
     )
+    blocker: EntityId | None = Field(
+        None, description="the cube the refusal names as in the way: set aside when no other move is left"
+    )
     reason: str = Field("", max_length=512, description="why, for the decision's correction")
 
 

@@ -76,7 +76,7 @@ def avoid_of(options: DecideOptions) -> Avoid | None:
         for a in options.avoid
         if a.goal is not None or a.target is None
     }
-    return Avoid(moves, spots)
+    return Avoid(moves, spots, [a.blocker for a in options.avoid if a.blocker is not None])
 
 
 def _outlook(decision: Decision) -> Outlook | None:

@@ -182,6 +182,9 @@ def test_moves_the_cell_cannot_carry_out_are_avoided():
     both = {**refused, (other, "g0"): "no_clearance"}
     stuck = planner.decide(scene, avoid=Avoid(both))
     assert stuck.status == "deadlock" and "cannot carry out" in stuck.correction
+    # When the refusals name a pickable cube in the way, it is set aside to clear the way.
+    cleared = planner.decide(scene, avoid=Avoid(both, blockers=[other]))
+    assert cleared.action == "set_aside" and cleared.object.id == other and "in the way" in cleared.correction
     # A refused set-aside: another cube is set aside, or none can be.
     blocked = stacks([[0, 1], [0, 1]], [[0, 1]])
     aside = planner.decide(blocked)
