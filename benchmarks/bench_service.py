@@ -12,7 +12,9 @@
 5. with ``--frames``: raw vs PNG encoding of a 640x480 RGB-D frame.
 
 Targets (not checked here): zenoh p50 <= 1 ms and p99 <= 3 ms, overhead <= 0.5 ms p50, 16 clients
->= 5x one client's throughput.
+>= 5x one client's throughput; issue #11 item 9: the zenoh round trip <= 1.5x the in-process
+decision (p50s of this run) and the service's CPU per request under 16 clients <= 0.37 ms (half of
+the 0.742 ms measured on 2026-12-13).
 
     .venv/bin/python benchmarks/bench_service.py [--model PATH] [--requests 500] [--frames]
 """
@@ -46,6 +48,8 @@ from pickgraph.service.convert import graph_of, scene_of
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE_FILE = REPO / "pickgraph" / "examples" / "stacks_18.json"
+CPU_PER_REQUEST_TARGET_MS = 0.37
+"""Half of the service's CPU per request under 16 clients on 2026-12-13 (0.742 ms), issue #11 item 9."""
 
 
 def speed_reference_us() -> float:
@@ -109,6 +113,19 @@ class Server:
         """CPU seconds the service process has used so far (user + system)."""
         fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def cpu_by_thread(self) -> dict[str, float]:
+        """CPU seconds so far per kind of thread: Python's (named ``python``), zenoh's (``rx``, ``tx``,
+        ``net``, ``acc``...), their numbers dropped."""
+        out: dict[str, float] = {}
+        for task in Path(f"/proc/{self.process.pid}/task").iterdir():
+            try:
+                name = (task / "comm").read_text().strip().rstrip("0123456789-")
+                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:  # the thread ended meanwhile
+                continue
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return out
 
     def stop(self) -> None:
         self.process.terminate()
@@ -321,9 +338,13 @@ def main(argv: list[str] | None = None) -> int:
                 f" outside it (zenoh and the client) {p50_ms(over_zenoh) - inside['total']:.3f} ms"
             )
             one, one_batch = bench_throughput(server.endpoint, tasks, 1, args.seconds)
-            cpu_before = server.cpu_s()
+            cpu_before, threads_before = server.cpu_s(), server.cpu_by_thread()
             many, many_batch = bench_throughput(server.endpoint, tasks, args.clients, args.seconds)
             cpu_per_request_ms = (server.cpu_s() - cpu_before) / (many * args.seconds) * 1e3
+            by_thread = {
+                name: (cpu - threads_before.get(name, 0.0)) / (many * args.seconds) * 1e3
+                for name, cpu in server.cpu_by_thread().items()
+            }
             print(f"3. throughput: 1 client {one:7.0f} req/s (mean batch {one_batch:.1f}); ", end="")
             print(f"{args.clients} clients {many:7.0f} req/s (mean batch {many_batch:.1f})")
             print(f"   ratio {args.clients} clients / 1 client = {many / one:.2f}x")
@@ -333,18 +354,27 @@ def main(argv: list[str] | None = None) -> int:
                 f"round trip {1e3 / one:.3f} ms: {args.clients} clients can at most be "
                 f"{1e3 / one / cpu_per_request_ms:.2f}x one on a single service core"
             )
+            shares = sorted(((ms, name) for name, ms in by_thread.items() if ms > 0.0005), reverse=True)
+            print(
+                "   the service's CPU per request by thread: "
+                + ", ".join(f"{n} {ms:.3f}" for ms, n in shares)
+            )
         finally:
             server.stop()
 
         print("\ntargets:")
-        for what, value, target, ok in (
-            ("zenoh p50 <= 1 ms", zenoh_p50, 1.0, zenoh_p50 <= 1.0),
-            ("zenoh p99 <= 3 ms", zenoh_p99, 3.0, zenoh_p99 <= 3.0),
-            ("overhead p50 <= 0.5 ms", overhead, 0.5, overhead <= 0.5),
-            (f"{args.clients} clients >= 5x one", many / one, 5.0, many / one >= 5.0),
+        zenoh_ratio = zenoh_p50 / p50_ms(in_process)
+        cpu_target = CPU_PER_REQUEST_TARGET_MS
+        for what, value, target, at_most in (
+            ("zenoh p50 <= 1 ms", zenoh_p50, 1.0, True),
+            ("zenoh p99 <= 3 ms", zenoh_p99, 3.0, True),
+            ("overhead p50 <= 0.5 ms", overhead, 0.5, True),
+            ("zenoh / in-process <= 1.5x", zenoh_ratio, 1.5, True),
+            (f"CPU/request <= {cpu_target} ms", cpu_per_request_ms, cpu_target, True),
+            (f"{args.clients} clients >= 5x one", many / one, 5.0, False),
         ):
-            verdict = "met" if ok else "NOT met"
-            print(f"   {what:24s} {value:7.3f}  (ratio to target {value / target:.2f})  {verdict}")
+            verdict = "met" if (value <= target if at_most else value >= target) else "NOT met"
+            print(f"   {what:28s} {value:7.3f}  (ratio to target {value / target:.2f})  {verdict}")
         print()
 
         features = encode(scene, TaskState.of(scene), planner.n_types)

@@ -203,13 +203,23 @@ class Scene:
 
     @cached_property
     def _pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centre distance, horizontal distance and height difference (row minus column) of every pair."""
-        delta = self.positions[:, None, :] - self.positions[None, :, :]
-        dxy = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)
-        return np.sqrt(dxy**2 + delta[..., 2] ** 2), dxy, delta[..., 2]
+        """Centre distance, horizontal distance and height difference (row minus column) of every pair.
+
+        One coordinate at a time on contiguous [n, n] arrays: 36 nodes took 40 us as one strided
+        [n, n, 3] difference, 16 us so (the same operations on each element, so the same values).
+        """
+        x, y, z = np.ascontiguousarray(self.positions.T)
+        dx, dy, dz = x[:, None] - x, y[:, None] - y, z[:, None] - z
+        dxy = np.sqrt(dx**2 + dy**2)
+        return np.sqrt(dxy**2 + dz**2), dxy, dz
 
     def rests_on(self) -> tuple[np.ndarray, np.ndarray]:
         """``[i, j]``: object i rests on object j; goal i rests on goal j."""
+        return self._rests
+
+    @cached_property
+    def _rests(self) -> tuple[np.ndarray, np.ndarray]:
+        """Derived once: validation (support) and the layout both ask."""
         _, dxy, dz = self._pairwise
         edge = self.edge
         on = (np.abs(dz - edge) < REST_Z_TOL * edge) & (dxy < REST_XY_TOL * edge)
@@ -294,10 +304,15 @@ class Scene:
         do (separating axes: the four edge normals of the two squares)."""
         _, dxy, dz = self._pairwise
         edge, n_o = self.edge, self.n_objects
+        depth_z = edge - np.abs(dz)
+        close = (depth_z > PENETRATION_TOL * edge) & (dxy < math.sqrt(2) * edge)
+        # Every cube is close to itself; only a pair of one kind beyond that needs the square test.
+        # Checked first, since almost no scene has one: 42 us a scene before, 5 us so (36 nodes).
+        if np.count_nonzero(close[:n_o, :n_o]) + np.count_nonzero(close[n_o:, n_o:]) == len(self.ids):
+            return
         same_kind = np.zeros_like(dxy, dtype=bool)
         same_kind[:n_o, :n_o] = same_kind[n_o:, n_o:] = True
-        depth_z = edge - np.abs(dz)
-        close = np.triu(same_kind & (depth_z > PENETRATION_TOL * edge) & (dxy < math.sqrt(2) * edge), 1)
+        close = np.triu(same_kind & close, 1)
         if not close.any():
             return
         w, qx, qy, qz = self.orientations.T
@@ -349,11 +364,15 @@ class Scene:
         return Scene.from_arrays(self.ids, self.n_objects, self.types, positions, orientations, self.edge)
 
 
+_BIT_VALUES = np.left_shift(np.int64(1), np.arange(62, dtype=np.int64))
+"""2**j for the bits of one int64 row mask."""
+
+
 def _row_bits(flags: np.ndarray) -> tuple[int, ...]:
     """The bitmask of each row of a boolean matrix: bit j of row i is ``flags[i, j]``."""
     width = flags.shape[1]
-    if width <= 62:  # one int64 per row
-        return tuple(np.left_shift(flags.astype(np.int64), np.arange(width)).sum(axis=1).tolist())
+    if width <= 62:  # one int64 per row: a sum of distinct powers of two, exact (2 us, not 4.4)
+        return tuple((flags @ _BIT_VALUES[:width]).tolist())
     packed = np.packbits(flags, axis=1, bitorder="little")
     return tuple(int.from_bytes(row.tobytes(), "little") for row in packed)
 
@@ -389,23 +408,25 @@ class Layout:
             nearest = dist.argmin(axis=1)
             inside = dist[np.arange(n_o), nearest] < INSIDE_TOL * scene.edge
             object_goal[inside] = nearest[inside]
-        object_types, goal_types = scene.types[:n_o], scene.types[n_o:]
+        # Python lists from here on: indexing numpy scalars one by one costs more than the lists.
+        object_types, goal_types = scene.types[:n_o].tolist(), scene.types[n_o:].tolist()
+        goal_of = object_goal.tolist()
         misplaced = misfilled = 0
-        for obj in np.flatnonzero(object_goal >= 0).tolist():
-            if object_types[obj] != goal_types[object_goal[obj]]:
+        for obj, goal in enumerate(goal_of):
+            if goal >= 0 and object_types[obj] != goal_types[goal]:
                 misplaced |= 1 << obj
-                misfilled |= 1 << int(object_goal[obj])
+                misfilled |= 1 << goal
         # Each relation and its transpose in one call: [on; on^T] -> rows of both directions.
         object_rows = _row_bits(np.concatenate([obj_on_obj.T, obj_on_obj]))
         goal_rows = _row_bits(np.concatenate([goal_on_goal, goal_on_goal.T]))
         return Layout(
-            object_types=tuple(object_types.tolist()),
-            goal_types=tuple(goal_types.tolist()),
+            object_types=tuple(object_types),
+            goal_types=tuple(goal_types),
             object_blockers=object_rows[:n_o],
             object_supports=object_rows[n_o:],
             goal_supports=goal_rows[:n_g],
             goal_carries=goal_rows[n_g:],
-            object_goal=tuple(object_goal.tolist()),
+            object_goal=tuple(goal_of),
             misplaced_objects=misplaced,
             misfilled_goals=misfilled,
         )
