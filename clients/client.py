@@ -32,6 +32,7 @@ from pickgraph.proto.transport import (
     Keys,
     deadline_attachment,
     session_entries,
+    zenoh_reason,
 )
 
 R = TypeVar("R", bound=BaseModel)
@@ -47,13 +48,6 @@ class PickgraphError(ProtocolError, RuntimeError):
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
-
-
-def zenoh_reason(exc: BaseException) -> str:
-    """Zenoh's error text on one line, without the Rust source location it appends (`` at /root/...``);
-    a JSON5 syntax error's caret diagram is folded into the line."""
-    lines = (line.strip(" |") for line in str(exc).split(" at /", 1)[0].splitlines())
-    return " ".join(line for line in lines if line.strip("^-"))
 
 
 class PickgraphClient:

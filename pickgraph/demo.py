@@ -26,6 +26,12 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic_core import PydanticCustomError
+
+from pickgraph.proto.flags import add_flag, flag_error, values
 
 MAX_DEMO_OBJECTS = 40
 """Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
@@ -33,45 +39,77 @@ MAX_REFUSALS_PER_STEP = 8
 """Motions refused in one step before the demo gives up (each refused move is avoided next)."""
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--objects", type=int, default=12, help="cubes in the task, 1..40 (default 12)")
-    parser.add_argument("--types", type=int, default=4, help="cube types (colours) in the task (default 4)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the task layout")
-    parser.add_argument(
-        "--filtered",
-        action="store_true",
-        help="draw only tasks that direct moves can finish (the paper's generator); default: unfiltered",
+class DemoSettings(BaseModel):
+    """Everything ``pickgraph demo`` is run with: the one definition of each flag's default and help."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    objects: int = Field(
+        12, ge=1, le=MAX_DEMO_OBJECTS, description=f"cubes in the task, 1..{MAX_DEMO_OBJECTS}"
     )
-    parser.add_argument(
-        "--cell",
-        default="sapien",
-        help="robot cell: a pickgraph.sim plugin (default sapien, physics; kinematic moves cubes exactly)",
+    types: int = Field(4, ge=1, description="cube types (colours) in the task, 1..--objects")
+    seed: int = Field(0, description="seed of the task layout")
+    filtered: bool = Field(
+        False,
+        description="draw only tasks that direct moves can finish (the paper's generator); "
+        "default: unfiltered",
     )
-    parser.add_argument(
-        "--cell-file",
-        type=Path,
-        default=None,
-        help="the cell description (JSON or TOML; see proto/cell.py): cube edge, table, palette, cameras; "
-        "default: the world of proto/world.py",
+    cell: str = Field(
+        "sapien",
+        description="robot cell: a pickgraph.sim plugin (sapien: physics; kinematic moves cubes exactly)",
     )
-    parser.add_argument("--motion", default="panda", help="motion backend: a pickgraph.motion plugin")
-    parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
-    parser.add_argument("--no-guard", action="store_true", help="execute the raw GNN's decisions")
-    parser.add_argument(
-        "--rgbd",
-        action="store_true",
-        help="show the service pictures, not scene graphs: RGB-D frames of the cell's cameras (ray-cast), "
-        "read by the service's hsv perception plugin; when the fixed camera's view cannot be right, the "
-        "loop looks again with the wrist camera",
+    cell_file: Path | None = Field(
+        None,
+        description="the cell description (JSON or TOML; see proto/cell.py): cube edge, table, palette, "
+        "cameras; default: the world of proto/world.py",
     )
-    parser.add_argument(
-        "--fault",
-        choices=("knock", "drop"),
-        default=None,
-        help="sapien cell: knock a stack over (knock) or drop the carried cube on its way (drop) at "
+    motion: str = Field("panda", description="motion backend: a pickgraph.motion plugin")
+    model: Path | None = Field(None, description="model path (default: the shipped model)")
+    guard: bool = Field(True, description="execute the raw GNN's decisions (the guard off)")
+    rgbd: bool = Field(
+        False,
+        description="show the service pictures, not scene graphs: RGB-D frames of the cell's cameras "
+        "(ray-cast), read by the service's hsv perception plugin; when the fixed camera's view cannot be "
+        "right, the loop looks again with the wrist camera",
+    )
+    fault: Literal["knock", "drop"] | None = Field(
+        None,
+        description="sapien cell: knock a stack over (knock) or drop the carried cube on its way (drop) at "
         "step --fault-step, seeded by --seed; the loop looks again and goes on",
     )
-    parser.add_argument("--fault-step", type=int, default=3, help="the step --fault happens at (default 3)")
+    fault_step: int = Field(3, description="the step --fault happens at")
+
+    @field_validator("types")
+    @classmethod
+    def _one_cube_per_type_at_least(cls, types: int, info: ValidationInfo) -> int:
+        objects = info.data.get("objects")  # absent: --objects itself was refused
+        if objects is not None and types > objects:
+            raise PydanticCustomError(
+                "too_many_types",
+                "must be 1..{objects} (the cubes), got {types}",
+                {"objects": objects, "types": types},
+            )
+        return types
+
+
+_FLAGS = {
+    "--objects": "objects", "--types": "types", "--seed": "seed", "--filtered": "filtered", "--cell": "cell",
+    "--cell-file": "cell_file", "--motion": "motion", "--model": "model", "--no-guard": "guard",
+    "--rgbd": "rgbd", "--fault": "fault", "--fault-step": "fault_step",
+}  # fmt: skip
+"""Flag -> DemoSettings field: defaults and help come from the field."""
+_METAVARS = {"cell": "NAME", "cell_file": "FILE", "motion": "NAME", "model": "PATH"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    for flag, field in _FLAGS.items():
+        extra = {"metavar": _METAVARS[field]} if field in _METAVARS else {}
+        add_flag(parser, flag, DemoSettings, field, negate=field == "guard", **extra)
+
+
+def settings_of(args: argparse.Namespace) -> DemoSettings:
+    """The parsed flags as settings; ValidationError names the field (see :func:`flag_error`)."""
+    return DemoSettings(**values(args, DemoSettings))
 
 
 def _report(sight) -> None:  # type: ignore[no-untyped-def]
@@ -89,6 +127,11 @@ def _free_port() -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        options = settings_of(args)
+    except ValidationError as exc:
+        print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
+        return 2
     import numpy as np
 
     from pickgraph.clients.client import PickgraphClient, PickgraphError
@@ -107,54 +150,54 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.service.server import PlannerService
     from pickgraph.service.settings import ServiceSettings
 
-    if not 1 <= args.objects <= MAX_DEMO_OBJECTS:
-        print(f"error: --objects must be 1..{MAX_DEMO_OBJECTS}, got {args.objects}", file=sys.stderr)
-        return 2
-    if not 1 <= args.types <= args.objects:
-        print(f"error: --types must be 1..{args.objects} (the cubes), got {args.types}", file=sys.stderr)
-        return 2
     try:
-        description = load_cell(args.cell_file) if args.cell_file else CellDescription.default()
+        description = load_cell(options.cell_file) if options.cell_file else CellDescription.default()
     except CellError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     configure_threads(1)
-    planner = Planner.load(args.model, table=table_of(description))
+    planner = Planner.load(options.model, table=table_of(description))
     context = {"cell": description, "n_types": planner.n_types}  # for plugin factories that take them
-    if args.types > planner.n_types:
+    if options.types > planner.n_types:
         print(
-            f"error: the model knows {planner.n_types} types, the task asks for {args.types}", file=sys.stderr
+            f"error: the model knows {planner.n_types} types, the task asks for {options.types}",
+            file=sys.stderr,
         )
         return 2
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     spec = TaskSpec(
         type_slots=planner.n_types,
-        types=(args.types,) * 2,
-        objects=(args.objects,) * 2,
+        types=(options.types,) * 2,
+        objects=(options.objects,) * 2,
         region="anywhere",
         edge=description.cube_edge_m,
         table_z=description.table_z_m,
     )
-    draw = sample_task if args.filtered else sample_unfiltered_task
-    task = draw(spec, np.random.default_rng(args.seed))
+    draw = sample_task if options.filtered else sample_unfiltered_task
+    task = draw(spec, np.random.default_rng(options.seed))
     graph = graph_of(task)
     try:
-        cell = registry.load("sim", args.cell, context, **({"fault_seed": args.seed} if args.fault else {}))
-        motion = registry.load("motion", args.motion, context)
+        cell = registry.load(
+            "sim", options.cell, context, **({"fault_seed": options.seed} if options.fault else {})
+        )
+        motion = registry.load("motion", options.motion, context)
     except registry.PluginError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
-    perception = registry.load("perception", "hsv", context) if args.rgbd else None
+    perception = registry.load("perception", "hsv", context) if options.rgbd else None
     eyes = (
         CellCameras(description, HsvDepthPerception(cell=description, n_types=planner.n_types))
-        if args.rgbd
+        if options.rgbd
         else None
     )
-    print(f"service on {endpoint} with model {planner.model_id}; cell {args.cell!r}, motion {args.motion!r}")
+    print(
+        f"service on {endpoint} with model {planner.model_id}; "
+        f"cell {options.cell!r}, motion {options.motion!r}"
+    )
     decide_ms, plan_ms, robot_s = [], [], 0.0
     with (
-        PlannerService(planner, settings, perception, "hsv" if args.rgbd else None, description) as _,
+        PlannerService(planner, settings, perception, "hsv" if options.rgbd else None, description) as _,
         PickgraphClient(connect=[endpoint], timeout=10.0) as client,
     ):
         cell.reset(graph)
@@ -166,12 +209,14 @@ def run(args: argparse.Namespace) -> int:
             _report(sight)
             shown = sight.result.scene.graph() if sight.looked_again else client.perceive(sight.frame).scene
         expected = Counter(e.type for e in shown.entities)  # each goal needs one cube of its type
-        print(f"task: {args.objects} cubes of {args.types} types, {len(goal.entities)} goals shown once")
+        print(
+            f"task: {options.objects} cubes of {options.types} types, {len(goal.entities)} goals shown once"
+        )
         set_asides, outlook = 0, None
-        for step in range(1, 2 * args.objects + 2):  # a plan sets each cube aside at most once
-            if args.fault and step == args.fault_step:
-                moved = cell.knock() if args.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
-                print(f"  fault: {args.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
+        for step in range(1, 2 * options.objects + 2):  # a plan sets each cube aside at most once
+            if options.fault and step == options.fault_step:
+                moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
+                print(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
             current: SceneGraph | RgbdFrame = cell.observe()
             around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
             if eyes:  # the client knows the cubes only from the pictures
@@ -184,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
                 t0 = time.perf_counter()
                 try:
                     reply = client.decide(
-                        goal=shown, current=current, guard=not args.no_guard, scores=False, avoid=avoid
+                        goal=shown, current=current, guard=options.guard, scores=False, avoid=avoid
                     )
                 except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
                     hint = " (after looking again: see the doubts above)" if eyes else ""

@@ -39,13 +39,19 @@ class TaskSpec:
     type_slots: int = 5
     """Type ids are drawn from ``range(type_slots)`` (the model's N)."""
     types: tuple[int, int] = (1, 5)
+    """How many distinct types a task has (of the ``type_slots``)."""
     objects: tuple[int, int] = (1, 12)
+    """Cubes in the task; there are as many goals."""
     object_stacks: tuple[int, int] = (1, 4)
+    """Stacks the cubes stand in at the start."""
     goal_stacks: tuple[int, int] = (1, 4)
+    """Stacks the goals form."""
     region: Region = "train"
     """``train`` keeps out of the test disc; ``anywhere`` uses the whole workspace; ``disc`` only it."""
     table_z: float = TABLE_Z_M
+    """Height of the table top (metres): the bottom of every stack."""
     random_yaw: bool = True
+    """Rotate each cube about z at random (off: every cube unrotated)."""
     stack_spacing: float = 0.05
     """Smallest distance between two stack centres (room for the gripper's fingers), at least 2.5
     edges for larger cubes."""

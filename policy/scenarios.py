@@ -23,6 +23,10 @@ from pickgraph.policy.generator import (
 from pickgraph.policy.scene import Entity, Kind, Scene
 
 TEST = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
+"""The Table I task (18 cubes of 4 types anywhere in the workspace): every scenario varies it."""
+
+SCENARIOS = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40")
+"""The names :func:`scenario` knows (``pickgraph eval --scenario`` offers these)."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +146,3 @@ def scenario(name: str, type_slots: int, edge: float = TEST.edge) -> Scenario:
             name, "Table III: one type, 40 objects, object and goal stacks 1-4", "objects", points
         )
     raise KeyError(f"unknown scenario {name!r}; scenarios are {', '.join(SCENARIOS)}")
-
-
-SCENARIOS = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40")

@@ -69,6 +69,11 @@ class TrainConfig(BaseModel):
     learning_rate: float = Field(1e-3, gt=0, description="Adam learning rate")
     threads: int = Field(1, ge=1, description="torch and BLAS threads")
     init: str | None = Field(None, description="start from this model's weights (same architecture)")
+    later_ties: bool = Field(
+        False,
+        description="keep the latest of equally good epochs: where validation saturates at once (one "
+        "type, few objects) the first best epoch is an untrained network",
+    )
 
 
 @dataclass
@@ -166,10 +171,13 @@ def train(
     on_best: Callable[[TwoGNNPolicy, dict[str, Any]], None] | None = None,
     initial: TwoGNNPolicy | None = None,
 ) -> tuple[TwoGNNPolicy, dict[str, Any]]:
-    """Train both GNNs; returns the policy with the best validation accuracy and a history."""
+    """Train both GNNs; returns the policy with the best validation accuracy and a history.
+
+    Runs on the threads the caller configured: the entry points call
+    ``pickgraph.policy.threads.configure_threads(config.threads)`` (which also flushes denormals,
+    without which some epochs ran ~20x slower); a library function leaves process-wide state alone.
+    """
     torch.manual_seed(config.seed)
-    torch.set_num_threads(config.threads)
-    torch.set_flush_denormal(True)  # denormals made some epochs ~20x slower
     rng = np.random.default_rng(config.seed)
     n_types = config.policy.n_types
     demos = make_demonstrations(config.data, n_types, rng)
@@ -219,7 +227,7 @@ def train(
             sums[1] += loss_goal.item() * len(batch)
         policy.eval()
         acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
-        if acc > best_acc:
+        if acc > best_acc or (config.later_ties and acc == best_acc):
             best_acc, best_epoch = acc, epoch
             best_state = {k: v.clone() for k, v in policy.state_dict().items()}
         report = EpochReport(

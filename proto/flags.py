@@ -41,14 +41,17 @@ def add_flag(
     """Add ``flag`` for ``model.field``: its type, default and help come from the field.
 
     ``negate`` makes a boolean field that defaults to True a ``--no-...`` switch; a tuple field
-    becomes a repeatable flag; a Literal becomes ``choices``. ``help`` stands in for a field
-    without a description; other ``overrides`` go to argparse as they are.
+    becomes a repeatable flag; a Literal becomes ``choices``; a field without a default a required
+    flag. ``help`` stands in for a field without a description (or for a description that would
+    mislead this command's user); other ``overrides`` go to argparse as they are.
     """
     info = model.model_fields[field]
     annotation = _unwrapped(info.annotation)
     default = None if info.default is PydanticUndefined else info.default
     help_text = overrides.pop("help", None) or info.description or field.replace("_", " ")
     options: dict[str, Any] = {"dest": dest or field}
+    if info.is_required():  # no default to fall back on
+        options["required"] = True
     if annotation is bool:
         options["action"] = "store_false" if negate else "store_true"
         options["default"] = default

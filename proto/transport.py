@@ -100,6 +100,14 @@ class Keys:
         return None
 
 
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's error text on one line, without the Rust source location it appends (`` at /root/...``);
+    a JSON5 syntax error's caret diagram is folded into the line. Only ``str(exc)`` is read, so this
+    module stays zenoh-free."""
+    lines = (line.strip(" |") for line in str(exc).split(" at /", 1)[0].splitlines())
+    return " ".join(line for line in lines if line.strip("^-"))
+
+
 def session_entries(
     mode: str | None, listen: list[str] | None, connect: list[str] | None, *, defaults: bool
 ) -> dict[str, str]:

@@ -11,8 +11,6 @@ Unless ``--filtered``, each point is also drawn as a user sets tasks up (unfilte
 draws need set-asides) and the table adds the guard's task completion on those draws and its
 set-asides per task against the optimum (an exact search per task).
 
-Scenarios: table1, table2, fig4, pyramid6, stack3x3, stack40.
-
     pickgraph eval --scenario table1 --runs 300
     pickgraph eval --scenario fig4 --runs 300 --plot fig4.png --json fig4.json
 """
@@ -25,32 +23,71 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-SCENARIO_NAMES = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40")
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.world import CUBE_EDGE_M
+
+
+class EvalSettings(BaseModel):
+    """Everything ``pickgraph eval`` is run with: the one definition of each flag's default and help."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: Path | None = Field(None, description="model path (default: the shipped model)")
+    scenario: tuple[str, ...] = Field(min_length=1, description="test scenario; repeat for several")
+    runs: int = Field(300, ge=1, description="test tasks per point")
+    filtered: bool = Field(
+        False,
+        description="only the paper's filtered draws (tasks direct moves can finish); no unfiltered columns",
+    )
+    cube_edge: float = Field(
+        CUBE_EDGE_M, ge=0.005, le=0.1, description="cube edge of the test tasks in metres"
+    )
+    seed: int = Field(12345, description="seed of the test tasks")
+    json_out: Path | None = Field(None, description="also write the results as JSON here")
+    plot: Path | None = Field(None, description="write a Fig.-4-style PNG of a sweep")
+    threads: int = Field(1, ge=1, description="torch and BLAS threads")
+    record: bool = Field(False, description="store the results in the model's card")
+
+    @field_validator("scenario")
+    @classmethod
+    def _known(cls, names: tuple[str, ...]) -> tuple[str, ...]:
+        from pickgraph.policy.scenarios import scenario  # numpy: not while building every command's parser
+
+        for name in names:
+            try:
+                scenario(name, 1)
+            except KeyError as exc:
+                raise ValueError(exc.args[0]) from None
+        return names
+
+
+_FLAGS = {
+    "--model": "model", "--scenario": "scenario", "--runs": "runs", "--filtered": "filtered",
+    "--cube-edge": "cube_edge", "--seed": "seed", "--json": "json_out", "--plot": "plot",
+    "--threads": "threads", "--record": "record",
+}  # fmt: skip
+"""Flag -> EvalSettings field: defaults and help come from the field."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", type=Path, default=None, help="model path (default: the shipped model)")
-    parser.add_argument(
-        "--scenario",
-        choices=SCENARIO_NAMES,
-        required=True,
-        action="append",
-        help="test scenario; repeat for several",
-    )
-    parser.add_argument("--runs", type=int, default=300, help="test tasks per point (default 300)")
-    parser.add_argument(
-        "--filtered",
-        action="store_true",
-        help="only the paper's filtered draws (tasks direct moves can finish); no unfiltered columns",
-    )
-    parser.add_argument(
-        "--cube-edge", type=float, default=None, help="cube edge of the test tasks in metres (default 0.02)"
-    )
-    parser.add_argument("--seed", type=int, default=12345, help="seed of the test tasks")
-    parser.add_argument("--json", type=Path, default=None, help="also write the results as JSON here")
-    parser.add_argument("--plot", type=Path, default=None, help="write a Fig.-4-style PNG of a sweep")
-    parser.add_argument("--threads", type=int, default=1, help="torch and BLAS threads (default 1)")
-    parser.add_argument("--record", action="store_true", help="store the results in the model's card")
+    from pickgraph.policy.scenarios import SCENARIOS
+
+    extra = {
+        "scenario": {"choices": SCENARIOS},
+        "model": {"metavar": "PATH"},
+        "cube_edge": {"metavar": "M"},
+        "json_out": {"metavar": "FILE"},
+        "plot": {"metavar": "PNG"},
+    }
+    for flag, field in _FLAGS.items():
+        add_flag(parser, flag, EvalSettings, field, **extra.get(field, {}))
+
+
+def settings_of(args: argparse.Namespace) -> EvalSettings:
+    """The parsed flags as settings; ValidationError names the field (see :func:`flag_error`)."""
+    return EvalSettings(**values(args, EvalSettings))
 
 
 def _fmt(s) -> str:  # type: ignore[no-untyped-def]
@@ -58,6 +95,11 @@ def _fmt(s) -> str:  # type: ignore[no-untyped-def]
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        settings = settings_of(args)
+    except ValidationError as exc:
+        print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
+        return 2
     import numpy as np
     from tqdm import tqdm
 
@@ -67,44 +109,38 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.policy.scenarios import scenario
     from pickgraph.policy.threads import configure_threads
 
-    if args.runs < 1:
-        print(f"error: --runs must be at least 1, got {args.runs}", file=sys.stderr)
-        return 2
-    if args.cube_edge is not None and not 0.005 <= args.cube_edge <= 0.1:
-        print(f"error: --cube-edge must be 0.005..0.1 m, got {args.cube_edge}", file=sys.stderr)
-        return 2
-    if args.plot and all(len(scenario(n, 8).points) == 1 for n in args.scenario):
+    if settings.plot and all(len(scenario(n, 8).points) == 1 for n in settings.scenario):
         print(
             "error: --plot draws a sweep; give a scenario of several points (table2, fig4)", file=sys.stderr
         )
         return 2
     try:
-        configure_threads(args.threads)
-        planner = Planner.load(args.model)
+        configure_threads(settings.threads)
+        planner = Planner.load(settings.model)
     except ModelFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    report: dict[str, object] = {"model_id": planner.model_id, "runs": args.runs, "seed": args.seed}
-    for name in args.scenario:
-        sc = scenario(name, planner.n_types, *(() if args.cube_edge is None else (args.cube_edge,)))
-        rng = np.random.default_rng(args.seed)
+    report: dict[str, object] = {"model_id": planner.model_id, "runs": settings.runs, "seed": settings.seed}
+    for name in settings.scenario:
+        sc = scenario(name, planner.n_types, settings.cube_edge)
+        rng = np.random.default_rng(settings.seed)
         results: list[PointResult] = []
         for point in tqdm(sc.points, desc=name, unit="point", disable=len(sc.points) == 1):
             if point.needs_types > planner.n_types:
                 skipped = f"needs {point.needs_types} types; the model has {planner.n_types}"
                 results.append(PointResult.skip(point.label, point.x, skipped))
                 continue
-            tasks = draw_tasks(point.draw, args.runs, rng, progress=True)
+            tasks = draw_tasks(point.draw, settings.runs, rng, progress=True)
             result = evaluate_point(planner, point.label, point.x, tasks, rng)
-            if not args.filtered and point.draw_unfiltered is not None:
-                user_tasks = draw_tasks(point.draw_unfiltered, args.runs, rng, progress=True)
+            if not settings.filtered and point.draw_unfiltered is not None:
+                user_tasks = draw_tasks(point.draw_unfiltered, settings.runs, rng, progress=True)
                 result.unfiltered = evaluate_unfiltered(planner, user_tasks)
             results.append(result)
-        print(f"\n{sc.name}: {sc.description} — model {planner.model_id}, {args.runs} runs per point")
+        print(f"\n{sc.name}: {sc.description} — model {planner.model_id}, {settings.runs} runs per point")
         header: tuple[str, ...] = (
             "point", "acc. replay", "acc. end-of-ep.", "strict acc.", "done (raw)", "done (guard)"
         )  # fmt: skip
-        if not args.filtered:
+        if not settings.filtered:
             header += ("unfiltered: done (guard)", "set-asides / optimum")
         rows = []
         for r in results:
@@ -119,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{r.completion_raw:.3f}",
                 f"{r.completion_guarded:.3f}",
             )
-            if not args.filtered:
+            if not settings.filtered:
                 u = r.unfiltered
                 row += (
                     (
@@ -138,15 +174,19 @@ def run(args: argparse.Namespace) -> int:
             "sweep": sc.sweep,
             "points": [asdict(r) for r in results],
         }
-        if args.record:
+        if settings.record:
             from pickgraph.policy.checkpoint import record_metrics
 
-            entry = {"runs": args.runs, "seed": args.seed, "points": [asdict(r) for r in results]}
-            print(f"recorded in {record_metrics(args.model, name, entry)}")
-        if args.plot and len(sc.points) > 1:
+            entry = {"runs": settings.runs, "seed": settings.seed, "points": [asdict(r) for r in results]}
+            print(f"recorded in {record_metrics(settings.model, name, entry)}")
+        if settings.plot and len(sc.points) > 1:
             from pickgraph.policy.plots import plot_sweep
 
-            path = args.plot if len(args.scenario) == 1 else args.plot.with_stem(f"{args.plot.stem}-{name}")
+            path = (
+                settings.plot
+                if len(settings.scenario) == 1
+                else settings.plot.with_stem(f"{settings.plot.stem}-{name}")
+            )
             plot_sweep(
                 [r for r in results if not r.skipped],
                 sc.sweep,
@@ -154,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
                 path,
             )
             print(f"wrote {path}")
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + "\n")
-        print(f"wrote {args.json}")
+    if settings.json_out:
+        settings.json_out.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {settings.json_out}")
     return 0

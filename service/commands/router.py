@@ -16,31 +16,32 @@ import sys
 import threading
 from pathlib import Path
 
-from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_PORT
+from pydantic import ValidationError
+
+from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_PORT, zenoh_reason
+from pickgraph.service.settings import ServiceSettings
+
+_FLAGS = {
+    "--listen": "listen",
+    "--connect": "connect",
+    "--zenoh-config": "zenoh_config",
+    "--lease-ms": "lease_ms",
+}
+"""Flag -> ServiceSettings field: a router's zenoh session takes the same settings, validated alike."""
+_ROUTER_HELP = {
+    "listen": f"endpoint to listen on (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 for every interface)",
+    "connect": "another router to link with (its pair)",
+    "zenoh_config": "zenoh JSON5 config (TLS, authentication, access control: see serve --init-security)",
+    "lease_ms": "zenoh lease: how soon the others drop this router when it hangs (zenoh default 10000)",
+}
+"""What each setting means for a router, where an instance's help would mislead."""
+_METAVARS = {"listen": "ENDPOINT", "connect": "ENDPOINT", "zenoh_config": "FILE", "lease_ms": "MS"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"endpoint to listen on (default {DEFAULT_ENDPOINT}; tcp/0.0.0.0:7447 for every interface)",
-    )
-    parser.add_argument(
-        "--connect", action="append", metavar="ENDPOINT", help="another router to link with (its pair)"
-    )
-    parser.add_argument(
-        "--zenoh-config",
-        type=Path,
-        metavar="FILE",
-        help="zenoh JSON5 config (TLS, authentication, access control: see serve --init-security)",
-    )
-    parser.add_argument(
-        "--lease-ms",
-        type=int,
-        metavar="MS",
-        help="zenoh lease: how soon the others drop this router when it hangs (zenoh default 10000)",
-    )
+    for flag, field in _FLAGS.items():
+        add_flag(parser, flag, ServiceSettings, field, help=_ROUTER_HELP[field], metavar=_METAVARS[field])
 
 
 def router_config(
@@ -59,13 +60,6 @@ def router_config(
     for key, value in entries.items():
         config.insert_json5(key, value)
     return config
-
-
-def zenoh_reason(exc: BaseException) -> str:
-    """Zenoh's error text on one line, without the Rust source location it appends (`` at /root/...``);
-    a JSON5 syntax error's caret diagram is folded into the line."""
-    lines = (line.strip(" |") for line in str(exc).split(" at /", 1)[0].splitlines())
-    return " ".join(line for line in lines if line.strip("^-"))
 
 
 def entry_hint(mode: str | None, listen: list[str] | None, connect: list[str] | None) -> str | None:
@@ -95,11 +89,17 @@ def _endpoints(text: str) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    if args.lease_ms is not None and args.lease_ms <= 0:
-        print(f"pickgraph router: --lease-ms must be positive, not {args.lease_ms}", file=sys.stderr)
-        return 2
     try:
-        config = router_config(args.listen, args.connect, args.zenoh_config, args.lease_ms)
+        settings = ServiceSettings(**values(args, ServiceSettings))
+    except ValidationError as exc:
+        print(
+            f"pickgraph router: {flag_error(exc, {f: flag for flag, f in _FLAGS.items()})}", file=sys.stderr
+        )
+        return 2
+    listen = list(settings.listen) if settings.listen is not None else None
+    connect = list(settings.connect) if settings.connect is not None else None
+    try:
+        config = router_config(listen, connect, settings.zenoh_config, settings.lease_ms)
     except (zenoh.ZError, OSError, ValueError) as exc:
         print(f"pickgraph router: bad configuration: {zenoh_reason(exc)}", file=sys.stderr)
         return 2
