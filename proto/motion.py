@@ -10,12 +10,16 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from pickgraph.proto.messages import Pose, Vec3, _Message
+from pickgraph.proto.messages import Pose, QuaternionWXYZ, Vec3, _Message
 
 # Reasons a backend refuses a request; stable strings clients may switch on.
-FailureCode = Literal["unreachable", "joint_limits", "collision", "limits_exceeded", "invalid_request"]
+FailureCode = Literal[
+    "unreachable", "joint_limits", "collision", "limits_exceeded", "invalid_request", "no_clearance"
+]
+"""``no_clearance``: every motion the backend tried passes closer to another cube than it keeps
+clear (``MotionFailure.entity`` names the cube most in the way)."""
 
 
 class MotionPose(Pose):
@@ -32,19 +36,22 @@ class MotionPose(Pose):
 
 
 class SpeedScales(BaseModel):
-    """Fractions of the robot's joint velocity and acceleration limits, per motion segment.
+    """Fractions of full speed per motion segment: a segment at ``s`` plays ``1 / s`` times slower
+    than it could (``s`` of the velocity limits, ``s²`` of the acceleration and ``s³`` of the jerk
+    limits).
 
-    Slow segments are the ones near the cubes: a fast stop above a stack overshoots and knocks it.
+    Full speed everywhere by default: jerk-limited segments stop without the overshoot that made
+    a fast stop above a stack knock it (with constant-acceleration timing).
     """
 
     model_config = ConfigDict(extra="forbid")
 
     pre_grasp: float = Field(1.0, gt=0.0, le=1.0)
-    descend: float = Field(0.25, gt=0.0, le=1.0)
-    lift: float = Field(0.25, gt=0.0, le=1.0)
+    descend: float = Field(1.0, gt=0.0, le=1.0)
+    lift: float = Field(1.0, gt=0.0, le=1.0)
     transfer: float = Field(1.0, gt=0.0, le=1.0)
-    descend_place: float = Field(0.25, gt=0.0, le=1.0)
-    retreat: float = Field(0.25, gt=0.0, le=1.0)
+    descend_place: float = Field(1.0, gt=0.0, le=1.0)
+    retreat: float = Field(1.0, gt=0.0, le=1.0)
 
 
 class MotionRequest(_Message):
@@ -52,7 +59,10 @@ class MotionRequest(_Message):
 
     ``obstacles`` are the centres of the other cubes in the scene (stacks included); the transfer
     flies high enough to clear the tallest of them, and of ``clearance_z`` if given (a world z
-    the held cube's bottom must stay above, e.g. the tallest stack's top).
+    the held cube's bottom must stay above, e.g. the tallest stack's top). The whole arm keeps
+    clear of every obstacle but the picked cube; ``obstacle_orientations`` (their yaws; without
+    them a cube counts as the cylinder around it) and ``obstacle_ids`` (named in a refusal), when
+    given, run parallel to ``obstacles``. ``place`` may be any free spot on the table (a set-aside).
     """
 
     pick: MotionPose
@@ -60,9 +70,19 @@ class MotionRequest(_Message):
     joint_positions: list[float] = Field(min_length=1)
     gripper_width: float = Field(ge=0.0)
     obstacles: list[Vec3] = Field(default_factory=list)
+    obstacle_orientations: list[QuaternionWXYZ] = Field(default_factory=list)
+    obstacle_ids: list[str] = Field(default_factory=list)
     clearance_z: float | None = None
     base_pose: MotionPose = Field(default_factory=lambda: MotionPose(position=(0.0, 0.0, 0.0)))
     speed: SpeedScales | None = None  # None: the backend's defaults
+
+    @model_validator(mode="after")
+    def _parallel_obstacles(self) -> MotionRequest:
+        for name in ("obstacle_orientations", "obstacle_ids"):
+            given = len(getattr(self, name))
+            if given and given != len(self.obstacles):
+                raise ValueError(f"{name} has {given} entries for {len(self.obstacles)} obstacles")
+        return self
 
 
 class GripperCommand(BaseModel):
@@ -95,6 +115,7 @@ class JointTrajectory(_Message):
     positions: list[list[float]]
     velocities: list[list[float]]
     accelerations: list[list[float]]
+    jerks: list[list[float]] = Field(default_factory=list, description="rad/s³ per sample; may be empty")
     gripper: list[GripperCommand]
     segments: list[Segment]
     tcp_positions: list[Vec3]
@@ -116,12 +137,17 @@ class MotionFailure(_Message):
 
     code: FailureCode
     message: str
+    entity: str | None = Field(None, description="the cube the refusal is about (id or position), if any")
 
 
 class ExecutionReport(_Message):
-    """What a cell did with a trajectory: which cube it carried from where to where."""
+    """What a cell did with a trajectory: which cube it carried from where to where, and which
+    other cubes it moved (``knocked``: a run that touched them says so)."""
 
     carried: str | None = Field(None, description="id of the cube that was picked up, if any")
+    knocked: list[str] = Field(
+        default_factory=list, description="ids of the cubes that moved without being picked"
+    )
     released_at: Vec3 | None = Field(None, description="where the carried cube came to rest")
     duration_s: float = Field(0.0, ge=0.0)
     message: str = ""

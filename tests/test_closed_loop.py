@@ -43,7 +43,16 @@ def test_the_cell_will_not_take_a_covered_cube_or_grasp_air():
         ],
     )
     motion = registry.load("motion", "panda")
-    covered = cell.execute(motion.plan(pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0))))
+    # The motion plugin refuses to pick a covered cube (the hand would hit the one on top) ...
+    request = pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0))
+    with pytest.raises(Exception, match="no_clearance") as refused:
+        motion.plan(request)
+    assert "0.230" in str(getattr(refused.value, "entity", ""))  # b, named by its place: no ids given
+    # ... and the cell on its own, given a trajectory planned without obstacles, will not take it.
+    blind = motion.plan(
+        request.model_copy(update={"obstacles": [], "obstacle_orientations": [], "obstacle_ids": []})
+    )
+    covered = cell.execute(blind)
     assert covered.carried is None and "covered" in covered.message
     air = cell.execute(motion.plan(pick_and_place(cell, (0.60, 0.0, Z0), (0.55, 0.1, Z0))))
     assert air.carried is None and "nothing" in air.message

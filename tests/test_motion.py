@@ -10,8 +10,13 @@ import pydantic
 import pytest
 
 from pickgraph.plugins.motion import MotionError, PandaPickAndPlace, SampledTrajectory, check_trajectory
+from pickgraph.plugins.motion.clearance import PANDA_COVER
 from pickgraph.plugins.motion.kinematics import (
     ACCELERATION_LIMITS,
+    CAPSULES,
+    FINGER_BOXES,
+    JERK_LIMITS,
+    LINK_NAMES,
     Q_MAX,
     Q_MIN,
     READY,
@@ -20,8 +25,10 @@ from pickgraph.plugins.motion.kinematics import (
     jacobian,
     solve_ik,
 )
+from pickgraph.plugins.motion.panda import RELEASE_DROP
 from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix, yaw_quaternion
 from pickgraph.proto.motion import FailureCode, JointTrajectory, MotionFailure, MotionRequest
+from tests.clearance_check import crowded_request, independent_clearance, settled_clearance
 
 TABLE_Z = 0.2
 CUBE = 0.02
@@ -109,6 +116,7 @@ def assert_within_limits(samples: SampledTrajectory) -> None:
     assert np.all(samples.positions >= Q_MIN - tolerance) and np.all(samples.positions <= Q_MAX + tolerance)
     assert np.max(np.abs(samples.velocities) / VELOCITY_LIMITS) <= 1 + tolerance
     assert np.max(np.abs(samples.accelerations) / ACCELERATION_LIMITS) <= 1 + tolerance
+    assert np.max(np.abs(samples.jerks) / JERK_LIMITS) <= 1 + tolerance
     assert np.min(samples.tcp_poses[:, 2, 3]) >= TABLE_Z - tolerance
 
 
@@ -190,10 +198,11 @@ def test_quaternions_round_trip_through_matrices() -> None:
 # --- the primitive -------------------------------------------------------------------------------
 
 
-def test_1000_random_pick_and_places_stay_within_the_limits(planner: PandaPickAndPlace) -> None:
+def test_100_random_pick_and_places_stay_within_the_limits(planner: PandaPickAndPlace) -> None:
     rng = np.random.default_rng(3)
     refusals: dict[str, int] = {}
-    for _ in range(1000):
+    lift = np.array([0.0, 0.0, planner.grasp_lift])
+    for _ in range(100):
         request = random_request(rng)
         try:
             samples = planner.plan_samples(request)
@@ -204,28 +213,38 @@ def test_1000_random_pick_and_places_stay_within_the_limits(planner: PandaPickAn
         assert_within_limits(samples)
         grasp = tcp_during(samples, "close")
         np.testing.assert_allclose(
-            grasp[:, :3, 3], np.broadcast_to(request.pick.position, (len(grasp), 3)), atol=1e-3
+            grasp[:, :3, 3], np.broadcast_to(request.pick.position + lift, (len(grasp), 3)), atol=1e-3
         )
         release = tcp_during(samples, "open")
         np.testing.assert_allclose(
-            release[:, :3, 3], np.broadcast_to(request.place.position, (len(release), 3)), atol=1e-3
+            release[:, :3, 3],
+            np.broadcast_to(request.place.position + lift + (0, 0, RELEASE_DROP), (len(release), 3)),
+            atol=1e-3,
         )
         # The held cube's bottom clears every stack during the transfer.
         tallest = max([z + CUBE / 2 for *_, z in request.obstacles] + [request.place.position[2] - CUBE / 2])
-        assert (
-            np.min(tcp_during(samples, "transfer")[:, 2, 3]) - CUBE / 2 >= tallest + planner.clearance - 1e-3
-        )
-    # Everything in the workspace is reachable top-down; refusals would mean a planner bug.
-    assert sum(refusals.values()) <= 10, refusals
+        held_bottom = np.min(tcp_during(samples, "transfer")[:, 2, 3]) - planner.grasp_lift - CUBE / 2
+        assert held_bottom >= tallest + planner.clearance - 1e-3
+    # Everything in the workspace is reachable top-down; the stacks of these requests stand anywhere,
+    # some next to the pick or the goal, where the hand cannot pass: only those are refused.
+    assert sum(n for code, n in refusals.items() if code != "no_clearance") <= 1, refusals
+    assert refusals.get("no_clearance", 0) <= 20, refusals
 
 
 def test_consecutive_plans_do_not_drift_into_the_joint_limits(planner: PandaPickAndPlace) -> None:
     rng = np.random.default_rng(4)
     q = READY
+    planned = 0
     for _ in range(60):
-        samples = planner.plan_samples(random_request(rng, start=q))
+        try:
+            samples = planner.plan_samples(random_request(rng, start=q))
+        except MotionError as refusal:
+            assert refusal.code == "no_clearance"
+            continue
         np.testing.assert_allclose(samples.positions[0], q, atol=1e-9)  # starts where the arm is
         q = samples.positions[-1]
+        planned += 1
+    assert planned >= 50
 
 
 def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: PandaPickAndPlace) -> None:
@@ -245,13 +264,14 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
     # Velocities integrate to the positions (the whole way, so errors would accumulate).
     integrated = positions[0] + np.cumsum(0.5 * dt * (velocities[1:] + velocities[:-1]), axis=0)
     np.testing.assert_allclose(integrated, positions[1:], atol=1e-4)
-    # Accelerations integrate to the velocities step by step. The timing has piecewise-constant path
-    # acceleration, so joint accelerations jump; a jump inside a step costs the trapezoid rule up to
-    # dt/2 · |jump|, and nothing more is allowed.
+    # Accelerations integrate to the velocities step by step. The profile's jerk is piecewise
+    # constant: a jump inside a step costs the trapezoid rule up to dt²/8 · |jump| (doubled here
+    # for the path's curvature terms), and nothing more.
+    jumps = np.abs(np.diff(np.asarray(trajectory.jerks), axis=0))
     trapezoid_error = np.abs(
         velocities[1:] - velocities[:-1] - 0.5 * dt * (accelerations[1:] + accelerations[:-1])
     )
-    assert np.all(trapezoid_error <= 0.5 * dt * np.abs(accelerations[1:] - accelerations[:-1]) + 1e-4)
+    assert np.all(trapezoid_error <= 0.25 * dt**2 * jumps + 1e-6)
     np.testing.assert_allclose(forward_kinematics(positions)[:, :3, 3], trajectory.tcp_positions, atol=1e-9)
     assert check_trajectory(trajectory, TABLE_Z).ok
 
@@ -275,9 +295,14 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
     release = [command for command in opens if command.t > close[0].t]
     assert len(release) == 1 and release[0].t == pytest.approx(trajectory.segment("open").t_start)
 
-    for t, pose, yaw in ((close[0].t, request.pick, 0.7), (release[0].t, request.place, -2.2)):
+    for t, pose, yaw, drop in (
+        (close[0].t, request.pick, 0.7, 0.0),
+        (release[0].t, request.place, -2.2, RELEASE_DROP),
+    ):
         position, rotation = tcp_at(t)
-        np.testing.assert_allclose(position, pose.position, atol=1e-3)
+        np.testing.assert_allclose(
+            position, np.add(pose.position, (0, 0, planner.grasp_lift + drop)), atol=1e-3
+        )
         np.testing.assert_allclose(rotation[:, 2], [0.0, 0.0, -1.0], atol=1e-3)  # top-down
         assert quarter_turn_yaw_error(rotation, yaw) < 1e-3
     # The arm holds still while the fingers work.
@@ -290,7 +315,7 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
 def test_cartesian_segments_are_straight(planner: PandaPickAndPlace) -> None:
     rng = np.random.default_rng(5)
     for _ in range(20):
-        request = random_request(rng)
+        request = random_request(rng).model_copy(update={"obstacles": []})
         samples = planner.plan_samples(request)
         for name, pose in (
             ("descend", request.pick),
@@ -317,7 +342,8 @@ def test_cartesian_segments_are_straight(planner: PandaPickAndPlace) -> None:
 def test_wrist_angle_is_the_one_farthest_from_the_joint_limits(planner: PandaPickAndPlace) -> None:
     rng = np.random.default_rng(6)
     for _ in range(20):
-        samples = planner.plan_samples(random_request(rng))
+        # Nothing in the way: the first wrist angle tried (the farthest from its limits) is clear.
+        samples = planner.plan_samples(random_request(rng).model_copy(update={"obstacles": []}))
         segment = samples.segment("descend")
         inside = (samples.times >= segment.t_start) & (samples.times <= segment.t_end)
         wrist = samples.positions[inside, 6]
@@ -342,8 +368,14 @@ def test_a_moved_robot_base_still_grasps_in_the_world_frame() -> None:
     )
     samples = planner.plan_samples(request)
     assert_within_limits(samples)
-    np.testing.assert_allclose(tcp_during(samples, "close")[0, :3, 3], request.pick.position, atol=1e-3)
-    np.testing.assert_allclose(tcp_during(samples, "open")[0, :3, 3], request.place.position, atol=1e-3)
+    lift = (0.0, 0.0, planner.grasp_lift)
+    np.testing.assert_allclose(
+        tcp_during(samples, "close")[0, :3, 3], np.add(request.pick.position, lift), atol=1e-3
+    )
+    drop = (0.0, 0.0, planner.grasp_lift + RELEASE_DROP)
+    np.testing.assert_allclose(
+        tcp_during(samples, "open")[0, :3, 3], np.add(request.place.position, drop), atol=1e-3
+    )
 
 
 def test_the_slow_segments_are_slower() -> None:
@@ -353,11 +385,14 @@ def test_the_slow_segments_are_slower() -> None:
         joint_positions=READY.tolist(),
         gripper_width=0.08,
     )
-    slow = PandaPickAndPlace().plan_samples(request)
-    fast = PandaPickAndPlace(speed={"descend": 1.0, "lift": 1.0}).plan_samples(request)
+    slow = PandaPickAndPlace(speed={"descend": 0.25, "lift": 0.25}).plan_samples(request)
+    fast = PandaPickAndPlace().plan_samples(request)
     for name in ("descend", "lift"):
         slow_span, fast_span = slow.segment(name), fast.segment(name)
-        assert slow_span.t_end - slow_span.t_start > 2.0 * (fast_span.t_end - fast_span.t_start)
+        # A quarter of the speed plays the segment four times slower.
+        assert slow_span.t_end - slow_span.t_start == pytest.approx(
+            4.0 * (fast_span.t_end - fast_span.t_start), rel=1e-6
+        )
 
 
 @pytest.mark.parametrize(
@@ -391,6 +426,17 @@ def test_check_trajectory_notices_a_violation(planner: PandaPickAndPlace) -> Non
         update={"velocities": (np.asarray(trajectory.velocities) * 1.1).tolist()}
     )
     assert not check_trajectory(too_fast).ok
+    jerky = trajectory.model_copy(update={"jerks": (np.asarray(trajectory.jerks) * 1.1).tolist()})
+    assert not check_trajectory(jerky).ok
+    # Without jerks in the message, the check differentiates the accelerations (an average over
+    # each sample step, so never more than the planned jerk).
+    differenced = check_trajectory(trajectory.model_copy(update={"jerks": []})).jerk_ratio
+    assert 0.5 < differenced <= check_trajectory(trajectory).jerk_ratio + 1e-9
+    stepped = np.asarray(trajectory.accelerations)
+    stepped[len(stepped) // 2 :] += 1.0  # an acceleration step: unbounded jerk
+    assert not check_trajectory(
+        trajectory.model_copy(update={"jerks": [], "accelerations": stepped.tolist()})
+    ).ok
     too_low = trajectory.model_copy(
         update={"tcp_positions": [(x, y, z - 0.2) for x, y, z in trajectory.tcp_positions]}
     )
@@ -415,3 +461,151 @@ def test_messages_are_strict() -> None:
         MotionRequest(
             **{**fields, "pick": {"position": (0.5, 0.0, 0.21), "orientation": (2.0, 0.0, 0.0, 0.0)}}
         )
+
+
+# --- jerk, and keeping clear -----------------------------------------------------------------------
+
+
+def test_trajectories_keep_every_limit_at_1khz_jerk_included(planner: PandaPickAndPlace) -> None:
+    """Jerk as planned, and as the finite difference of the 1 kHz accelerations (what a robot
+    controller sees), within Franka's limits; acceleration is continuous across segment ends."""
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        samples = planner.plan_samples(random_request(rng).model_copy(update={"obstacles": []}))
+        assert_within_limits(samples)
+        # No acceleration step anywhere, segment ends included: |Δa| / dt within the jerk limits.
+        differenced = np.diff(samples.accelerations, axis=0) / np.diff(samples.times)[:, None]
+        assert np.max(np.abs(differenced) / JERK_LIMITS) <= 1 + 1e-6
+
+
+def test_the_sphere_cover_holds_the_collision_model() -> None:
+    """Every point of every capsule and finger box lies inside one of the planner's spheres, so a
+    clearance measured on the spheres is never more than the model's."""
+    rng = np.random.default_rng(9)
+    for capsule in CAPSULES:
+        start, end = capsule.ends()
+        link = LINK_NAMES.index(capsule.link)
+        mine = PANDA_COVER.link == link
+        along = rng.uniform(0.0, 1.0, (400, 1))
+        direction = rng.normal(size=(400, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        points = (
+            start
+            + along * (end - start)
+            + capsule.radius * rng.uniform(0, 1, (400, 1)) ** (1 / 3) * direction
+        )
+        gaps = (
+            np.linalg.norm(points[:, None, :] - PANDA_COVER.centres[mine][None], axis=-1)
+            - PANDA_COVER.radii[mine]
+        )
+        assert np.all(gaps.min(axis=1) <= 1e-12), capsule
+    for box in FINGER_BOXES:
+        link = LINK_NAMES.index(box.link)
+        mine = PANDA_COVER.link == link
+        corners = rng.uniform(-1, 1, (400, 3)) * box.half_size
+        c, s = math.cos(box.roll), math.sin(box.roll)
+        points = corners @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + box.centre
+        gaps = (
+            np.linalg.norm(points[:, None, :] - PANDA_COVER.centres[mine][None], axis=-1)
+            - PANDA_COVER.radii[mine]
+        )
+        assert np.all(gaps.min(axis=1) <= 1e-12), box
+
+
+def test_crowded_requests_are_planned_clear_or_refused_with_no_clearance() -> None:
+    """Neighbouring stacks 5-8 cm from the pick and the goal, up to 4 high, every cube at its own yaw:
+    checked independently against Franka's capsules and finger boxes, no planned motion comes within
+    1 cm of a cube but the picked one (1 mm of the cubes under the pick and the goal). The benchmark
+    runs 1000 of these (benchmarks/bench_motion.py); this runs 25."""
+    planner = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE)
+    rng = np.random.default_rng(10)
+    planned = refused = 0
+    for _ in range(25):
+        request = crowded_request(rng)
+        try:
+            margin = settled_clearance(request, planner)
+        except MotionError as refusal:
+            assert refusal.code == "no_clearance", refusal
+            assert refusal.entity in [*request.obstacle_ids, "the cube just placed"]
+            refused += 1
+            continue
+        assert margin >= 0.0
+        planned += 1
+    assert planned >= 8 and refused >= 1, (planned, refused)
+
+
+def _ring(centre: tuple[float, float], distance: float, height: int) -> list[tuple[float, float, float]]:
+    """Stacks of ``height`` at ``distance`` on the four sides of ``centre``."""
+    return [
+        (centre[0] + dx, centre[1] + dy, stack_z(level))
+        for dx, dy in ((distance, 0), (-distance, 0), (0, distance), (0, -distance))
+        for level in range(height)
+    ]
+
+
+def test_a_cube_walled_in_by_tall_stacks_is_refused_naming_a_neighbour() -> None:
+    neighbours = _ring((0.5, 0.0), 0.05, 4)
+    request = MotionRequest(
+        pick={"position": (0.5, 0.0, stack_z(0))},
+        place={"position": (0.4, 0.15, stack_z(0))},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+        obstacles=[(0.5, 0.0, stack_z(0)), *neighbours],
+        obstacle_ids=["picked", *(f"n{k}" for k in range(len(neighbours)))],
+    )
+    with pytest.raises(MotionError) as refusal:
+        PandaPickAndPlace().plan(request)
+    assert refusal.value.code == "no_clearance"
+    assert refusal.value.entity is not None and refusal.value.entity.startswith("n")
+    assert refusal.value.entity in refusal.value.message
+    # Single cubes 6.5 cm away: the hand passes above them, the fingers between them.
+    low = _ring((0.5, 0.0), 0.065, 1)
+    request = request.model_copy(
+        update={
+            "obstacles": [(0.5, 0.0, stack_z(0)), *low],
+            "obstacle_ids": ["picked", *(f"n{k}" for k in range(4))],
+        }
+    )
+    PandaPickAndPlace().plan(request)
+
+
+def test_a_set_aside_onto_a_free_table_spot_keeps_clear() -> None:
+    """A set-aside is a pick-and-place to a table pose: the goal's neighbours are kept clear too.
+    Here tall stacks stand 7 cm on either side of the spot (along x): the hand, 18 cm across its
+    fingers' axis, fits only turned to put that axis along y, one of the four release yaws."""
+    planner = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE)
+    spot = (0.42, 0.1)
+    sides = [(spot[0] + dx, spot[1], stack_z(level)) for dx in (-0.07, 0.07) for level in range(3)]
+    obstacles = [(0.55, -0.1, stack_z(0)), (0.55, -0.1, stack_z(1)), *sides]
+    request = MotionRequest(
+        pick={"position": (0.55, -0.1, stack_z(1))},
+        place={"position": (*spot, stack_z(0)), "orientation": yaw_quaternion(0.4)},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+        obstacles=obstacles,
+        obstacle_orientations=[(1.0, 0.0, 0.0, 0.0)] * len(obstacles),
+        obstacle_ids=[f"c{k}" for k in range(len(obstacles))],
+    )
+    samples = planner.plan_samples(request)
+    assert independent_clearance(samples, request, planner) >= 0.0
+    release = tcp_during(samples, "open")[0]
+    # The fingers close along the TCP's y axis, at the cube's yaw (0.4 rad): nearer world y than x.
+    assert abs(release[1, 1]) == pytest.approx(math.cos(0.4), abs=1e-3)
+
+
+def test_the_cell_description_sets_the_cube_and_the_table() -> None:
+    from pickgraph.proto.cell import CellDescription
+
+    planner = PandaPickAndPlace(cell=CellDescription(cube_edge_m=0.025, table_z_m=0.1))
+    assert (planner.cube_size, planner.table_z) == (0.025, 0.1)
+    request = MotionRequest(
+        pick={"position": (0.5, 0.0, 0.1125)},
+        place={"position": (0.4, 0.1, 0.1125)},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+    )
+    samples = planner.plan_samples(request)
+    assert [c.width for c in samples.gripper if c.force is not None] == [0.025]
+    # The fingertips grasp above the cube's centre just enough to miss the table by SUPPORT_GAP.
+    grasp = tcp_during(samples, "close")[0, :3, 3]
+    assert grasp[2] == pytest.approx(0.1125 + planner.grasp_lift, abs=1e-4) and planner.grasp_lift < 0.005

@@ -9,7 +9,7 @@ from pickgraph import demo
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.kinematics import HAND_TCP_D, Q_MAX, Q_MIN, READY, forward_kinematics
 from pickgraph.proto.geometry import quaternion_to_matrix
-from pickgraph.proto.messages import EntityMsg
+from pickgraph.proto.messages import EntityMsg, SceneGraph
 from pickgraph.proto.world import CUBE_EDGE_M
 from tests.helpers import Z0, cell_with, pick_and_place
 
@@ -53,8 +53,200 @@ def test_closing_on_air_carries_nothing():
 
 
 def test_the_demo_completes_a_task_with_physics(capsys):
-    args = argparse.Namespace(
-        objects=8, types=3, seed=2, cell="sapien", motion="panda", model=None, no_guard=False, rgbd=False
-    )
+    """Seed 3's task (4 set-asides), with nothing knocked. Not every task can be finished in every
+    order with the hand keeping 1 cm from its neighbours: seed 2's last goal stands where the hand
+    cannot reach past the cubes placed beside it first (the motion plugin refuses: no_clearance)."""
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    args = parser.parse_args(["--objects", "8", "--types", "3", "--seed", "3", "--cell", "sapien"])
     assert demo.run(args) == 0
-    assert "8/8 goals filled" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "8/8 goals filled" in out and "knocked" not in out
+
+
+# --- collision geometry, knocks and faults -----------------------------------------------------------
+
+
+def test_the_simulated_arm_has_the_planners_collision_model():
+    from pickgraph.plugins.motion.kinematics import CAPSULES, FINGER_BOXES
+
+    cell = cell_with("sapien", [])
+    expected = {}
+    for shape in (*CAPSULES, *FINGER_BOXES):
+        expected[shape.link] = expected.get(shape.link, 0) + 1
+    shapes = {link.name: len(link.get_collision_shapes()) for link in cell._robot.links}
+    assert {name: count for name, count in shapes.items() if count} == expected
+
+
+def test_a_stack_in_the_hands_way_is_knocked_and_reported():
+    """The planner is not told of the stacks around the cube (its request leaves them out): the
+    hand's capsule, 18 cm across the fingers' axis, sweeps them, and the report says which moved."""
+    walls = [
+        EntityMsg(
+            id=f"w{side}{level}",
+            kind="object",
+            type=2,
+            position=(0.45 + dx, -0.1 + dy, Z0 + level * CUBE_EDGE_M),
+        )
+        for side, (dx, dy) in enumerate(((0.045, 0.0), (-0.045, 0.0), (0.0, 0.045), (0.0, -0.045)))
+        for level in range(3)
+    ]
+    cell = cell_with("sapien", [EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0)), *walls])
+    motion = registry.load("motion", "panda")
+    blind = pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0)).model_copy(update={"obstacles": []})
+    report = cell.execute(motion.plan(blind))
+    assert report.knocked and set(report.knocked) <= {w.id for w in walls}
+    assert "knocked" in report.message
+    # Told of them, the planner refuses rather than knock them.
+    with pytest.raises(Exception) as refusal:
+        motion.plan(pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0)))
+    assert getattr(refusal.value, "code", None) == "no_clearance"
+
+
+def test_faults_knock_a_stack_and_drop_a_cube_the_same_way_for_a_seed():
+    def run(seed: int) -> tuple[list[str], list[tuple[float, float, float]]]:
+        cell = registry.load("sim", "sapien", fault_seed=seed)
+        cell.reset(
+            SceneGraph(
+                entities=[
+                    EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0)),
+                    EntityMsg(id="b", kind="object", type=1, position=(0.45, -0.1, Z0 + CUBE_EDGE_M)),
+                    EntityMsg(id="c", kind="object", type=2, position=(0.6, 0.1, Z0)),
+                ]
+            )
+        )
+        knocked = cell.knock()
+        return knocked, [e.position for e in cell.observe().entities]
+
+    knocked, positions = run(3)
+    assert knocked == ["b"] or set(knocked) >= {"b"}
+    assert positions[1][2] < Z0 + 0.5 * CUBE_EDGE_M  # b fell off a onto the table
+    assert run(3) == (knocked, positions)  # seeded: the same fault again
+
+    cell = cell_with("sapien", [EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.1, Z0))])
+    cell.drop_next()
+    motion = registry.load("motion", "panda")
+    report = cell.execute(motion.plan(pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0))))
+    assert report.carried is None and "dropped" in report.message and report.knocked == []
+    landed = cell.observe().entities[0].position
+    assert np.linalg.norm(np.subtract(landed, (0.55, 0.1, Z0))) > CUBE_EDGE_M  # not at the goal
+    # The next motion is not dropped.
+    report = cell.execute(motion.plan(pick_and_place(cell, landed, (0.55, 0.1, Z0))))
+    assert report.carried == "a"
+
+
+def test_without_a_vulkan_device_pictures_are_ray_cast(monkeypatch):
+    import sapien
+
+    def no_device():
+        raise RuntimeError("failed to find a rendering device")
+
+    monkeypatch.setattr(sapien.render, "RenderSystem", no_device)
+    cell = registry.load("sim", "sapien", render=True)
+    cell.reset(SceneGraph(entities=[EntityMsg(id="a", kind="object", type=0, position=(0.5, 0.0, Z0))]))
+    assert cell.renderer == "raycast"
+    frame = cell.picture("fixed")
+    assert frame.colour.shape == (480, 640, 3) and np.isfinite(frame.depth_m()).any()
+
+
+# --- rendered pictures (one rendering cell for all: conftest's rendering_cell) -------------------------
+
+
+def _pixel(frame, point):
+    """Where ``point`` (world) falls in ``frame``'s picture, and its depth (OpenCV pinhole)."""
+    from pickgraph.proto.geometry import quaternion_to_matrix
+
+    k, pose = frame.camera.intrinsics, frame.camera.pose
+    x, y, z = quaternion_to_matrix(pose.orientation).T @ (np.asarray(point) - np.asarray(pose.position))
+    return round(k.fx * x / z + k.cx), round(k.fy * y / z + k.cy), z
+
+
+def _hue(rgb) -> float:
+    import colorsys
+
+    return 360.0 * colorsys.rgb_to_hsv(*(np.asarray(rgb, float) / 255.0))[0]
+
+
+def test_rendered_pictures_show_the_cubes_where_they_are_and_no_goal_markers(rendering_cell):
+    from pickgraph.proto.cell import hue_gap_deg
+
+    cubes = [
+        EntityMsg(id="a", kind="object", type=0, position=(0.45, -0.05, Z0)),
+        EntityMsg(id="b", kind="object", type=2, position=(0.55, 0.05, Z0)),
+    ]
+    goal = EntityMsg(id="g", kind="goal", type=1, position=(0.5, 0.1, Z0))
+    rendering_cell.reset(SceneGraph(entities=[*cubes, goal]))
+    frame = rendering_cell.picture("fixed")
+    palette = rendering_cell.cell.colours
+    for cube in cubes:
+        top = (cube.position[0], cube.position[1], cube.position[2] + CUBE_EDGE_M / 2)
+        u, v, z = _pixel(frame, top)
+        assert frame.depth_m()[v, u] == pytest.approx(z, abs=0.003)
+        assert hue_gap_deg(_hue(frame.colour[v, u]), _hue(palette[cube.type])) < 8.0
+    # The goal marker is in no picture of the scene, not even its depth: the table is seen there.
+    u, v, z = _pixel(frame, (goal.position[0], goal.position[1], goal.position[2] + CUBE_EDGE_M / 2))
+    table_u, table_v, table_z = _pixel(frame, (goal.position[0], goal.position[1], rendering_cell.table_z))
+    assert frame.depth_m()[table_v, table_u] == pytest.approx(table_z, abs=0.003)
+    assert frame.depth_m()[v, u] > z + 0.005
+    # The picture of the goal configuration shows the goal, and not the cubes.
+    shown = rendering_cell.picture("fixed", goal=True)
+    assert shown.depth_m()[v, u] == pytest.approx(z, abs=0.003)
+    assert hue_gap_deg(_hue(shown.colour[v, u]), _hue(palette[goal.type])) < 8.0
+    u, v, z = _pixel(shown, (0.45, -0.05, Z0 + CUBE_EDGE_M / 2))
+    assert shown.depth_m()[v, u] > z + 0.005
+
+
+def test_the_wrist_camera_rides_on_the_hand(rendering_cell):
+    rendering_cell.reset(
+        SceneGraph(entities=[EntityMsg(id="a", kind="object", type=3, position=(0.31, 0.0, Z0))])
+    )
+    frame = rendering_cell.picture("wrist")
+    hand = rendering_cell.link_pose("panda_hand")
+    assert frame.camera == rendering_cell.cell.camera("wrist").camera_info(hand)
+    u, v, z = _pixel(frame, (0.31, 0.0, Z0 + CUBE_EDGE_M / 2))  # under the hand in the ready pose
+    assert 0 <= u < frame.width and 0 <= v < frame.height
+    assert frame.depth_m()[v, u] == pytest.approx(z, abs=0.003)
+
+
+def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
+    """Faults on request (seeded): a stack is knocked over before the third move and the fourth
+    move's cube is dropped on the way; the loop looks again each step and still fills every goal."""
+    from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
+    from pickgraph.policy.planner import Planner
+    from pickgraph.proto.motion import MotionRequest
+    from pickgraph.service.convert import graph_of, scene_of_goal
+
+    policy = Planner.load(None)
+    spec = TaskSpec(type_slots=policy.n_types, types=(3, 3), objects=(8, 8), region="anywhere")
+    cell = registry.load("sim", "sapien", fault_seed=1)
+    cell.reset(graph_of(sample_unfiltered_task(spec, np.random.default_rng(3))))
+    motion = registry.load("motion", "panda")
+    goal = cell.goal_configuration()
+    reports, knocked = [], []
+    for step in range(30):
+        if step == 2:
+            knocked = cell.knock()
+        if step == 3:
+            cell.drop_next()
+        current = cell.observe()
+        decision = policy.decide(scene_of_goal(goal, current))
+        if decision.status != "ok":
+            break
+        position, orientation = decision.target
+        request = MotionRequest(
+            pick={"position": decision.object.position, "orientation": decision.object.orientation},
+            place={"position": position, "orientation": orientation},
+            joint_positions=cell.joint_positions,
+            gripper_width=0.08,
+            obstacles=[e.position for e in current.entities],
+            obstacle_orientations=[e.orientation for e in current.entities],
+            obstacle_ids=[e.id for e in current.entities],
+        )
+        reports.append(cell.execute(motion.plan(request)))
+    assert decision.status == "done"
+    assert knocked and any("dropped" in report.message for report in reports)
+    final = cell.observe().entities
+    for g in goal.entities:
+        assert any(
+            e.type == g.type and np.linalg.norm(np.subtract(e.position, g.position)) < 0.01 for e in final
+        )

@@ -8,6 +8,15 @@ and joint ``i`` turns about the z axis of frame ``i``. The flange sits ``d = 0.1
 frame 7; the fingertip (tool centre point, TCP) is ``0.1034`` m further along z, with the hand
 rotated -45° about z. All arrays are numpy; forward kinematics is vectorised over any leading
 batch shape.
+
+The collision model (``CAPSULES``, ``FINGER_BOXES``) is Franka's published one (franka_description,
+``robots/common/franka_arm.xacro`` and ``end_effectors/common/franka_hand.xacro``): one or two
+capsules per link in the link's frame, one across the hand, and the fingers' four collision boxes.
+The hand's second capsule (radius 2 cm around the finger axis, 3 mm above the fingertips) is left
+out: it is Franka's self-collision envelope of the fingers and reaches 17 mm below the fingertips,
+so it would swallow the cube a grasped cube stands on; the finger boxes are the fingers' shape.
+The SAPIEN cell builds its Panda from these shapes and the planner's clearance check covers them
+with spheres (``plugins.motion.clearance``), so both use one model.
 """
 
 from __future__ import annotations
@@ -30,22 +39,90 @@ DH_ALPHA = np.array([0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 
 FLANGE_D = 0.107
 HAND_TCP_D = 0.1034
 HAND_YAW = -np.pi / 4
+FINGER_JOINT_Z = 0.0584
+"""Where the finger joints sit along the hand's z axis; each finger slides along the hand's y axis."""
+FINGER_TRAVEL = 0.04
 
 # Datasheet limits.
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 VELOCITY_LIMITS = np.array([2.175] * 4 + [2.61] * 3)
 ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+"""Franka's documented joint jerk limits, rad/s³."""
 GRIPPER_MAX_WIDTH = 0.08
+
+LINK_NAMES = (*(f"panda_link{i}" for i in range(8)), "panda_hand", "panda_finger_left", "panda_finger_right")
+"""The bodies of the collision model, in the order of ``link_frames``."""
+HAND = LINK_NAMES.index("panda_hand")
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule in the frame of ``link``: centre, the axis it lies along, radius and the length of
+    its cylinder (franka_description's ``collision_capsule``)."""
+
+    link: str
+    centre: tuple[float, float, float]
+    axis: str  # "x", "y" or "z" of the link frame
+    radius: float
+    length: float
+
+    def ends(self) -> tuple[FloatArray, FloatArray]:
+        direction = np.eye(3)["xyz".index(self.axis)]
+        centre = np.asarray(self.centre)
+        return centre - 0.5 * self.length * direction, centre + 0.5 * self.length * direction
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box in the frame of ``link``, turned by ``roll`` about the link's x axis."""
+
+    link: str
+    centre: tuple[float, float, float]
+    half_size: tuple[float, float, float]
+    roll: float = 0.0
+
+
+CAPSULES = (
+    Capsule("panda_link0", (-0.075, 0.0, 0.06), "x", 0.06, 0.03),
+    Capsule("panda_link1", (0.0, 0.0, -0.1915), "z", 0.06, 0.283),
+    Capsule("panda_link2", (0.0, 0.0, 0.0), "z", 0.06, 0.12),
+    Capsule("panda_link3", (0.0, 0.0, -0.145), "z", 0.06, 0.15),
+    Capsule("panda_link4", (0.0, 0.0, 0.0), "z", 0.06, 0.12),
+    Capsule("panda_link5", (0.0, 0.0, -0.26), "z", 0.06, 0.10),
+    Capsule("panda_link5", (0.0, 0.08, -0.13), "z", 0.025, 0.14),
+    Capsule("panda_link6", (0.0, 0.0, -0.03), "z", 0.05, 0.08),
+    Capsule("panda_link7", (0.0, 0.0, 0.01), "z", 0.04, 0.14),
+    Capsule("panda_link7", (0.06, 0.0, 0.082), "x", 0.03, 0.01),
+    Capsule("panda_hand", (0.0, 0.0, 0.04), "y", 0.04, 0.10),
+)
+
+# The left finger's boxes in its own frame (franka_hand.xacro: screw mount, carriage sledge, diagonal
+# finger, rubber tip); the right finger is its mirror image across the hand's xz plane.
+_LEFT_FINGER = (
+    Box("panda_finger_left", (0.0, 0.0185, 0.011), (0.011, 0.0075, 0.010)),
+    Box("panda_finger_left", (0.0, 0.0068, 0.0022), (0.011, 0.0044, 0.0019)),
+    Box("panda_finger_left", (0.0, 0.0159, 0.02835), (0.00875, 0.0035, 0.01175), np.pi / 6),
+    Box("panda_finger_left", (0.0, 0.00758, 0.04525), (0.00875, 0.0076, 0.00925)),
+)
+FINGER_BOXES = _LEFT_FINGER + tuple(
+    Box("panda_finger_right", (x, -y, z), box.half_size, -box.roll)
+    for box in _LEFT_FINGER
+    for x, y, z in [box.centre]
+)
+FINGERTIP_BELOW_TCP = FINGER_JOINT_Z + 0.04525 + 0.00925 - HAND_TCP_D
+"""How far the rubber tips reach below the tool centre point (9.5 mm)."""
 
 
 class MotionError(RuntimeError):
     """A request the Panda cannot carry out; ``code`` is a stable ``FailureCode`` string."""
 
-    def __init__(self, code: FailureCode, message: str) -> None:
+    def __init__(self, code: FailureCode, message: str, entity: str | None = None) -> None:
         super().__init__(f"{code}: {message}")
         self.code: FailureCode = code
         self.message = message
+        self.entity = entity  # the cube a ``no_clearance`` refusal is about
 
 
 READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
@@ -93,6 +170,24 @@ def joint_frames(q: FloatArray) -> FloatArray:
     frames[..., 7, :, :] = flange
     frames[..., 8, :, :] = flange @ FLANGE_TO_TCP
     return frames
+
+
+def link_frames(q: FloatArray, finger_width: float) -> FloatArray:
+    """Frames of the bodies of ``LINK_NAMES`` in the base frame, ``(..., 11, 4, 4)``, with the
+    fingers ``finger_width`` apart."""
+    frames = joint_frames(q)
+    batch = frames.shape[:-3]
+    out = np.empty((*batch, len(LINK_NAMES), 4, 4))
+    out[..., 0, :, :] = np.eye(4)
+    out[..., 1:8, :, :] = frames[..., :7, :, :]
+    hand = frames[..., 8, :, :].copy()
+    hand[..., :3, 3] -= HAND_TCP_D * hand[..., :3, 2]
+    out[..., HAND, :, :] = hand
+    for index, side in ((HAND + 1, 1.0), (HAND + 2, -1.0)):
+        finger = hand.copy()
+        finger[..., :3, 3] += FINGER_JOINT_Z * hand[..., :3, 2] + side * 0.5 * finger_width * hand[..., :3, 1]
+        out[..., index, :, :] = finger
+    return out
 
 
 def forward_kinematics(q: FloatArray) -> FloatArray:

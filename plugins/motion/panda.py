@@ -2,29 +2,49 @@
 
 The primitive, in segments that each start and end at rest:
 
-    pre_grasp      joint-space move to above the cube, at the safe height
-    descend        straight down to the grasp (slow)
+    pre_grasp      joint-space move to above the cube, at the transfer height
+    descend        straight down to the grasp
     close          hold while the fingers squeeze
-    lift           straight up to the safe height (slow)
-    transfer       straight line at the safe height to above the goal, turning the wrist
-    descend_place  straight down to the goal (slow)
+    lift           straight up to the transfer height
+    transfer       straight line at the transfer height to above the goal, turning the wrist
+    descend_place  straight down to the goal
     open           hold while the fingers let go
-    retreat        straight up to the safe height (slow)
+    retreat        straight up to the transfer height
 
-The safe height puts the held cube's bottom ``clearance`` above the tallest thing in the scene.
-Grasps are top-down. A cube looks the same every 90° about z, so of the four wrist angles that
-grasp it (and of those that put it down at the goal's yaw) the one farthest from a joint limit
-is used: the TCP sits on joint 7's axis, so turning joint 7 by a quarter turn gives another exact
-IK solution of the same line.
+Each segment is timed by a jerk-limited (double-S) profile within the Panda's velocity,
+acceleration and jerk limits. The transfer height puts the held cube's bottom ``clearance`` above
+the tallest thing in the scene. Grasps are top-down, the tool centre point ``grasp_lift`` above the
+cube's centre so that the fingertips stay clear of the cube it stands on.
+
+Keeping clear: the arm, hand and fingers (``kinematics``' collision model) and the held cube keep
+``keep_clear`` from every cube but the picked one, through the whole motion; only the cubes under
+the pick and under the goal (which the held cube stands on, and beside which the fingers reach
+down) get ``support_clearance`` from the arm, and none from the held cube. Of the motions the
+primitive can make (two ways down to the cube, the wrist angles that grasp it, those that release
+it at the goal's yaw, two transfer heights) the first whose sampled trajectory keeps clear is
+returned, ranked by joint-limit margin; when none does, the refusal is ``no_clearance`` and names
+the cube most in the way. A cube looks the same every 90° about z and the TCP sits on joint 7's
+axis, so a quarter turn of joint 7 gives another exact IK solution of the same line.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from pickgraph.plugins.motion.clearance import (
+    CLEAR,
+    FINGERTIP_REACH,
+    Clearance,
+    Cubes,
+    SphereCover,
+    densify,
+    held_cube_cover,
+    pieces_clearance,
+)
 from pickgraph.plugins.motion.kinematics import (
     GRIPPER_MAX_WIDTH,
     JOINT_NAMES,
@@ -50,12 +70,21 @@ from pickgraph.plugins.motion.primitive import (
     track_line,
     yaw_of,
 )
-from pickgraph.proto.geometry import matrix_to_quaternion
+from pickgraph.proto.cell import CellDescription
+from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix
 from pickgraph.proto.motion import GripperCommand, JointTrajectory, MotionRequest, Segment, SpeedScales
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
 QUARTER_TURN = math.pi / 2
 DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
+COARSE_STEP = 0.02  # rad between joint samples of a first clearance check of a candidate path
+CHECK_STEP = 0.004  # rad between them when the first check failed
+TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
+RELEASE_DROP = 0.002
+"""The held cube is let go this far above its goal: it drops onto the cube below rather than
+pressing it down and sideways (pressed, a support slid 3.7 mm in the SAPIEN cell)."""
+SUPPORT_GAP = 0.004
+"""The fingers' sphere cover ends this far above the grasped cube's bottom (the boxes: ~6 mm)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +95,7 @@ class SampledTrajectory:
     positions: FloatArray  # (n, 7)
     velocities: FloatArray
     accelerations: FloatArray
+    jerks: FloatArray
     tcp_poses: FloatArray  # (n, 4, 4), world frame
     segments: list[Segment]
     gripper: list[GripperCommand]
@@ -76,6 +106,14 @@ class SampledTrajectory:
                 return segment
         raise KeyError(name)
 
+    def during(self, *names: str) -> np.ndarray:
+        """Mask of the samples inside the named segments (ends included)."""
+        mask = np.zeros(len(self.times), dtype=bool)
+        for name in names:
+            span = self.segment(name)
+            mask |= (self.times >= span.t_start) & (self.times <= span.t_end)
+        return mask
+
     def to_message(self) -> JointTrajectory:
         return JointTrajectory(
             joint_names=list(JOINT_NAMES),
@@ -83,6 +121,7 @@ class SampledTrajectory:
             positions=self.positions.tolist(),
             velocities=self.velocities.tolist(),
             accelerations=self.accelerations.tolist(),
+            jerks=self.jerks.tolist(),
             gripper=self.gripper,
             segments=self.segments,
             tcp_positions=[tuple(p) for p in self.tcp_poses[:, :3, 3].tolist()],
@@ -91,19 +130,29 @@ class SampledTrajectory:
 
 
 def check_trajectory(trajectory: JointTrajectory, table_z: float = TABLE_Z_M) -> LimitReport:
-    """Joint position, velocity and acceleration limits and fingertip height, on every sample."""
+    """Joint position, velocity, acceleration and jerk limits and fingertip height, on every sample.
+
+    Without ``jerks`` in the message, jerk is the finite difference of the accelerations.
+    """
+    accelerations = np.asarray(trajectory.accelerations)
+    if trajectory.jerks:
+        jerks = np.asarray(trajectory.jerks)
+    else:
+        jerks = np.diff(accelerations, axis=0) / np.diff(np.asarray(trajectory.times))[:, None]
     return check_samples(
         np.asarray(trajectory.positions),
         np.asarray(trajectory.velocities),
-        np.asarray(trajectory.accelerations),
+        accelerations,
+        jerks,
         np.asarray(trajectory.tcp_positions)[:, 2],
         table_z,
     )
 
 
-def _best_wrist_shift(path: FloatArray, ramp: FloatArray, quarter_turns: range) -> FloatArray:
-    """``path`` with joint 7 turned by ``k · ramp · pi/2`` for the ``k`` that keeps joint 7 farthest
-    from its limits (``ramp`` is 1 for a constant turn, 0 -> 1 to blend one in along a line).
+def _wrist_shifts(path: FloatArray, ramp: FloatArray, quarter_turns: range) -> list[FloatArray]:
+    """``path`` with joint 7 turned by ``k · ramp · pi/2``, for every ``k`` that keeps joint 7 within
+    its limits, the one farthest from them first (``ramp`` is 1 for a constant turn, 0 -> 1 to
+    blend one in along a line).
 
     Only joint 7 differs between the candidates, so its margin ranks them; the other joints must be
     within their limits already.
@@ -112,15 +161,15 @@ def _best_wrist_shift(path: FloatArray, ramp: FloatArray, quarter_turns: range) 
     if np.any(arm_margin < 0.0):
         joint = int(np.argmin(arm_margin)) + 1
         raise MotionError("joint_limits", f"the straight line needs joint {joint} beyond its limits")
-    best_margin, best = -math.inf, path
+    ranked = []
     for k in quarter_turns:
         wrist = path[:, 6] + k * QUARTER_TURN * ramp
         margin = float(np.minimum(wrist - Q_MIN[6], Q_MAX[6] - wrist).min())
-        if margin > best_margin:
-            best_margin, best = margin, np.column_stack([path[:, :6], wrist])
-    if best_margin < 0.0:
+        if margin >= 0.0:
+            ranked.append((margin, np.column_stack([path[:, :6], wrist])))
+    if not ranked:
         raise MotionError("joint_limits", "no wrist angle keeps joint 7 within its limits")
-    return best
+    return [candidate for _, candidate in sorted(ranked, key=lambda pair: -pair[0])]
 
 
 def _nearest_symmetric_yaw(cube: float, reference: float) -> float:
@@ -128,14 +177,29 @@ def _nearest_symmetric_yaw(cube: float, reference: float) -> float:
     return cube + round((reference - cube) / QUARTER_TURN) * QUARTER_TURN
 
 
+@dataclass(frozen=True)
+class _Surroundings:
+    """The cubes a motion keeps clear of: ``arm`` with the arm's required clearances, ``placed``
+    the same and the placed cube (after the release), ``held`` for the held cube (the columns under
+    the pick and the goal left out); ``names`` of ``placed``'s cubes."""
+
+    arm: Cubes
+    placed: Cubes
+    held: Cubes
+    names: list[str]
+
+
 class PandaPickAndPlace:
     """Plans top-down pick-and-place motions for a Franka Panda with its hand.
 
-    Options (all keyword, as the plugin registry passes them): ``table_z`` world height of the
-    table top, ``cube_size`` edge (m), ``clearance`` (m) between the held cube and the tallest
-    obstacle during transfer, ``sample_rate_hz`` of the returned trajectory, ``open_width`` and
-    ``grasp_force`` of the gripper, ``gripper_time`` (s) held still while it closes or opens,
-    ``limit_margin`` the fraction of the joint limits handed to toppra, ``speed`` default scales.
+    Options (all keyword, as the plugin registry passes them): ``cell``, a cell description whose
+    table height and cube edge are used (else ``table_z`` world height of the table top and
+    ``cube_size`` edge, m), ``clearance`` (m) between the held cube and the tallest
+    obstacle during transfer, ``keep_clear`` (m) between the arm and every other cube,
+    ``support_clearance`` (m) between the arm and the cubes under the pick and the goal,
+    ``sample_rate_hz`` of the returned trajectory, ``open_width`` and ``grasp_force`` of the
+    gripper, ``gripper_time`` (s) held still while it closes or opens, ``limit_margin`` the fraction
+    of the joint limits the timing aims at, ``speed`` default scales.
     """
 
     joint_names = JOINT_NAMES
@@ -144,19 +208,27 @@ class PandaPickAndPlace:
         self,
         table_z: float = TABLE_Z_M,
         cube_size: float = CUBE_EDGE_M,
-        clearance: float = 0.05,
+        clearance: float = 0.03,
+        keep_clear: float = 0.01,
+        support_clearance: float = 0.0015,
         sample_rate_hz: float = 250.0,
         open_width: float | None = None,
         grasp_force: float = 20.0,
-        gripper_time: float = 0.5,
+        gripper_time: float = 0.3,
         limit_margin: float = 0.98,
         speed: SpeedScales | dict[str, float] | None = None,
+        cell: CellDescription | None = None,
     ) -> None:
+        if cell is not None:
+            table_z, cube_size = cell.table_z_m, cell.cube_edge_m
         self.table_z = table_z
         self.cube_size = cube_size
         self.clearance = clearance
+        self.keep_clear = keep_clear
+        self.support_clearance = support_clearance
         self.sample_rate_hz = sample_rate_hz
-        open_width = 2 * cube_size if open_width is None else open_width
+        # 6 mm to spare on each side: wider fingers reach into the neighbouring stacks.
+        open_width = cube_size + 0.012 if open_width is None else open_width
         if not cube_size < open_width <= GRIPPER_MAX_WIDTH:
             raise ValueError(f"open_width must be in ({cube_size}, {GRIPPER_MAX_WIDTH}] m, got {open_width}")
         self.open_width = open_width
@@ -164,6 +236,9 @@ class PandaPickAndPlace:
         self.gripper_time = gripper_time
         self.limit_margin = limit_margin
         self.speed = SpeedScales.model_validate(speed or {})
+        self.grasp_lift = max(0.0, FINGERTIP_REACH + SUPPORT_GAP - cube_size / 2)
+        """How far above the cube's centre the tool centre point grasps it."""
+        self._held = held_cube_cover(cube_size, self.grasp_lift)
 
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
@@ -179,34 +254,180 @@ class PandaPickAndPlace:
         pick = np.asarray(request.pick.position)
         place = np.asarray(request.place.position)
         for name, position in (("pick", pick), ("place", place)):
-            if position[2] < self.table_z + half - 1e-6:
+            # A millimetre of slack: cubes settled by a physics engine (or seen) sink a hair.
+            if position[2] < self.table_z + half - 1e-3:
                 raise MotionError("invalid_request", f"the {name} pose is below the table top")
         pick_yaw = cube_yaw(np.asarray(request.pick.orientation))
         place_yaw = cube_yaw(np.asarray(request.place.orientation))
+        around = self._surroundings(request, pick, place, place_yaw)
+        lift = np.array([0.0, 0.0, self.grasp_lift])
+        grasp, release = pick + lift, place + lift + np.array([0.0, 0.0, RELEASE_DROP])
 
-        safe_z = self._safe_height(request)
-        above_pick = np.array([pick[0], pick[1], safe_z])
-        above_place = np.array([place[0], place[1], safe_z])
-
-        # The arm's redundancy gives more than one way down to the cube; the best one that can also
-        # carry it to the goal is used.
+        tightest: tuple[Clearance, str] | None = None  # the least bad clearance failure
         refusals: list[MotionError] = []
-        for descend in self._descents(q_start, above_pick, pick, pick_yaw, safe_z, base, to_base):
+        for transfer_z in (self._safe_height(request), self._safe_height(request) + TRANSFER_RAISE):
+            above_pick = np.array([grasp[0], grasp[1], transfer_z])
+            above_place = np.array([release[0], release[1], transfer_z])
             try:
-                transfer, descend_place = self._placing(
-                    descend, above_pick, above_place, place, place_yaw, base, to_base
-                )
+                descents = self._descents(q_start, above_pick, grasp, pick_yaw, transfer_z, base, to_base)
             except MotionError as refusal:
                 refusals.append(refusal)
                 continue
-            break
-        else:
-            raise refusals[0]
+            # Each candidate's approach, descent (and the lift that retraces it).
+            approaches = [(np.stack([q_start, descend[0]]), descend) for descend in descents]
+            for (_, descend), blocked in self._ranked(approaches, around, placing=False):
+                if not blocked.ok:
+                    tightest = _less_tight(tightest, blocked, around.names)
+                    continue
+                try:
+                    placings = list(
+                        self._placings(descend, above_pick, above_place, release, place_yaw, base, to_base)
+                    )
+                except MotionError as refusal:
+                    refusals.append(refusal)
+                    continue
+                # The retreat retraces the descent onto the goal, beside the placed cube (in ``arm``).
+                for (transfer, descend_place), blocked in self._ranked(placings, around, placing=True):
+                    if blocked.ok:
+                        segments = self._time_segments(
+                            q_start, descend, transfer, descend_place, speed, request.gripper_width
+                        )
+                        samples = self._sample(segments, base)
+                        blocked = self._sampled_clearance(samples, around)
+                        if blocked.ok:
+                            return samples
+                    tightest = _less_tight(tightest, blocked, around.names)
+        if tightest is not None:
+            clearance, name = tightest
+            raise MotionError(
+                "no_clearance",
+                f"every motion tried passes {1e3 * -clearance.margin:.1f} mm too close to {name} "
+                f"(the {clearance.link})",
+                entity=name,
+            )
+        raise refusals[0]
 
-        segments = self._time_segments(
-            q_start, descend, transfer, descend_place, speed, request.gripper_width
+    # --- what to keep clear of ---------------------------------------------------------------
+
+    def _surroundings(
+        self, request: MotionRequest, pick: FloatArray, place: FloatArray, place_yaw: float
+    ) -> _Surroundings:
+        """The obstacles as cubes, less the picked one (and with the placed cube, for after the
+        release): the columns under the pick and the goal, and the placed cube, get
+        ``support_clearance`` from the arm and none from the held cube."""
+        centres = np.asarray(request.obstacles, dtype=float).reshape(-1, 3)
+        yaws = np.full(len(centres), np.nan)
+        for k, quaternion in enumerate(request.obstacle_orientations):
+            rotation = quaternion_to_matrix(np.asarray(quaternion))
+            if abs(rotation[2, 2]) > math.cos(math.radians(10.0)):  # resting on a face: yaw known
+                yaws[k] = yaw_of(rotation)
+        names = list(request.obstacle_ids) or [
+            "the cube at ({:.3f}, {:.3f}, {:.3f})".format(*centre) for centre in centres
+        ]
+        half = self.cube_size / 2
+        keep = np.linalg.norm(centres - pick, axis=1) >= half  # the picked cube is no obstacle
+        centres, yaws = centres[keep], yaws[keep]
+        names = [name for name, kept in zip(names, keep, strict=True) if kept] + ["the cube just placed"]
+
+        def under(spot: FloatArray) -> np.ndarray:
+            return (np.linalg.norm(centres[:, :2] - spot[:2], axis=1) < half) & (centres[:, 2] < spot[2])
+
+        support = under(pick) | under(place)
+        required = np.where(support, self.support_clearance, self.keep_clear)
+        arm = Cubes(centres, yaws, self.cube_size, required)
+        placed = Cubes(
+            np.vstack([centres, place]),
+            np.append(yaws, place_yaw),
+            self.cube_size,
+            np.append(required, self.support_clearance),
         )
-        return self._sample(segments, base)
+        held = Cubes(centres[~support], yaws[~support], self.cube_size, required[~support])
+        return _Surroundings(arm, placed, held, names)
+
+    def _clearances(
+        self, candidates: list[list[FloatArray]], cubes: Cubes, held: SphereCover | None
+    ) -> list[Clearance]:
+        """The worst clearance of each candidate (a list of joint paths, densified to ``CHECK_STEP``),
+        all checked at once; ``held``: of the held cube alone. The fingers count as open: closed,
+        they are inside the held cube's place."""
+        out = self._clearances_at(candidates, cubes, held, COARSE_STEP)
+        # A coarse check pads each sample by the motion to its neighbours: re-check what it failed.
+        failed = [k for k, clearance in enumerate(out) if not clearance.ok]
+        if failed:
+            finer = self._clearances_at([candidates[k] for k in failed], cubes, held, CHECK_STEP)
+            for k, clearance in zip(failed, finer, strict=True):
+                out[k] = clearance
+        return out
+
+    def _clearances_at(
+        self, candidates: list[list[FloatArray]], cubes: Cubes, held: SphereCover | None, step: float
+    ) -> list[Clearance]:
+        pieces = [densify(path, step) for paths in candidates for path in paths]
+        results = pieces_clearance(pieces, cubes, self.open_width, held, arm=held is None)
+        out, k = [], 0
+        for paths in candidates:
+            out.append(
+                min(results[k : k + len(paths)], key=lambda clearance: clearance.margin, default=CLEAR)
+            )
+            k += len(paths)
+        return out
+
+    def _ranked(
+        self, candidates: list[tuple[FloatArray, FloatArray]], around: _Surroundings, placing: bool
+    ) -> Iterator[tuple[tuple[FloatArray, FloatArray], Clearance]]:
+        """Each candidate (two joint paths, in order) with its worst clearance: of the arm on both
+        (the second of a ``placing`` beside the placed cube: the retreat retraces it), and of the
+        held cube on the descent (the lift retraces it) or on both paths of a placing. The first
+        candidate is checked alone (it is the best ranked, and usually clear); the rest together,
+        in one pass through numpy. The first placing is not checked here at all: the check of the
+        sampled trajectory, which every plan gets, is the same check, and the first is usually clear."""
+        if placing and candidates:
+            yield candidates[0], CLEAR
+        for batch in (candidates[:0] if placing else candidates[:1], candidates[1:]):
+            if not batch:
+                continue
+            if placing:
+                checks = [
+                    self._clearances([[first] for first, _ in batch], around.arm, None),
+                    self._clearances([[second] for _, second in batch], around.placed, None),
+                    self._clearances([[first, second] for first, second in batch], around.held, self._held),
+                ]
+            else:
+                checks = [
+                    self._clearances([[first, second] for first, second in batch], around.arm, None),
+                    self._clearances([[second] for _, second in batch], around.held, self._held),
+                ]
+            for k, candidate in enumerate(batch):
+                yield candidate, min((check[k] for check in checks), key=lambda clearance: clearance.margin)
+
+    def _sampled_clearance(self, samples: SampledTrajectory, around: _Surroundings) -> Clearance:
+        """The clearance of the trajectory as sampled: the arm throughout (beside the placed cube
+        after the release), the held cube from the lift to the release. First on the samples
+        ``COARSE_STEP`` apart in joint space (the padding for the motion between them covers the
+        rest); only if that fails, on every sample."""
+        loaded = samples.during("lift", "transfer", "descend_place")
+        released = samples.during("open", "retreat")
+        checks = (
+            (~released, around.arm, None),
+            (released, around.placed, None),
+            (loaded, around.held, self._held),
+        )
+
+        def worst(rows: np.ndarray) -> Clearance:
+            results = [
+                pieces_clearance(
+                    [samples.positions[rows & mask]], cubes, self.open_width, held, held is None
+                )[0]
+                for mask, cubes, held in checks
+            ]
+            return min(results, key=lambda clearance: clearance.margin)
+
+        travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(samples.positions, axis=0)).max(axis=1))])
+        milestone = np.floor(travel / COARSE_STEP)
+        thinned = np.concatenate([[True], milestone[1:] != milestone[:-1]])
+        thinned[-1] = True
+        coarse = worst(thinned)
+        return coarse if coarse.ok else worst(np.ones(len(samples.times), dtype=bool))
 
     # --- steps --------------------------------------------------------------------------------
 
@@ -227,13 +448,13 @@ class PandaPickAndPlace:
         tops += [obstacle[2] + half for obstacle in request.obstacles]
         if request.clearance_z is not None:
             tops.append(request.clearance_z)
-        return max(tops) + half + self.clearance
+        return max(tops) + half + self.clearance + self.grasp_lift
 
     def _descents(
         self,
         q_start: FloatArray,
         above_pick: FloatArray,
-        pick: FloatArray,
+        grasp: FloatArray,
         pick_yaw: float,
         safe_z: float,
         base: FloatArray,
@@ -243,54 +464,57 @@ class PandaPickAndPlace:
 
         IK above the cube runs from the current configuration and from the ready pose turned towards
         the cube (damped least squares never pulls the redundant elbow back, so over many picks
-        seeding only from the current configuration drifts towards the limits). The one with more
-        joint margin (wrist excluded, it is chosen afterwards) comes first. The joint-space move to
-        each must not dip: it stays above the lower of its two ends, less ``DIP``.
+        seeding only from the current configuration drifts towards the limits). Each gives a
+        descent per wrist angle within the limits; the one with more joint margin (wrist excluded)
+        comes first, and within it the wrist angle farthest from its limits. The joint-space move
+        to each must not dip: it stays above the lower of its two ends, less ``DIP``.
         """
         target_in_base = to_base @ np.append(above_pick, 1.0)
         ready = READY.copy()
         ready[0] = math.atan2(target_in_base[1], target_in_base[0])
         start_tcp = base @ forward_kinematics(q_start)
-        candidates: list[tuple[float, FloatArray]] = []
+        candidates: list[tuple[float, list[FloatArray]]] = []
         first_error: MotionError | None = None
         for seed in (q_start, ready):
             yaw = _nearest_symmetric_yaw(pick_yaw, yaw_of((base @ forward_kinematics(seed))[:3, :3]))
             try:
                 q_above = solve_ik(to_base @ top_down_poses(above_pick[None], np.array([yaw]))[0], seed)
-                descend = track_line(q_above, to_base @ line_waypoints(above_pick, pick, yaw, yaw))
-                descend = _best_wrist_shift(descend, np.ones(len(descend)), range(-3, 4))
+                descend = track_line(q_above, to_base @ line_waypoints(above_pick, grasp, yaw, yaw))
+                shifts = _wrist_shifts(descend, np.ones(len(descend)), range(-3, 4))
             except MotionError as error:
                 first_error = first_error or error
                 continue
-            candidates.append((float(np.minimum(descend - Q_MIN, Q_MAX - descend)[:, :6].min()), descend))
+            candidates.append((float(np.minimum(descend - Q_MIN, Q_MAX - descend)[:, :6].min()), shifts))
         if not candidates:
             assert first_error is not None
             raise first_error
         lowest_allowed = min(start_tcp[2, 3], safe_z) - DIP
         fractions = np.linspace(0.0, 1.0, 50)[:, None]
         descents = []
-        for _, descend in sorted(candidates, key=lambda candidate: -candidate[0]):
-            approach = base @ forward_kinematics(q_start + fractions * (descend[0] - q_start))
-            if approach[:, 2, 3].min() >= lowest_allowed:
-                descents.append(descend)
+        for _, shifts in sorted(candidates, key=lambda candidate: -candidate[0]):
+            for descend in shifts:
+                approach = base @ forward_kinematics(q_start + fractions * (descend[0] - q_start))
+                if approach[:, 2, 3].min() >= lowest_allowed:
+                    descents.append(descend)
         if descents:
             return descents
         raise MotionError("collision", "every joint-space approach to the cube dips towards the scene")
 
     @staticmethod
-    def _placing(
+    def _placings(
         descend: FloatArray,
         above_pick: FloatArray,
         above_place: FloatArray,
-        place: FloatArray,
+        release: FloatArray,
         place_yaw: float,
         base: FloatArray,
         to_base: FloatArray,
-    ) -> tuple[FloatArray, FloatArray]:
-        """Joint paths of the transfer and the descent onto the goal, from the top of ``descend``.
+    ) -> Iterator[tuple[FloatArray, FloatArray]]:
+        """Joint paths of the transfer and the descent onto the goal, from the top of ``descend``,
+        one per release wrist angle within the limits, the one with most wrist margin first.
 
         Tracked for the goal yaw nearest the grasp's; the other quarter-turns are blended into the
-        wrist along the transfer and the one with the most wrist margin is kept.
+        wrist along the transfer.
         """
         grasp_yaw = yaw_of((base @ forward_kinematics(descend[0]))[:3, :3])
         release_yaw = _nearest_symmetric_yaw(place_yaw, grasp_yaw)
@@ -298,11 +522,11 @@ class PandaPickAndPlace:
             descend[0], to_base @ line_waypoints(above_pick, above_place, grasp_yaw, release_yaw)
         )
         descend_place = track_line(
-            transfer[-1], to_base @ line_waypoints(above_place, place, release_yaw, release_yaw)
+            transfer[-1], to_base @ line_waypoints(above_place, release, release_yaw, release_yaw)
         )
         ramp = np.concatenate([np.linspace(0.0, 1.0, len(transfer)), np.ones(len(descend_place))])
-        placing = _best_wrist_shift(np.concatenate([transfer, descend_place]), ramp, range(-2, 3))
-        return placing[: len(transfer)], placing[len(transfer) :]
+        for placing in _wrist_shifts(np.concatenate([transfer, descend_place]), ramp, range(-2, 3)):
+            yield placing[: len(transfer)], placing[len(transfer) :]
 
     def _time_segments(
         self,
@@ -353,16 +577,16 @@ class PandaPickAndPlace:
         times = np.append(np.arange(0.0, total, 1.0 / self.sample_rate_hz), total)
         # Sample k belongs to the last segment that starts at or before it (empty segments get none).
         owner = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(segments) - 1)
-        positions, velocities, accelerations = (np.empty((len(times), 7)) for _ in range(3))
+        positions, velocities, accelerations, jerks = (np.empty((len(times), 7)) for _ in range(4))
         for index, segment in enumerate(segments):
             mask = owner == index
             if np.any(mask):
-                positions[mask], velocities[mask], accelerations[mask] = segment.evaluate(
+                positions[mask], velocities[mask], accelerations[mask], jerks[mask] = segment.evaluate(
                     times[mask] - starts[index]
                 )
         tcp_poses = base @ forward_kinematics(positions)
 
-        report = check_samples(positions, velocities, accelerations, tcp_poses[:, 2, 3], self.table_z)
+        report = check_samples(positions, velocities, accelerations, jerks, tcp_poses[:, 2, 3], self.table_z)
         if report.min_tcp_z < self.table_z:
             raise MotionError("collision", f"the fingertips would reach z = {report.min_tcp_z:.3f} m")
         if not report.ok:
@@ -378,4 +602,17 @@ class PandaPickAndPlace:
             GripperCommand(t=by_name["close"].t_start, width=self.cube_size, force=self.grasp_force),
             GripperCommand(t=by_name["open"].t_start, width=self.open_width),
         ]
-        return SampledTrajectory(times, positions, velocities, accelerations, tcp_poses, spans, gripper)
+        return SampledTrajectory(
+            times, positions, velocities, accelerations, jerks, tcp_poses, spans, gripper
+        )
+
+
+def _less_tight(
+    tightest: tuple[Clearance, str] | None, clearance: Clearance, names: list[str]
+) -> tuple[Clearance, str]:
+    """Keep the failure with the largest margin: the motion that came closest to keeping clear."""
+    if tightest is not None and tightest[0].margin >= clearance.margin:
+        return tightest
+    index = clearance.cube
+    name = names[index] if 0 <= index < len(names) else "the cube just placed"
+    return clearance, name

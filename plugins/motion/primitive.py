@@ -1,21 +1,18 @@
 """Building blocks of the pick-and-place primitive: poses, straight Cartesian lines tracked by IK,
-toppra time parametrisation, sampling and limit checks. Robot data comes from ``kinematics``.
+jerk-limited time parametrisation, sampling and limit checks. Robot data comes from ``kinematics``.
 """
 
 from __future__ import annotations
 
-import functools
-import logging
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-import toppra
-import toppra.algorithm
-import toppra.constraint
+from scipy.interpolate import CubicSpline
 
 from pickgraph.plugins.motion.kinematics import (
     ACCELERATION_LIMITS,
+    JERK_LIMITS,
     Q_MAX,
     Q_MIN,
     VELOCITY_LIMITS,
@@ -26,8 +23,6 @@ from pickgraph.plugins.motion.kinematics import (
     toward_mid_range,
 )
 from pickgraph.proto.geometry import quaternion_to_matrix, wrap_quarter_turn
-
-logging.getLogger("toppra").setLevel(logging.WARNING)  # it logs every solve at INFO
 
 # Tracking a line: consecutive waypoints are close, so a warm start converges in a few iterations.
 TRACKING_IK = IKSettings(max_iterations=30)
@@ -115,55 +110,113 @@ def track_line(q_start: FloatArray, targets: FloatArray) -> FloatArray:
 
 
 @dataclass(frozen=True)
+class DoubleS:
+    """A rest-to-rest move of a scalar ``σ`` from 0 to 1 in seven phases of constant jerk
+    (+J, 0, -J, 0, -J, 0, +J): jerk, acceleration and velocity are bounded and acceleration is
+    continuous, so a joint path played along it has bounded jerk (toppra's constant-acceleration
+    profile steps its acceleration: unbounded jerk). The profile is symmetric in time.
+    """
+
+    starts: FloatArray  # (8,) phase boundaries in time
+    jerks: FloatArray  # (7,)
+    states: FloatArray  # (8, 3): σ, σ', σ'' at each boundary
+
+    @property
+    def duration(self) -> float:
+        return float(self.starts[-1])
+
+    @staticmethod
+    def fit(velocity: float, acceleration: float, jerk: float) -> DoubleS:
+        """The fastest such move with ``|σ'|``, ``|σ''|``, ``|σ'''|`` within the given limits
+        (Biagiotti and Melchiorri's double-S with zero boundary velocities)."""
+        saturating = acceleration * acceleration / jerk  # the least peak velocity that reaches it
+
+        def ramp_times(peak: float) -> tuple[float, float]:
+            """Jerk-phase and whole-acceleration durations to reach ``peak`` from rest."""
+            if peak >= saturating:
+                return acceleration / jerk, peak / acceleration + acceleration / jerk
+            ramp = math.sqrt(peak / jerk)
+            return ramp, 2 * ramp
+
+        peak = velocity
+        if peak * ramp_times(peak)[1] > 1.0:  # no room to reach the velocity limit: no cruise
+            ratio = acceleration / jerk
+            peak = 0.5 * acceleration * (math.sqrt(ratio * ratio + 4.0 / acceleration) - ratio)
+            if peak < saturating:
+                peak = (jerk / 4.0) ** (1.0 / 3.0)
+        ramp, accelerate = ramp_times(peak)
+        cruise = max(0.0, 1.0 / peak - accelerate)
+        applied = peak / ((accelerate - ramp) * ramp)  # the jerk that reaches ``peak``
+        durations = np.array([ramp, accelerate - 2 * ramp, ramp, cruise, ramp, accelerate - 2 * ramp, ramp])
+        jerks = applied * np.array([1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0])
+        starts = np.concatenate([[0.0], np.cumsum(np.maximum(durations, 0.0))])
+        states = np.zeros((8, 3))
+        for k in range(7):
+            states[k + 1] = _integrate(states[k], jerks[k], starts[k + 1] - starts[k])
+        # Rounding leaves the end a hair off 1: scale the whole move (all derivatives scale alike).
+        return DoubleS(starts, jerks / states[-1, 0], states / states[-1, 0])
+
+    def evaluate(self, times: FloatArray) -> FloatArray:
+        """``σ, σ', σ'', σ'''`` at ``times`` (clipped to the move), shape ``(n, 4)``."""
+        t = np.clip(np.asarray(times, dtype=float), 0.0, self.duration)
+        phase = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, 6)
+        jerk = self.jerks[phase]
+        state = _integrate(self.states[phase].T, jerk, t - self.starts[phase])
+        return np.column_stack([state, jerk])
+
+
+def _integrate(state: FloatArray, jerk: FloatArray | float, dt: FloatArray | float) -> FloatArray:
+    """``(σ, σ', σ'')`` after ``dt`` at constant ``jerk``; ``state`` is ``(3,)`` or ``(3, n)``."""
+    s, v, a = state[0], state[1], state[2]
+    return np.stack(
+        [s + v * dt + a * dt**2 / 2 + jerk * dt**3 / 6, v + a * dt + jerk * dt**2 / 2, a + jerk * dt],
+        axis=-1,
+    )
+
+
+@dataclass(frozen=True)
 class TimedSegment:
     """One motion segment that starts and ends at rest.
 
-    The joint path ``q(s)`` is a cubic spline through the waypoints; toppra gives path velocities
-    ``ṡ`` on a grid with constant ``s̈`` between grid points, so ``q̇ = q'(s) ṡ`` and
-    ``q̈ = q''(s) ṡ² + q'(s) s̈``. ``stretch > 1`` plays the segment slower:
-    ``q(t / k)``, ``q̇ / k``, ``q̈ / k²``; ``reverse`` plays it backwards.
+    The joint path ``q(s)`` is a cubic spline through the waypoints (C², so acceleration is
+    continuous), played as ``s = length · σ(t / stretch)`` with ``σ`` a double-S move. So
+    ``q̇ = q' ṡ``, ``q̈ = q'' ṡ² + q' s̈``, ``q⃛ = q''' ṡ³ + 3 q'' ṡ s̈ + q' s⃛``; ``stretch = k``
+    divides them by ``k``, ``k²``, ``k³``. ``reverse`` plays the segment backwards in time (``|q̈|``
+    and ``|q⃛|`` are those of the forward play at the mirrored time, so the limits still hold).
     """
 
     name: str
-    path: toppra.SplineInterpolator | None  # None: hold ``hold`` for ``duration`` (a dwell)
+    path: CubicSpline | None  # None: hold ``hold`` for ``dwell_time`` (a dwell)
     hold: FloatArray
-    gridpoints: FloatArray
-    path_velocities: FloatArray
-    grid_times: FloatArray
-    path_accelerations: FloatArray
+    length: float
+    profile: DoubleS | None
+    dwell_time: float = 0.0
     stretch: float = 1.0
     reverse: bool = False
 
     @property
     def duration(self) -> float:
-        return float(self.grid_times[-1]) * self.stretch
+        return self.dwell_time if self.profile is None else self.profile.duration * self.stretch
 
-    def evaluate(self, times: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Positions, velocities and accelerations ``(n, 7)`` at times from the segment's start."""
+    def evaluate(self, times: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Positions, velocities, accelerations and jerks ``(n, 7)`` at times from the segment's start."""
         times = np.asarray(times, dtype=float)
-        if self.path is None:
+        if self.path is None or self.profile is None:
             zeros = np.zeros((len(times), 7))
-            return np.broadcast_to(self.hold, (len(times), 7)).copy(), zeros, zeros.copy()
-        local = np.clip(times / self.stretch, 0.0, self.grid_times[-1])
+            return np.broadcast_to(self.hold, (len(times), 7)).copy(), zeros, zeros.copy(), zeros.copy()
+        local = times / self.stretch
         if self.reverse:
-            local = self.grid_times[-1] - local
-        index = np.clip(
-            np.searchsorted(self.grid_times, local, side="right") - 1, 0, len(self.grid_times) - 2
-        )
-        dt = local - self.grid_times[index]
-        s_dd = self.path_accelerations[index]
-        s_d = self.path_velocities[index] + s_dd * dt
-        s = np.minimum(
-            self.gridpoints[index] + self.path_velocities[index] * dt + 0.5 * s_dd * dt**2,
-            self.gridpoints[-1],
-        )
-        dq_ds = self.path(s, 1)
-        positions = self.path(s)
-        velocities = dq_ds * s_d[:, None]
-        accelerations = self.path(s, 2) * (s_d**2)[:, None] + dq_ds * s_dd[:, None]
-        if self.reverse:
-            velocities = -velocities
-        return positions, velocities / self.stretch, accelerations / self.stretch**2
+            local = self.profile.duration - local
+        sigma = self.length * self.profile.evaluate(local)
+        s, s_d, s_dd, s_ddd = sigma[:, 0], sigma[:, 1], sigma[:, 2], sigma[:, 3]
+        if self.reverse:  # d/dt of σ(T - t) flips the odd derivatives
+            s_d, s_ddd = -s_d, -s_ddd
+        d1, d2, d3 = self.path(s, 1), self.path(s, 2), self.path(s, 3)
+        velocities = d1 * s_d[:, None]
+        accelerations = d2 * (s_d**2)[:, None] + d1 * s_dd[:, None]
+        jerks = d3 * (s_d**3)[:, None] + 3 * d2 * (s_d * s_dd)[:, None] + d1 * s_ddd[:, None]
+        k = self.stretch
+        return self.path(s), velocities / k, accelerations / k**2, jerks / k**3
 
     def stretched(self, factor: float) -> TimedSegment:
         return replace(self, stretch=self.stretch * factor)
@@ -173,51 +226,57 @@ class TimedSegment:
 
 
 def dwell(name: str, q: FloatArray, duration: float) -> TimedSegment:
-    empty = np.zeros(0)
-    return TimedSegment(
-        name, None, np.asarray(q, dtype=float), empty, empty, np.array([0.0, duration]), empty
-    )
+    return TimedSegment(name, None, np.asarray(q, dtype=float), 0.0, None, dwell_time=duration)
 
 
-@functools.lru_cache(maxsize=32)
-def _joint_constraints(scale: float) -> list[toppra.constraint.Constraint]:
-    """toppra's box constraints at ``scale`` of the limits; cached, as building them formats strings."""
-    velocity = scale * VELOCITY_LIMITS
-    acceleration = scale * ACCELERATION_LIMITS
-    return [
-        toppra.constraint.JointVelocityConstraint(np.stack([-velocity, velocity], axis=1)),
-        toppra.constraint.JointAccelerationConstraint(np.stack([-acceleration, acceleration], axis=1)),
-    ]
+PROFILE_GRID = 200
+"""Points along a path (and in time) where its derivatives are sampled to fit the profile."""
 
 
 def time_parametrize(name: str, waypoints: FloatArray, speed: float, limit_margin: float) -> TimedSegment:
-    """Time-optimal timing of the joint path through ``waypoints`` under the Panda's limits.
+    """Jerk-limited timing of the joint path through ``waypoints`` under ``limit_margin`` of the
+    Panda's velocity, acceleration and jerk limits, played ``1 / speed`` times slower.
 
-    toppra (``ParametrizeConstAccel``) runs against ``limit_margin · speed ·`` the velocity and
-    acceleration limits: the limits hold on its grid points, and the margin absorbs the small
-    overshoot between them. ``check_segment`` then verifies densely.
+    The double-S's limits in path length are the tightest joint's ``limit / |q'(s)|`` along the
+    path; the curvature terms (``q'' ṡ²`` and the like) are then measured on the played profile and
+    each limit lowered by the fraction its quantity overshot, at most twice. ``enforce_limits``
+    verifies densely afterwards and stretches what is still over.
     """
     steps = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
     if steps.sum() < 1e-9:  # already there
         return dwell(name, waypoints[-1], 0.0)
     # Chord-length parameter: the spline's speed in s tracks joint motion, which keeps it tame.
-    ss = np.concatenate([[0.0], np.cumsum(steps)])
     keep = np.concatenate([[True], steps > 1e-12])
-    path = toppra.SplineInterpolator(ss[keep], waypoints[keep])
-    constraints = _joint_constraints(limit_margin * speed)
-    gridpoints = np.linspace(0.0, ss[-1], int(np.clip(3 * keep.sum(), 30, 120)))
-    algorithm = toppra.algorithm.TOPPRA(
-        constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeConstAccel"
+    ss = np.concatenate([[0.0], np.cumsum(steps)])[keep]
+    points = waypoints[keep]
+    # Natural end conditions: with two points the spline is the straight joint-space line.
+    path = CubicSpline(ss, points, bc_type="natural")
+    length = float(ss[-1])
+    # ``speed`` plays the segment 1/speed times slower: velocity, acceleration and jerk scale by it,
+    # its square and its cube.
+    scales = limit_margin * np.array([speed, speed**2, speed**3])[:, None]
+    limits = scales * np.stack([VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS])
+    slope = np.abs(path(np.linspace(0.0, length, PROFILE_GRID), 1)).max(axis=0)  # (7,)
+    bounds = (limits / np.maximum(slope, 1e-9)).min(axis=1) / length  # in σ per second^k
+    segment = TimedSegment(name, path, points[-1], length, DoubleS.fit(*bounds))
+    for _ in range(2):
+        ratios = np.array(_limit_use(segment, limits))
+        if ratios.max() <= 1.0:
+            break
+        bounds = bounds / np.maximum(ratios, 1.0)
+        segment = replace(segment, profile=DoubleS.fit(*bounds))
+    return segment
+
+
+def _limit_use(segment: TimedSegment, limits: FloatArray) -> tuple[float, float, float]:
+    """Worst ``|q̇|``, ``|q̈|``, ``|q⃛|`` as fractions of ``limits`` (rows), on a grid in time."""
+    times = np.linspace(0.0, segment.duration, PROFILE_GRID)
+    _, velocities, accelerations, jerks = segment.evaluate(times)
+    return (
+        float(np.max(np.abs(velocities) / limits[0])),
+        float(np.max(np.abs(accelerations) / limits[1])),
+        float(np.max(np.abs(jerks) / limits[2])),
     )
-    if algorithm.compute_trajectory() is None:
-        raise MotionError("limits_exceeded", f"toppra found no timing for the {name} segment")
-    grid = np.asarray(algorithm.problem_data.gridpoints, dtype=float)
-    path_velocities = np.asarray(algorithm.problem_data.sd_vec, dtype=float)
-    path_accelerations = 0.5 * np.diff(path_velocities**2) / np.diff(grid)
-    grid_times = np.concatenate(
-        [[0.0], np.cumsum(2 * np.diff(grid) / (path_velocities[:-1] + path_velocities[1:]))]
-    )
-    return TimedSegment(name, path, waypoints[-1], grid, path_velocities, grid_times, path_accelerations)
 
 
 # --- sampling and checks -------------------------------------------------------------------------
@@ -229,6 +288,7 @@ class LimitReport:
 
     velocity_ratio: float
     acceleration_ratio: float
+    jerk_ratio: float
     position_excess: float  # rad beyond the nearest joint limit (<= 0 inside)
     min_tcp_z: float
     table_z: float
@@ -237,19 +297,21 @@ class LimitReport:
     @property
     def ok(self) -> bool:
         return (
-            self.velocity_ratio <= 1 + self.tolerance
-            and self.acceleration_ratio <= 1 + self.tolerance
+            max(self.velocity_ratio, self.acceleration_ratio, self.jerk_ratio) <= 1 + self.tolerance
             and self.position_excess <= self.tolerance
             and self.min_tcp_z >= self.table_z - self.tolerance
         )
 
 
-def limit_ratios(velocities: FloatArray, accelerations: FloatArray) -> tuple[float, float]:
+def limit_ratios(
+    velocities: FloatArray, accelerations: FloatArray, jerks: FloatArray
+) -> tuple[float, float, float]:
     if len(velocities) == 0:
-        return 0.0, 0.0
+        return 0.0, 0.0, 0.0
     return (
         float(np.max(np.abs(velocities) / VELOCITY_LIMITS)),
         float(np.max(np.abs(accelerations) / ACCELERATION_LIMITS)),
+        float(np.max(np.abs(jerks) / JERK_LIMITS)) if len(jerks) else 0.0,
     )
 
 
@@ -257,13 +319,15 @@ def check_samples(
     positions: FloatArray,
     velocities: FloatArray,
     accelerations: FloatArray,
+    jerks: FloatArray,
     tcp_z: FloatArray,
     table_z: float,
 ) -> LimitReport:
-    velocity_ratio, acceleration_ratio = limit_ratios(velocities, accelerations)
+    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks)
     return LimitReport(
         velocity_ratio=velocity_ratio,
         acceleration_ratio=acceleration_ratio,
+        jerk_ratio=jerk_ratio,
         position_excess=float(np.max(np.maximum(Q_MIN - positions, positions - Q_MAX))),
         min_tcp_z=float(np.min(tcp_z)),
         table_z=table_z,
@@ -271,14 +335,14 @@ def check_samples(
 
 
 def enforce_limits(segment: TimedSegment, check_rate_hz: float, ceiling: float = 0.995) -> TimedSegment:
-    """Slow ``segment`` down, if needed, until ``|q̇|`` and ``|q̈|`` sampled at ``check_rate_hz`` stay
-    below ``ceiling`` of the limits: stretching time by ``k`` divides velocity by ``k`` and
-    acceleration by ``k²``.
+    """Slow ``segment`` down, if needed, until ``|q̇|``, ``|q̈|`` and ``|q⃛|`` sampled at
+    ``check_rate_hz`` stay below ``ceiling`` of the limits: stretching time by ``k`` divides them by
+    ``k``, ``k²`` and ``k³``.
     """
     if segment.path is None:
         return segment
     times = np.arange(0.0, segment.duration, 1.0 / check_rate_hz)
-    _, velocities, accelerations = segment.evaluate(np.append(times, segment.duration))
-    velocity_ratio, acceleration_ratio = limit_ratios(velocities, accelerations)
-    factor = max(velocity_ratio, math.sqrt(acceleration_ratio)) / ceiling
+    _, velocities, accelerations, jerks = segment.evaluate(np.append(times, segment.duration))
+    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks)
+    factor = max(velocity_ratio, math.sqrt(acceleration_ratio), jerk_ratio ** (1 / 3)) / ceiling
     return segment.stretched(factor) if factor > 1.0 else segment

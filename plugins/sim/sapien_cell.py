@@ -1,21 +1,31 @@
 """A physics robot cell in SAPIEN: entry point ``sapien`` of ``pickgraph.sim``.
 
-Cubes are rigid boxes of ``CUBE_EDGE_M`` on a table; the Franka Panda is built from the geometry of
-``pickgraph.plugins.motion.kinematics`` (Franka's modified DH table, the datasheet joint limits), so
-the simulated arm and the planner agree to rounding. Trajectories are tracked at 240 Hz by joint
-drives with the planned velocities fed forward; the gripper's fingers are prismatic joints driven
-towards the commanded width, a grasp beyond it (they keep squeezing). Cubes move only by contact:
-a cube is carried when the fingers close on it and friction holds it.
+Cubes are rigid boxes of the cell's cube edge on a table; the Franka Panda is built from
+``pickgraph.plugins.motion.kinematics`` (Franka's modified DH table, the datasheet joint limits, and
+Franka's published collision model: a capsule or two per link, one across the hand, four boxes
+per finger), so the simulated arm and the planner's clearance check share one model. Every link,
+the hand and the fingers collide with the cubes and the table (not with each other), so a motion
+that touches a cube other than the one it picks moves it, as it would in the world; the report of
+``execute`` names every such cube (``knocked``). Trajectories are tracked at 240 Hz by joint drives
+with the planned velocities fed forward; the fingers are prismatic joints driven towards the
+commanded width, a grasp beyond it (they keep squeezing), and a cube moves only by contact.
 
-Physics only, no renderer (SAPIEN needs a Vulkan device to draw): pictures of this cell come from
-``pickgraph.plugins.sim.camera``. Only the finger pads have collision shapes: the motion plugin plans
-the fingertips' path and nothing else (no arm or palm clearance), and a Franka hand, 20 cm across,
-would sweep neighbouring stacks of the generated tasks, 5 cm apart. Measured working values
-(friction, masses, drive gains) are those of ../shared/notes/sapien.md.
+Pictures (``picture``): with ``render=True`` SAPIEN's renderer draws the fixed and wrist cameras of
+the cell description (colour, and depth from the camera-frame position); the goal markers are
+hidden from every picture of the current scene (a semi-transparent marker still writes depth). On
+a machine without a Vulkan device (SAPIEN's software renderer needs Mesa >= 24.3) the cell falls
+back to the ray caster of ``pickgraph.plugins.sim.camera``, logs it and says so in ``renderer``.
+The first picture of a process costs 10-20 s (SAPIEN computes a lookup table once per process);
+later ones ~0.1-0.2 s at 640x480.
+
+Faults, seeded by ``fault_seed``: ``knock()`` pushes the top cube of a stack off it; ``drop_next()``
+makes the next ``execute`` open the fingers halfway through the move between grasp and release.
+Measured working values (friction, masses, drive gains) are those of ../shared/notes/sapien.md.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import tempfile
 import warnings
@@ -26,26 +36,30 @@ from typing import Any
 import numpy as np
 
 from pickgraph.plugins.motion.kinematics import (
+    CAPSULES,
     DH_A,
     DH_ALPHA,
     DH_D,
+    FINGER_BOXES,
+    FINGER_JOINT_Z,
+    FINGER_TRAVEL,
     FLANGE_D,
     HAND_TCP_D,
     HAND_YAW,
     Q_MAX,
     Q_MIN,
 )
+from pickgraph.plugins.sim.camera import RayCastCamera
 from pickgraph.plugins.sim.kinematic import READY_Q
-from pickgraph.proto.messages import EntityMsg, SceneGraph
+from pickgraph.proto.cell import CameraSpec, CellDescription, pose_matrix
+from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.messages import EntityMsg, Pose, SceneGraph
 from pickgraph.proto.motion import ExecutionReport, JointTrajectory
-from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
+
+log = logging.getLogger(__name__)
 
 TIMESTEP_S = 1 / 240
-FINGER_JOINT_Z = 0.0584
-"""Where the finger joints sit along the hand's z axis (Franka's hand)."""
-FINGER_TRAVEL = 0.04
 CUBE_MASS_KG = 0.008
-CUBE_DENSITY = CUBE_MASS_KG / CUBE_EDGE_M**3
 CUBE_FRICTION = 1.0
 FINGER_FRICTION = 2.0
 ARM_DRIVE = (1e4, 1e3, 1e3)  # stiffness, damping, force limit
@@ -53,8 +67,17 @@ FINGER_DRIVE = (1e3, 1e2, 100.0)
 SQUEEZE_M = 0.01
 """A grasp drives each finger this far past the cube's faces, so that it keeps pressing."""
 SETTLE_STEPS = 60
-CARRIED_M = 0.5 * CUBE_EDGE_M
-"""A cube that ends this far from where it started was carried."""
+MOVED_M = 0.003
+"""A cube that ends farther than this from where it started was moved."""
+TABLE_X_M = (0.15, 1.05)
+TABLE_Y_M = (-0.55, 0.55)
+"""The table top's extent: in front of the robot, whose base stands below the table top."""
+ROBOT_COLLISION_ID = 1
+"""Robot shapes share this id and an ignore bit: the links do not collide with each other (Franka's
+capsules of neighbouring links overlap), but they do with the cubes and the table."""
+KNOCK_SPEED_M_S = 0.8
+CV_TO_SAPIEN_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+"""Columns: SAPIEN's camera axes (x forward, y left, z up) in OpenCV's (x right, y down, z forward)."""
 
 
 def _inertial(mass: float = 1.0) -> str:
@@ -64,9 +87,35 @@ def _inertial(mass: float = 1.0) -> str:
     )
 
 
+_CAPSULE_RPY = {"x": f"0 {math.pi / 2} 0", "y": f"{-math.pi / 2} 0 0", "z": "0 0 0"}
+"""URDF capsules lie along z: these turn z onto the link axis a capsule lies along."""
+
+
+def _collisions(link: str) -> str:
+    shapes = []
+    for capsule in CAPSULES:
+        if capsule.link == link:
+            shapes.append(
+                f'<collision><origin xyz="{" ".join(map(str, capsule.centre))}" '
+                f'rpy="{_CAPSULE_RPY[capsule.axis]}"/><geometry><capsule radius="{capsule.radius}" '
+                f'length="{capsule.length}"/></geometry></collision>'
+            )
+    for box in FINGER_BOXES:
+        if box.link == link:
+            size = " ".join(str(2 * h) for h in box.half_size)
+            shapes.append(
+                f'<collision><origin xyz="{" ".join(map(str, box.centre))}" rpy="{box.roll} 0 0"/>'
+                f'<geometry><box size="{size}"/></geometry></collision>'
+            )
+    return "".join(shapes)
+
+
 def panda_urdf() -> str:
-    """The Panda as URDF: joint i's origin is RotX(alpha) TransX(a) TransZ(d) of the modified DH row."""
-    links = [f'<link name="panda_link{i}">{_inertial()}</link>' for i in range(8)]
+    """The Panda as URDF: joint i's origin is RotX(alpha) TransX(a) TransZ(d) of the modified DH row,
+    and every link carries its shapes of ``kinematics``' collision model."""
+    links = [
+        f'<link name="panda_link{i}">{_inertial()}{_collisions(f"panda_link{i}")}</link>' for i in range(8)
+    ]
     joints = []
     for i in range(7):
         a, d, alpha = DH_A[i], DH_D[i], DH_ALPHA[i]
@@ -77,69 +126,179 @@ def panda_urdf() -> str:
             f'<origin xyz="{xyz}" rpy="{alpha} 0 0"/><axis xyz="0 0 1"/>'
             f'<limit lower="{Q_MIN[i]}" upper="{Q_MAX[i]}" effort="87" velocity="2.6"/></joint>'
         )
-    links.append(f'<link name="panda_hand">{_inertial(0.7)}</link>')
+    links.append(f'<link name="panda_hand">{_inertial(0.7)}{_collisions("panda_hand")}</link>')
     joints.append(
         '<joint name="panda_hand_joint" type="fixed"><parent link="panda_link7"/><child link="panda_hand"/>'
         f'<origin xyz="0 0 {FLANGE_D}" rpy="0 0 {HAND_YAW}"/></joint>'
     )
-    pad_z = HAND_TCP_D - FINGER_JOINT_Z  # pads centred on the tool centre point
-    for k, side in (("left", 1.0), ("right", -1.0)):
-        pad = (
-            f'<collision><origin xyz="0 {side * 0.004} {pad_z}"/>'
-            '<geometry><box size="0.02 0.008 0.02"/></geometry></collision>'
-        )
-        links.append(f'<link name="panda_finger_{k}">{_inertial(0.05)}{pad}</link>')
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        name = f"panda_finger_{side}"
+        links.append(f'<link name="{name}">{_inertial(0.05)}{_collisions(name)}</link>')
         joints.append(
-            f'<joint name="panda_finger_joint_{k}" type="prismatic"><parent link="panda_hand"/>'
-            f'<child link="panda_finger_{k}"/><origin xyz="0 0 {FINGER_JOINT_Z}"/>'
-            f'<axis xyz="0 {side} 0"/><limit lower="0" upper="{FINGER_TRAVEL}" effort="100" velocity="0.2"/>'
+            f'<joint name="panda_finger_joint_{side}" type="prismatic"><parent link="panda_hand"/>'
+            f'<child link="{name}"/><origin xyz="0 0 {FINGER_JOINT_Z}"/>'
+            f'<axis xyz="0 {sign} 0"/><limit lower="0" upper="{FINGER_TRAVEL}" effort="100" velocity="0.2"/>'
             "</joint>"
         )
     return f'<robot name="panda">{"".join(links)}{"".join(joints)}</robot>'
 
 
+def _linear(rgb: tuple[int, int, int]) -> list[float]:
+    """sRGB 0..255 to linear 0..1 (the renderer's materials are linear)."""
+    encoded = np.asarray(rgb, dtype=float) / 255.0
+    linear = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    return [*linear.tolist(), 1.0]
+
+
+def _srgb(linear: np.ndarray) -> np.ndarray:
+    linear = np.clip(linear, 0.0, 1.0)
+    encoded = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    return np.round(encoded * 255.0).astype(np.uint8)
+
+
+@dataclass
+class _Cube:
+    id: str
+    type: int
+    actor: Any
+
+
 @dataclass
 class SapienCell:
-    """Entry point ``sapien`` of ``pickgraph.sim``; options: ``table_z``, ``start_q``."""
+    """Entry point ``sapien`` of ``pickgraph.sim``; options: ``cell`` (a ``CellDescription``: cube
+    edge, table, palette, cameras), ``table_z`` (overrides the cell's), ``start_q``, ``render``
+    (pictures through SAPIEN's renderer, else ray-cast), ``fault_seed``."""
 
-    table_z: float = TABLE_Z_M
+    cell: CellDescription = field(default_factory=CellDescription.default)
+    table_z: float | None = None
     start_q: tuple[float, ...] = READY_Q
+    render: bool = False
+    fault_seed: int = 0
+    renderer: str = field(default="none", init=False)
+    """What draws the pictures: ``sapien``, or ``raycast`` (no renderer asked for, or no Vulkan device)."""
     _scene: Any = None
     _robot: Any = None
-    _cubes: dict[str, tuple[int, Any]] = field(default_factory=dict)
+    _cubes: list[_Cube] = field(default_factory=list)
     _goals: list[EntityMsg] = field(default_factory=list)
+    _markers: list[Any] = field(default_factory=list)
+    _cameras: dict[str, Any] = field(default_factory=dict)
+    _drop_next: bool = False
+    _rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.fault_seed)
+        if self.table_z is None:
+            self.table_z = self.cell.table_z_m
+
+    @property
+    def edge(self) -> float:
+        return self.cell.cube_edge_m
 
     def reset(self, task: SceneGraph) -> None:
         with warnings.catch_warnings():  # "no system libvulkan": physics needs none
             warnings.simplefilter("ignore")
             import sapien
 
-        scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+        scene = self._new_scene(sapien)
         scene.set_timestep(TIMESTEP_S)
+        assert self.table_z is not None
         table = scene.create_actor_builder()
-        table.add_box_collision(half_size=[1.0, 1.0, 0.05])
-        table.build_static(name="table").set_pose(sapien.Pose([0.5, 0.0, self.table_z - 0.05]))
+        half = [0.5 * (TABLE_X_M[1] - TABLE_X_M[0]), 0.5 * (TABLE_Y_M[1] - TABLE_Y_M[0]), 0.05]
+        centre = [
+            0.5 * (TABLE_X_M[0] + TABLE_X_M[1]),
+            0.5 * (TABLE_Y_M[0] + TABLE_Y_M[1]),
+            self.table_z - 0.05,
+        ]
+        table.add_box_collision(half_size=half)
+        if self.renderer == "sapien":
+            table.add_box_visual(
+                half_size=half, material=sapien.render.RenderMaterial(base_color=_linear(self.cell.table_rgb))
+            )
+        table.build_static(name="table").set_pose(sapien.Pose(centre))
         material = scene.create_physical_material(CUBE_FRICTION, CUBE_FRICTION, 0.0)
-        self._cubes = {}
+        density = CUBE_MASS_KG / self.edge**3
+        self._cubes = []
         for e in task.entities:
             if e.kind != "object":
                 continue
             builder = scene.create_actor_builder()
-            builder.add_box_collision(
-                half_size=[CUBE_EDGE_M / 2] * 3, material=material, density=CUBE_DENSITY
-            )
+            builder.add_box_collision(half_size=[self.edge / 2] * 3, material=material, density=density)
+            if self.renderer == "sapien":
+                builder.add_box_visual(
+                    half_size=[self.edge / 2] * 3, material=self._cube_material(sapien, e.type)
+                )
             actor = builder.build(name=e.id)
             actor.set_pose(sapien.Pose(list(e.position), list(e.orientation)))
-            self._cubes[e.id] = (e.type, actor)
+            self._cubes.append(_Cube(e.id, e.type, actor))
         self._goals = [e for e in task.entities if e.kind == "goal"]
+        self._markers = []
+        if self.renderer == "sapien":
+            for goal in self._goals:  # drawn only in pictures of the goal configuration
+                builder = scene.create_actor_builder()
+                builder.add_box_visual(
+                    half_size=[self.edge / 2] * 3, material=self._cube_material(sapien, goal.type)
+                )
+                marker = builder.build_kinematic(name=f"goal {goal.id}")
+                marker.set_pose(sapien.Pose(list(goal.position), list(goal.orientation)))
+                self._markers.append(marker)
         self._robot = self._load_robot(scene)
         self._scene = scene
+        self._cameras = self._add_cameras(sapien, scene) if self.renderer == "sapien" else {}
         for _ in range(SETTLE_STEPS):
             scene.step()
+
+    def _new_scene(self, sapien: Any) -> Any:
+        """A scene with physics, and with SAPIEN's renderer when pictures are asked for and a
+        Vulkan device is there; otherwise pictures are ray-cast (and the log says why)."""
+        physics = sapien.physx.PhysxCpuSystem()
+        if not self.render:
+            self.renderer = "raycast"
+            return sapien.Scene([physics])
+        try:
+            scene = sapien.Scene([physics, sapien.render.RenderSystem()])
+        except RuntimeError as error:  # "failed to find a rendering device"
+            if self.renderer != "raycast":
+                log.warning("sapien cell: no Vulkan rendering device (%s); pictures are ray-cast", error)
+            self.renderer = "raycast"
+            return sapien.Scene([physics])
+        self.renderer = "sapien"
+        scene.set_ambient_light([0.45, 0.45, 0.45])
+        scene.add_directional_light([0.3, 0.2, -1.0], [0.6, 0.6, 0.6], shadow=True)
+        return scene
+
+    def _cube_material(self, sapien: Any, cube_type: int) -> Any:
+        palette = self.cell.colours
+        return sapien.render.RenderMaterial(
+            base_color=_linear(palette[cube_type % len(palette)]), roughness=0.6, metallic=0.0
+        )
+
+    def _add_cameras(self, sapien: Any, scene: Any) -> dict[str, Any]:
+        """SAPIEN cameras for the cell description's: pinhole intrinsics as given (SAPIEN counts
+        pixel centres half a pixel off OpenCV, hence the +0.5), OpenCV axes turned into SAPIEN's."""
+        hand = next(link for link in self._robot.links if link.name == "panda_hand")
+        cameras = {}
+        for spec in self.cell.cameras:
+            k = spec.intrinsics
+            fovy = 2 * math.atan(spec.height / (2 * k.fy))
+            rotation = _pose_matrix(spec.mount_pose if spec.is_wrist else spec.pose)
+            rotation[:3, :3] = rotation[:3, :3] @ CV_TO_SAPIEN_CAMERA
+            pose = sapien.Pose(rotation)
+            if spec.is_wrist:
+                camera = scene.add_mounted_camera(
+                    spec.name, hand.entity, pose, spec.width, spec.height, fovy, 0.01, 10.0
+                )
+            else:
+                camera = scene.add_camera(spec.name, spec.width, spec.height, fovy, 0.01, 10.0)
+                camera.entity.set_pose(pose)
+            camera.set_focal_lengths(k.fx, k.fy)
+            camera.set_principal_point(k.cx + 0.5, k.cy + 0.5)
+            cameras[spec.name] = camera
+        return cameras
 
     def _load_robot(self, scene: Any) -> Any:
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
+        loader.collision_is_visual = self.renderer == "sapien"
         for side in ("left", "right"):
             loader.set_link_material(f"panda_finger_{side}", FINGER_FRICTION, FINGER_FRICTION, 0.0)
         with tempfile.TemporaryDirectory() as scratch:
@@ -148,6 +307,9 @@ class SapienCell:
             robot = loader.load(str(path))
         for link in robot.links:
             link.disable_gravity = True  # the drives hold the arm; gravity would make it sag
+            for shape in link.get_collision_shapes():
+                groups = shape.get_collision_groups()
+                shape.set_collision_groups([groups[0], groups[1], groups[2] | 1, ROBOT_COLLISION_ID])
         start = [*self.start_q, FINGER_TRAVEL, FINGER_TRAVEL]
         robot.set_qpos(np.array(start))
         for joint, target in zip(robot.active_joints, start, strict=True):
@@ -161,13 +323,13 @@ class SapienCell:
 
     def observe(self) -> SceneGraph:
         entities = []
-        for cube_id, (cube_type, actor) in self._cubes.items():
-            pose = actor.pose
+        for cube in self._cubes:
+            pose = cube.actor.pose
             entities.append(
                 EntityMsg(
-                    id=cube_id,
+                    id=cube.id,
                     kind="object",
-                    type=cube_type,
+                    type=cube.type,
                     position=tuple(float(v) for v in pose.p),  # type: ignore[arg-type]
                     orientation=tuple(float(v) for v in pose.q),  # type: ignore[arg-type]
                 )
@@ -178,9 +340,32 @@ class SapienCell:
     def joint_positions(self) -> list[float]:
         return [float(q) for q in self._robot.get_qpos()[:7]]
 
+    def link_pose(self, name: str) -> Pose:
+        """The world pose of one of the robot's links (a wrist camera's mount)."""
+        link = next(link for link in self._robot.links if link.name == name)
+        pose = link.entity_pose
+        return Pose(position=tuple(float(v) for v in pose.p), orientation=tuple(float(v) for v in pose.q))  # type: ignore[arg-type]
+
+    def _tcp(self) -> np.ndarray:
+        hand = self.link_pose("panda_hand")
+        return _pose_matrix(hand) @ np.array([0.0, 0.0, HAND_TCP_D, 1.0])
+
+    def _between_fingers(self) -> _Cube | None:
+        """The cube whose centre is within half an edge of the tool centre point (sideways) and an
+        edge along the fingers, if any: the one the fingers hold."""
+        tcp = self._tcp()[:3]
+        best, best_distance = None, math.inf
+        for cube in self._cubes:
+            offset = np.asarray(cube.actor.pose.p) - tcp
+            if np.linalg.norm(offset[:2]) < 0.5 * self.edge and abs(offset[2]) < self.edge:
+                distance = float(np.linalg.norm(offset))
+                if distance < best_distance:
+                    best, best_distance = cube, distance
+        return best
+
     def execute(self, trajectory: JointTrajectory) -> ExecutionReport:
         arm, fingers = self._robot.active_joints[:7], self._robot.active_joints[7:]
-        start = {cube_id: np.array(actor.pose.p) for cube_id, (_, actor) in self._cubes.items()}
+        start = {cube.id: np.array(cube.actor.pose.p) for cube in self._cubes}
         steps = math.ceil(trajectory.duration / TIMESTEP_S) + SETTLE_STEPS
         # Every step's targets at once: the plan sampled at the physics rate, held at its end.
         t = np.minimum(np.arange(steps) * TIMESTEP_S, trajectory.duration)
@@ -190,33 +375,127 @@ class SapienCell:
         qd = np.stack([np.interp(t, times, velocities[:, k]) for k in range(len(arm))], axis=1)
         commands = sorted(trajectory.gripper, key=lambda c: c.t)
         fingers_at = [command.width / 2 - (SQUEEZE_M if command.force else 0.0) for command in commands]
-        due = np.searchsorted([c.t for c in commands], t, side="right") - 1  # latest command, or -1
+        command_times = [c.t for c in commands]
+        due = np.searchsorted(command_times, t, side="right") - 1  # latest command, or -1
+        closes = [c.t for c in commands if c.force is not None]
+        opens_after = [c.t for c in commands if c.force is None and closes and c.t > closes[0]]
+        # The grasped cube is the one between the fingers once they have closed; the carried one
+        # is the one still between them when they open.
+        grasp_step = math.ceil(closes[0] / TIMESTEP_S) + SETTLE_STEPS if closes else None
+        release_step = math.floor(opens_after[0] / TIMESTEP_S) if opens_after else steps - 1
+        drop_step = None
+        if self._drop_next and grasp_step is not None:
+            drop_step = (grasp_step + release_step) // 2
+            self._drop_next = False
+        grasped = carried = None
         for step in range(steps):
             for k, joint in enumerate(arm):
                 joint.set_drive_target(float(q[step, k]))
                 joint.set_drive_velocity_target(float(qd[step, k]))
-            if due[step] >= 0:
+            if drop_step is not None and step >= drop_step and step < release_step:
+                for joint in fingers:
+                    joint.set_drive_target(FINGER_TRAVEL)
+            elif due[step] >= 0:
                 for joint in fingers:
                     joint.set_drive_target(fingers_at[due[step]])
+            if step == grasp_step:
+                grasped = self._between_fingers()
+            if step == release_step and grasped is not None:
+                carried = grasped if self._between_fingers() is grasped else None
             self._scene.step()
         moved = {
-            cube_id: np.array(actor.pose.p)
-            for cube_id, (_, actor) in self._cubes.items()
-            if np.linalg.norm(np.array(actor.pose.p) - start[cube_id]) > CARRIED_M
+            cube.id: np.array(cube.actor.pose.p)
+            for cube in self._cubes
+            if np.linalg.norm(np.array(cube.actor.pose.p) - start[cube.id]) > MOVED_M
         }
-        if not moved:
-            return ExecutionReport(duration_s=trajectory.duration, message="no cube was carried")
-        carried = max(moved, key=lambda c: float(np.linalg.norm(moved[c] - start[c])))
-        message = (
-            "" if len(moved) == 1 else f"other cubes moved too: {', '.join(sorted(set(moved) - {carried}))}"
-        )
+        knocked = sorted(set(moved) - {grasped.id if grasped else ""})
+        notes = []
+        if grasped is None:
+            notes.append("no cube was carried")
+        elif carried is None:
+            notes.append(f"cube {grasped.id} was dropped")
+        if knocked:
+            notes.append(f"knocked: {', '.join(knocked)}")
+        released_at = None
+        if carried is not None:
+            released_at = tuple(float(v) for v in carried.actor.pose.p)
         return ExecutionReport(
-            carried=carried,
-            released_at=tuple(float(v) for v in moved[carried]),  # type: ignore[arg-type]
+            carried=carried.id if carried else None,
+            knocked=knocked,
+            released_at=released_at,  # type: ignore[arg-type]
             duration_s=trajectory.duration,
-            message=message,
+            message="; ".join(notes),
         )
+
+    # --- faults ---------------------------------------------------------------------------------
+
+    def knock(self) -> list[str]:
+        """Push the top cube of a stack (chosen by the seeded generator) off it, sideways at
+        ``KNOCK_SPEED_M_S``, and let everything settle; returns the cubes that moved."""
+        import sapien
+
+        tops = [cube for cube in self._cubes if self._on_a_cube(cube) and not self._covered(cube)]
+        if not tops:
+            return []
+        start = {cube.id: np.array(cube.actor.pose.p) for cube in self._cubes}
+        victim = tops[int(self._rng.integers(len(tops)))]
+        angle = float(self._rng.uniform(0.0, 2 * math.pi))
+        body = victim.actor.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.set_linear_velocity([KNOCK_SPEED_M_S * math.cos(angle), KNOCK_SPEED_M_S * math.sin(angle), 0.0])
+        for _ in range(4 * SETTLE_STEPS):
+            self._scene.step()
+        return [c.id for c in self._cubes if np.linalg.norm(np.array(c.actor.pose.p) - start[c.id]) > MOVED_M]
+
+    def drop_next(self) -> None:
+        """Make the next ``execute`` open the fingers halfway between grasp and release."""
+        self._drop_next = True
+
+    def _on_a_cube(self, cube: _Cube) -> bool:
+        assert self.table_z is not None
+        return float(cube.actor.pose.p[2]) > self.table_z + 1.5 * self.edge
+
+    def _covered(self, cube: _Cube) -> bool:
+        p = np.asarray(cube.actor.pose.p)
+        return any(
+            other is not cube
+            and np.linalg.norm(np.asarray(other.actor.pose.p)[:2] - p[:2]) < self.edge
+            and 0.0 < float(other.actor.pose.p[2]) - p[2] < 1.5 * self.edge
+            for other in self._cubes
+        )
+
+    # --- pictures -------------------------------------------------------------------------------
+
+    def picture(self, camera: str = "fixed", goal: bool = False) -> RgbdFrame:
+        """A colour and depth picture from the cell's camera ``camera``: of the cubes as they are,
+        or (``goal``) of the goal configuration, the cubes hidden and the goals drawn as cubes."""
+        spec = self.cell.camera(camera)
+        link_pose = self.link_pose(spec.mount_link) if spec.mount_link else None
+        if self.renderer != "sapien":
+            graph = self.goal_configuration() if goal else self.observe()
+            return RayCastCamera.of(self.cell, camera, link_pose).render(graph)
+        return self._rendered(spec, link_pose, goal)
+
+    def _rendered(self, spec: CameraSpec, link_pose: Pose | None, goal: bool) -> RgbdFrame:
+        import sapien
+
+        for actors, shown in ((self._markers, goal), ([c.actor for c in self._cubes], not goal)):
+            for actor in actors:
+                actor.find_component_by_type(sapien.render.RenderBodyComponent).visibility = float(shown)
+        self._scene.update_render()
+        camera = self._cameras[spec.name]
+        camera.take_picture()
+        colour = _srgb(np.asarray(camera.get_picture("Color"))[..., :3])
+        position = np.asarray(camera.get_picture("Position"))
+        depth_m = np.maximum(-position[..., 2], 0.0)  # the background's position is 0: no depth
+        depth = np.round(depth_m * 1000.0).clip(0, 65535).astype(np.uint16)
+        return RgbdFrame(colour=colour, depth=depth, camera=spec.camera_info(link_pose), depth_unit_m=0.001)
 
     def close(self) -> None:
         self._scene = self._robot = None
-        self._cubes = {}
+        self._cubes = []
+        self._markers = []
+        self._cameras = {}
+
+
+def _pose_matrix(pose: Pose | None) -> np.ndarray:
+    return np.eye(4) if pose is None else pose_matrix(pose)
