@@ -21,8 +21,10 @@ TRAIN_TARGET_S = 600.0
 def bench_decisions(model: str | None, scenes: int, repeats: int, threads: int) -> None:
     from pickgraph.policy.generator import TaskSpec, sample_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.threads import configure_threads
 
-    planner = Planner.load(model, threads=threads)
+    configure_threads(threads)
+    planner = Planner.load(model)
     rng = np.random.default_rng(0)
     spec = TaskSpec(type_slots=planner.n_types, types=(4, 4), objects=(18, 18), region="anywhere")
     tasks = [sample_task(spec, rng) for _ in range(scenes)]

@@ -9,7 +9,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from pickgraph.policy.features import feature_size
+from pickgraph.policy.features import feature_size, reachable_column
 from pickgraph.policy.layers import CONVOLUTIONS
 
 
@@ -22,6 +22,10 @@ class PolicyConfig(BaseModel):
     conv: Literal["sage", "gat"] = "sage"
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
+    reachability_input: bool = Field(
+        True,
+        description="False: both GNNs are blind to the reachability feature (the paper's V-D ablation)",
+    )
 
 
 class NodeClassifier(nn.Module):
@@ -33,6 +37,20 @@ class NodeClassifier(nn.Module):
         sizes = [feature_size(config.n_types)] + [config.hidden] * config.layers
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
+        if not config.reachability_input:
+            self._ignore_input(sizes[0], reachable_column(config.n_types))
+
+    def _ignore_input(self, in_features: int, column: int) -> None:
+        """Make the first layer blind to one input feature: its weight columns are zero and get no
+        gradient (so Adam never moves them). Removing the feature this way keeps the input layout,
+        so every forward path (torch, the planner's numpy one) and every model file stays as it is."""
+        for weight in self.convs[0].parameters():
+            if weight.ndim == 2 and weight.shape[1] == in_features:
+                keep = torch.ones_like(weight)
+                keep[:, column] = 0.0
+                with torch.no_grad():
+                    weight.mul_(keep)
+                weight.register_hook(lambda grad, keep=keep: grad * keep)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Logits [B, M] for features [B, M, 2N+9] and node mask [B, M]."""
