@@ -63,12 +63,15 @@ class CountingSlowPlanner:
     def __init__(self, planner):
         self._planner = planner
         self.scenes = 0
+        self.started = threading.Event()
+        """Set when a batch reaches the planner: a test waits on it rather than guessing a delay."""
 
     def __getattr__(self, name):
         return getattr(self._planner, name)
 
     def decide_batch(self, scenes, *args, **kwargs):
         self.scenes += len(scenes)
+        self.started.set()
         time.sleep(0.3)
         return self._planner.decide_batch(scenes, *args, **kwargs)
 
@@ -81,7 +84,7 @@ def test_expired_work_is_dropped_unplanned(service_factory, planner, raw):
     first: list[object] = []
     worker = threading.Thread(target=lambda: first.append(get(key, _request())))
     worker.start()
-    time.sleep(0.1)  # the first request is in the planner now
+    assert slow.started.wait(5)  # the first request is in the planner now
     # This client waits 0.15 s: by the time the planner is free (~0.2 s later) nobody waits any more.
     # (It listens for 2 s here, to see what the service did with its request.)
     kind, error = get(key, _request(), deadline_attachment(0.15), timeout=2.0)
@@ -105,12 +108,17 @@ def test_the_client_sends_its_deadline(service_factory, planner):
     service = service_factory(planner_override=slow, max_batch=1, instance="slow")
     with client_for(service, timeout=3.0) as patient, client_for(service, timeout=0.15, retries=0) as hasty:
         patient.decide(example_scene())  # connected, and the planner warm
+        slow.started.clear()
         busy = threading.Thread(target=patient.decide, args=(example_scene(),))
         busy.start()
-        time.sleep(0.05)
+        assert slow.started.wait(5)  # the planner is busy for the next 0.3 s
         with pytest.raises(PickgraphError) as gave_up:
             hasty.decide(example_scene())
         busy.join(5)
+        for _ in range(100):  # the expired job is dropped when the worker reaches it
+            if service.stats.errors.get("expired"):
+                break
+            time.sleep(0.02)
     assert gave_up.value.code == "timeout"
     assert service.stats.errors.get("expired") == 1 and slow.scenes == 2
 
