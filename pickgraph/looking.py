@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pickgraph.plugins.perception.fusion import FusedScene, fuse
+from pickgraph.plugins.perception.fusion import FusedScene, ViewsDisagree, fuse
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading
 from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
 from pickgraph.proto.frames import RgbdFrame
@@ -128,8 +128,14 @@ def look_again(
                 continue
             taken += 1
             name = f"{camera}#{taken}"
-            readings.append((name, perception.read(frame)))
-            result.scene = fuse(readings, edge)
+            reading = (name, perception.read(frame))
+            try:
+                fused = fuse([*readings, reading], edge)
+            except ViewsDisagree as exc:  # a picture that cannot be of this instant is left out
+                result.looks.append(f"{name}: looked {where}: left out, {exc}")
+                continue
+            readings.append(reading)
+            result.scene = fused
             result.doubts = doubts_of(result.scene, expected)
             result.looks.append(
                 f"{name}: looked {where}: {len(result.scene.cubes)} cubes, {len(result.doubts)} in doubt"
