@@ -50,6 +50,22 @@ class PickgraphError(ProtocolError, RuntimeError):
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
 
 
+View = tuple[RgbdFrame, str | None, m.Pose | None]
+"""One picture of a frame set: the frame, the name of the service's cell camera that took it (None:
+the frame's own camera is sent), and for a wrist camera the world pose of its link."""
+
+
+def _source(
+    writer: FrameWriter, source: m.SceneGraph | RgbdFrame | list[View] | None
+) -> m.SceneGraph | m.FrameHeader | m.FrameSet | None:
+    """A request's scene source: graphs as they are, frames and views as headers of ``writer``'s blobs."""
+    if isinstance(source, RgbdFrame):
+        return writer.add(source)
+    if isinstance(source, list):
+        return m.FrameSet(frames=[writer.add(frame, name, pose) for frame, name, pose in source])
+    return source
+
+
 class PickgraphClient:
     """One zenoh session to a fleet of planner instances; close it (or use ``with``)."""
 
@@ -169,8 +185,8 @@ class PickgraphClient:
         self,
         scene: m.SceneGraph | None = None,
         *,
-        goal: m.SceneGraph | RgbdFrame | None = None,
-        current: m.SceneGraph | RgbdFrame | None = None,
+        goal: m.SceneGraph | RgbdFrame | list[View] | None = None,
+        current: m.SceneGraph | RgbdFrame | list[View] | None = None,
         guard: bool | None = None,
         scores: bool = True,
         set_aside: bool = True,
@@ -179,9 +195,10 @@ class PickgraphClient:
     ) -> m.DecideReply:
         """Which object to pick and where to put it: ``scene`` alone, or ``goal`` with ``current``.
         ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed;
-        ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids."""
+        ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids.
+        ``goal`` and ``current`` may each be a scene graph, a frame, or several views of one instant."""
         writer = FrameWriter()
-        sources = [writer.add(s) if isinstance(s, RgbdFrame) else s for s in (goal, current)]
+        sources = [_source(writer, s) for s in (goal, current)]
         request = m.DecideRequest(
             scene=scene,
             goal=sources[0],
@@ -189,7 +206,7 @@ class PickgraphClient:
             options=m.DecideOptions(guard=guard, scores=scores, set_aside=set_aside, avoid=avoid or []),
             request_id=request_id,
         )
-        if any(isinstance(s, RgbdFrame) for s in (goal, current)):
+        if any(isinstance(s, RgbdFrame | list) for s in (goal, current)):
             return self._call("decide", writer.encode(request), FRAMES_ENCODING, m.DecideReply)
         return self._call("decide", request.model_dump_json().encode(), JSON_ENCODING, m.DecideReply)
 
@@ -197,6 +214,13 @@ class PickgraphClient:
         """The scene graph the service's perception plugin sees in ``frame``."""
         writer = FrameWriter()
         request = m.PerceiveRequest(frame=writer.add(frame), request_id=request_id)
+        return self._call("perceive", writer.encode(request), FRAMES_ENCODING, m.PerceiveReply)
+
+    def perceive_views(self, views: list[View], request_id: str | None = None) -> m.PerceiveReply:
+        """One scene graph fused from several views of one instant; ``views`` in the reply says which
+        views saw each cube."""
+        writer = FrameWriter()
+        request = m.PerceiveRequest(frames=_source(writer, views), request_id=request_id)
         return self._call("perceive", writer.encode(request), FRAMES_ENCODING, m.PerceiveReply)
 
     def push_model(self, path: str | Path, instance: str) -> m.ModelReply:

@@ -474,17 +474,13 @@ def test_the_service_perceives_a_frame_set_naming_the_cells_wrist_camera(service
     """The fixed frame sends its camera; the wrist frame names the cell's wrist camera and gives its
     link's pose, and the service places it. The reply says which views saw each cube."""
     from pickgraph.looking import wrist_link_poses
-    from pickgraph.proto.transport import FRAMES_ENCODING
 
     service = service_factory(perception=HsvDepthPerception(n_types=5), instance="views")
     fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
     pose = wrist_link_poses(CellDescription.default(), "wrist", np.array([0.5, 0.0, 0.3]), 0.55)[0]
     wrist = wrist_picture(HIDDEN)("wrist", pose)
-    writer, frame_set = _frame_set_request([(fixed, None, None), (wrist, "wrist", pose)])
     with client_for(service) as client:
-        reply = client._call(
-            "perceive", writer.encode(m.PerceiveRequest(frames=frame_set)), FRAMES_ENCODING, m.PerceiveReply
-        )
+        reply = client.perceive_views([(fixed, None, None), (wrist, "wrist", pose)])
     assert_read_back(HIDDEN, reply.scene.entities, yaw_tol_deg=5.0)
     assert reply.views is not None and set(reply.views) == {e.id for e in reply.scene.entities}
     assert {"frames.frames.0", "wrist"} <= {v for seen_by in reply.views.values() for v in seen_by}
@@ -519,19 +515,13 @@ def test_the_service_refuses_frame_sets_that_cannot_be_one_instant(service_facto
 
 
 def test_the_service_decides_from_a_frame_set(service_factory):
-    from pickgraph.proto.transport import FRAMES_ENCODING
 
     service = service_factory(perception=HsvDepthPerception(n_types=5), instance="views")
     current = [cube("o0", 1, 0.40, -0.1, 0)]
     goal = m.SceneGraph(entities=[m.EntityMsg(id="g", kind="goal", type=1, position=(0.6, 0.1, 0.21))])
-    writer, frame_set = _frame_set_request([(NOISY.render(m.SceneGraph(entities=current)), None, None)] * 2)
+    view = (NOISY.render(m.SceneGraph(entities=current)), None, None)
     with client_for(service) as client:
-        reply = client._call(
-            "decide",
-            writer.encode(m.DecideRequest(goal=goal, current=frame_set)),
-            FRAMES_ENCODING,
-            m.DecideReply,
-        )
+        reply = client.decide(goal=goal, current=[view, view])  # two views of one instant
     assert reply.status == "ok" and reply.object is not None
     assert np.allclose(reply.object.position, current[0].position, atol=3e-3)
 
