@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.clearance_
 from pickgraph.plugins.motion import MotionError, PandaPickAndPlace, check_trajectory
 from pickgraph.plugins.motion.kinematics import READY
 from pickgraph.proto.geometry import yaw_quaternion
+from pickgraph.proto.messages import Pose
 from pickgraph.proto.motion import MotionRequest
 from tests.clearance_check import crowded_request, settled_clearance
 
@@ -149,15 +150,9 @@ def robot_time(args: argparse.Namespace) -> None:
             if decision.status != "ok" or decision.object is None or decision.target is None:
                 break
             position, orientation = decision.target
-            request = MotionRequest(
-                pick={"position": decision.object.position, "orientation": decision.object.orientation},
-                place={"position": position, "orientation": orientation},
-                joint_positions=cell.joint_positions,
-                gripper_width=0.08,
-                obstacles=[e.position for e in current.entities],
-                obstacle_orientations=[e.orientation for e in current.entities],
-                obstacle_ids=[e.id for e in current.entities],
-            )
+            picked = Pose(position=decision.object.position, orientation=decision.object.orientation)
+            put = Pose(position=position, orientation=orientation)
+            request = MotionRequest.among(picked, put, cell.joint_positions, current)
             start = time.perf_counter()
             try:
                 trajectory = motion.plan(request)

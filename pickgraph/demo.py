@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.policy.threads import configure_threads
     from pickgraph.proto.cell import CellDescription, CellError, load_cell
     from pickgraph.proto.frames import RgbdFrame
-    from pickgraph.proto.messages import AvoidMove, SceneGraph
+    from pickgraph.proto.messages import AvoidMove, Pose, SceneGraph
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.service.convert import graph_of
     from pickgraph.service.server import PlannerService
@@ -245,15 +245,9 @@ def run(args: argparse.Namespace) -> int:
                     break
                 assert reply.object is not None and reply.target is not None
                 where = reply.goal.id if reply.goal is not None else "the table (set aside)"
-                request = MotionRequest(
-                    pick={"position": reply.object.position, "orientation": reply.object.orientation},
-                    place={"position": reply.target.position, "orientation": reply.target.orientation},
-                    joint_positions=cell.joint_positions,
-                    gripper_width=0.08,
-                    obstacles=[e.position for e in around.entities],
-                    obstacle_orientations=[e.orientation for e in around.entities],
-                    obstacle_ids=[e.id for e in around.entities],
-                )
+                picked = Pose(position=reply.object.position, orientation=reply.object.orientation)
+                put = Pose(position=reply.target.position, orientation=reply.target.orientation)
+                request = MotionRequest.among(picked, put, cell.joint_positions, around)
                 t0 = time.perf_counter()
                 try:
                     trajectory = motion.plan(request)

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from pickgraph.proto.messages import Pose, QuaternionWXYZ, Vec3, _Message
+from pickgraph.proto.messages import Pose, QuaternionWXYZ, SceneGraph, Vec3, _Message
 
 # Reasons a backend refuses a request; stable strings clients may switch on.
 FailureCode = Literal[
@@ -83,6 +83,27 @@ class MotionRequest(_Message):
             if given and given != len(self.obstacles):
                 raise ValueError(f"{name} has {given} entries for {len(self.obstacles)} obstacles")
         return self
+
+    @classmethod
+    def among(
+        cls,
+        pick: Pose,
+        place: Pose,
+        joint_positions: list[float],
+        cubes: SceneGraph,
+        gripper_width: float = 0.08,
+    ) -> MotionRequest:
+        """Pick at ``pick`` and put at ``place`` with every cube of ``cubes`` (the picked one
+        included: the planner leaves out the cube it picks) an obstacle, yaw and id with it."""
+        return cls(
+            pick=pick.model_dump(),
+            place=place.model_dump(),
+            joint_positions=joint_positions,
+            gripper_width=gripper_width,
+            obstacles=[e.position for e in cubes.entities],
+            obstacle_orientations=[e.orientation for e in cubes.entities],
+            obstacle_ids=[e.id for e in cubes.entities],
+        )
 
 
 class GripperCommand(BaseModel):

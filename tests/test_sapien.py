@@ -213,6 +213,7 @@ def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
     move's cube is dropped on the way; the loop looks again each step and still fills every goal."""
     from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.proto.messages import Pose
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.service.convert import graph_of, scene_of_goal
 
@@ -233,15 +234,9 @@ def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
         if decision.status != "ok":
             break
         position, orientation = decision.target
-        request = MotionRequest(
-            pick={"position": decision.object.position, "orientation": decision.object.orientation},
-            place={"position": position, "orientation": orientation},
-            joint_positions=cell.joint_positions,
-            gripper_width=0.08,
-            obstacles=[e.position for e in current.entities],
-            obstacle_orientations=[e.orientation for e in current.entities],
-            obstacle_ids=[e.id for e in current.entities],
-        )
+        picked = Pose(position=decision.object.position, orientation=decision.object.orientation)
+        put = Pose(position=position, orientation=orientation)
+        request = MotionRequest.among(picked, put, cell.joint_positions, current)
         reports.append(cell.execute(motion.plan(request)))
     assert decision.status == "done"
     assert knocked and any("dropped" in report.message for report in reports)
