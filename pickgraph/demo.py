@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pickgraph.clients.client import PickgraphClient, PickgraphError
-    from pickgraph.looking import CellCameras
+    from pickgraph.looking import CellCameras, infer_placed
     from pickgraph.plugins import registry
     from pickgraph.plugins.perception.hsv import HsvDepthPerception
     from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
@@ -213,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
             f"task: {options.objects} cubes of {options.types} types, {len(goal.entities)} goals shown once"
         )
         set_asides, outlook = 0, None
+        placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         for step in range(1, 2 * options.objects + 2):  # a plan sets each cube aside at most once
             if options.fault and step == options.fault_step:
                 moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
@@ -223,7 +224,11 @@ def run(args: argparse.Namespace) -> int:
                 sight = eyes.see(current, expected)
                 _report(sight)
                 around = sight.result.scene.graph()
-                current = around if sight.looked_again else sight.frame
+                implied = infer_placed(around, expected, placed, description.cube_edge_m)
+                for cube in implied:
+                    print(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
+                around = around.model_copy(update={"entities": [*around.entities, *implied]})
+                current = around if sight.looked_again or implied else sight.frame
             avoid: list[AvoidMove] = []  # moves whose motion was refused at this step
             while True:
                 t0 = time.perf_counter()
@@ -272,6 +277,8 @@ def run(args: argparse.Namespace) -> int:
                 break
             plan_ms.append((time.perf_counter() - t0) * 1e3)
             done = cell.execute(trajectory)
+            if reply.action == "place":
+                placed.append((reply.object.type, reply.target.position))
             robot_s += done.duration_s
             set_asides += reply.action == "set_aside"
             note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"

@@ -23,7 +23,7 @@ from pickgraph.plugins.perception.fusion import FusedScene, ViewsDisagree, fuse
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading
 from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
 from pickgraph.proto.frames import RgbdFrame
-from pickgraph.proto.messages import Pose, SceneGraph
+from pickgraph.proto.messages import EntityMsg, Pose, SceneGraph
 
 TakePicture = Callable[[str, Pose], RgbdFrame | None]
 """(camera name, world pose of its link) -> the picture from there, or None where the arm cannot go."""
@@ -197,3 +197,31 @@ class CellCameras:
                 frame, LookResult(fuse([(fixed, self.perception.read(frame))], self.cell.cube_edge_m))
             )
         return Sight(frame, look_again(self.perception, [(fixed, frame)], take, expected, wrists[0].name))
+
+
+def infer_placed(
+    graph: SceneGraph,
+    expected: dict[int, int],
+    placed: list[tuple[int, tuple[float, float, float]]],
+    edge: float,
+) -> list[EntityMsg]:
+    """Cubes no view shows but the executed moves imply: for each type with fewer cubes seen than
+    ``expected``, the places cubes of that type were put at (``placed``, in order) where no seen cube
+    is, flagged ``inferred``, as many as are missing."""
+    seen = Counter(e.type for e in graph.entities)
+    positions = np.array([e.position for e in graph.entities]).reshape(-1, 3)
+    out: list[EntityMsg] = []
+    for t, want in sorted(expected.items()):
+        missing = want - seen[t]
+        for kind, where in placed:
+            if missing <= 0:
+                break
+            if kind != t:
+                continue
+            if len(positions) and np.linalg.norm(positions - np.asarray(where), axis=1).min() < edge / 2:
+                continue  # a cube is seen there
+            out.append(
+                EntityMsg(id=f"inferred{len(out)}", kind="object", type=t, position=where, inferred=True)
+            )
+            missing -= 1
+    return out

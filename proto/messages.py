@@ -109,6 +109,11 @@ class EntityMsg(_Model):
     type: StrictInt = Field(ge=0, le=1023)
     position: Vec3
     orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
+    inferred: bool = Field(
+        False,
+        description="no view showed this cube: the client inferred it from the goal configuration and "
+        "the moves it executed (r2); a decision on it says so",
+    )
 
 
 class SceneGraph(_Message):
@@ -287,6 +292,7 @@ class ChosenEntity(_Model):
     type: int
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
+    inferred: bool = Field(False, description="the request flagged this cube inferred, not seen (r2)")
 
 
 class TargetPose(_Model):

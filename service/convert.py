@@ -10,6 +10,7 @@ from pickgraph.proto.messages import (
     ChosenEntity,
     DecideOptions,
     DecideReply,
+    DecideRequest,
     EntityMsg,
     Outlook,
     SceneGraph,
@@ -57,11 +58,27 @@ def scene_of_goal(goal: SceneGraph, current: SceneGraph, edge: float = CUBE_EDGE
     return _scene(list(current.entities), list(goal.entities), edge, GOAL_ID_PREFIX)
 
 
-def _chosen(entity: Entity | None) -> ChosenEntity | None:
+def inferred_ids(request: DecideRequest) -> frozenset[str]:
+    """The ids (as the scene names them) of the cubes a request flags inferred, not seen."""
+    sources = [(request.scene, ""), (request.goal, GOAL_ID_PREFIX), (request.current, "")]
+    return frozenset(
+        prefix + e.id
+        for source, prefix in sources
+        if isinstance(source, SceneGraph)
+        for e in source.entities
+        if e.inferred
+    )
+
+
+def _chosen(entity: Entity | None, inferred: frozenset[str]) -> ChosenEntity | None:
     if entity is None:
         return None
     return ChosenEntity(
-        id=entity.id, type=entity.type, position=entity.position, orientation=entity.orientation
+        id=entity.id,
+        type=entity.type,
+        position=entity.position,
+        orientation=entity.orientation,
+        inferred=entity.id in inferred,
     )
 
 
@@ -99,6 +116,7 @@ def reply_of(
     instance: str,
     scores: bool,
     set_aside: bool = True,
+    inferred: frozenset[str] = frozenset(),
     **fields: object,
 ) -> DecideReply:
     """The wire reply of a decision; a client that does not take set-asides (``set_aside`` false)
@@ -117,8 +135,8 @@ def reply_of(
     return DecideReply(
         status=decision.status,
         action=decision.action if decision.status == "ok" else None,
-        object=_chosen(decision.object),
-        goal=_chosen(decision.goal),
+        object=_chosen(decision.object, inferred),
+        goal=_chosen(decision.goal, inferred),
         target=target,
         outlook=_outlook(decision),
         object_scores=dict(decision.object_scores) if scores else {},

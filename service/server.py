@@ -38,7 +38,7 @@ from pickgraph.proto.plugins import PerceptionPlugin
 from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, METRICS_ENCODING, SHARED_ENDPOINTS
 from pickgraph.service import metrics
 from pickgraph.service.batching import Batcher
-from pickgraph.service.convert import avoid_of, reply_of
+from pickgraph.service.convert import avoid_of, inferred_ids, reply_of
 from pickgraph.service.jobs import Job
 from pickgraph.service.memory import LARGE_PAYLOAD_BYTES, TRIM_INTERVAL_S, release_freed_memory
 from pickgraph.service.models import ModelStore, check_compatible, write_model
@@ -322,6 +322,7 @@ class PlannerService:
                         instance=self.settings.instance,
                         scores=job.request.options.scores,
                         set_aside=job.request.options.set_aside,
+                        inferred=inferred_ids(job.request),
                         batch_size=len(jobs),
                         request_id=job.request.request_id,
                         timings_ms=timings,

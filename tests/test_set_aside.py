@@ -209,3 +209,22 @@ def test_the_service_avoids_the_moves_a_request_names(service_factory):
         refused = AvoidMove(object=first.object.id, goal=first.goal.id, reason="no_clearance: o9")
         second = client.decide(graph, avoid=[refused])
         assert second.object.id != first.object.id and "no_clearance: o9" in second.correction
+
+
+def test_a_cube_implied_by_the_executed_moves_is_inferred_and_flagged(service_factory):
+    """A cube the cameras miss (hidden) but the loop put into a goal is added, flagged inferred, and
+    a decision on it says so."""
+    from pickgraph.looking import infer_placed
+    from pickgraph.proto.messages import EntityMsg, SceneGraph
+    from tests.conftest import client_for
+
+    seen = SceneGraph(entities=[EntityMsg(id="c0", kind="object", type=1, position=(0.4, -0.1, 0.21))])
+    placed = [(0, (0.5, 0.1, 0.21)), (1, (0.4, -0.1, 0.21))]  # the type-1 one is seen where it was put
+    implied = infer_placed(seen, {0: 2, 1: 1}, placed, 0.02)
+    assert [(e.type, e.position, e.inferred) for e in implied] == [(0, (0.5, 0.1, 0.21), True)]
+    assert infer_placed(seen, {1: 1}, placed, 0.02) == []  # nothing missing: nothing invented
+    goal = SceneGraph(entities=[EntityMsg(id="g0", kind="goal", type=0, position=(0.6, 0.1, 0.21))])
+    hidden = EntityMsg(id="h", kind="object", type=0, position=(0.45, 0.05, 0.21), inferred=True)
+    with client_for(service_factory()) as client:
+        reply = client.decide(goal=goal, current=SceneGraph(entities=[hidden]))
+    assert reply.object.id == "h" and reply.object.inferred and not reply.goal.inferred
