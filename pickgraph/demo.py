@@ -21,6 +21,7 @@ poses around the stacks (``pickgraph.looking``), says what it did, and asks with
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import socket
 import sys
 import time
@@ -28,10 +29,12 @@ from collections import Counter
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 from pydantic_core import PydanticCustomError
 
 from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.messages import AvoidMove, DecideReply, SceneGraph
 
 MAX_DEMO_OBJECTS = 40
 """Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
@@ -112,6 +115,38 @@ def settings_of(args: argparse.Namespace) -> DemoSettings:
     return DemoSettings(**values(args, DemoSettings))
 
 
+@dataclasses.dataclass
+class HeldBack:
+    """Cubes taken out of their goal to clear the way for a refused move (the guard sets a placed
+    cube aside when a refusal names it): until another placement is made, putting one back is
+    avoided — else the guard would put it straight back where it was in the way."""
+
+    entries: list[tuple[tuple[float, float, float], str]] = dataclasses.field(default_factory=list)
+    """(where the cube was set aside, the id of the goal it came out of)."""
+
+    def hold(self, reply: DecideReply, shown: SceneGraph, edge: float) -> None:
+        """After a set-aside: hold the cube back if it came out of a goal."""
+        from pickgraph.service.convert import GOAL_ID_PREFIX
+
+        assert reply.object is not None and reply.target is not None
+        here = np.asarray(reply.object.position)
+        for goal in shown.entities:
+            if np.linalg.norm(np.asarray(goal.position) - here) < edge / 2:
+                self.entries.append((reply.target.position, GOAL_ID_PREFIX + goal.id))
+
+    def avoid(self, cubes: SceneGraph, edge: float) -> list[AvoidMove]:
+        out = []
+        for spot, goal in self.entries:
+            near = [e for e in cubes.entities if np.linalg.norm(np.subtract(e.position, spot)) < edge / 2]
+            if near:
+                reason = "held back: it was taken out of this goal to clear the way for another move"
+                out.append(AvoidMove(object=near[0].id, goal=goal, reason=reason))
+        return out
+
+    def release(self) -> None:
+        self.entries.clear()
+
+
 def _report(sight) -> None:  # type: ignore[no-untyped-def]
     """Say what looking again did, and what is still in doubt."""
     for line in sight.result.looks:
@@ -144,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.policy.threads import configure_threads
     from pickgraph.proto.cell import CellDescription, CellError, load_cell
     from pickgraph.proto.frames import RgbdFrame
-    from pickgraph.proto.messages import AvoidMove, Pose, SceneGraph
+    from pickgraph.proto.messages import AvoidMove, Pose
     from pickgraph.proto.motion import MotionRequest
     from pickgraph.service.convert import graph_of
     from pickgraph.service.server import PlannerService
@@ -214,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
         )
         set_asides, outlook = 0, None
         placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
+        held_back = HeldBack()
         for step in range(1, 2 * options.objects + 2):  # a plan sets each cube aside at most once
             if options.fault and step == options.fault_step:
                 moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
@@ -229,7 +265,8 @@ def run(args: argparse.Namespace) -> int:
                     print(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
                 around = around.model_copy(update={"entities": [*around.entities, *implied]})
                 current = around if sight.looked_again or implied else sight.frame
-            avoid: list[AvoidMove] = []  # moves whose motion was refused at this step
+            avoid = held_back.avoid(around, description.cube_edge_m)  # and the moves refused at this step
+            refusals = 0
             while True:
                 t0 = time.perf_counter()
                 try:
@@ -260,7 +297,8 @@ def run(args: argparse.Namespace) -> int:
                 except Exception as exc:  # a refusal carries a code: ask the service for another move
                     code = getattr(exc, "code", type(exc).__name__)
                     print(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
-                    if len(avoid) >= MAX_REFUSALS_PER_STEP:
+                    refusals += 1
+                    if refusals > MAX_REFUSALS_PER_STEP:
                         return 1
                     # A refused set-aside rules out its spot; a refused placement, the move.
                     goal_id = reply.goal.id if reply.goal is not None else None
@@ -279,6 +317,9 @@ def run(args: argparse.Namespace) -> int:
             done = cell.execute(trajectory)
             if reply.action == "place":
                 placed.append((reply.object.type, reply.target.position))
+                held_back.release()
+            else:
+                held_back.hold(reply, shown, description.cube_edge_m)
             robot_s += done.duration_s
             set_asides += reply.action == "set_aside"
             note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"

@@ -352,10 +352,19 @@ class Planner:
 
     @staticmethod
     def _clear_the_way(p: _Pending) -> bool:
-        """Every move left was refused: set aside the best-scoring pickable cube a refusal named as in
-        the way (one more set-aside than planned), or say that nothing is left."""
+        """Every move left was refused: set aside the best-scoring cube a refusal named as in the way
+        (one more set-aside than planned) — a pickable one, or one placed at the top of its goal stack
+        (it goes back later) — or say that nothing is left."""
         assert p.p_obj is not None
-        ids = {p.scene.ids[o]: o for o in p.state.pickable()}
+        state, layout = p.state, p.state.layout
+        movable = set(state.pickable())
+        for o, g in enumerate(layout.object_goal):  # placed, nothing on it, no goal above it filled
+            if g < 0 or layout.misplaced_objects >> o & 1:
+                continue
+            covered = layout.object_blockers[o] & state.remaining or layout.goal_carries[g] & state.occupied
+            if not covered:
+                movable.add(o)
+        ids = {p.scene.ids[o]: o for o in movable}
         in_way = [ids[b] for b in p.blockers if b in ids and (ids[b], -1) not in p.avoid]
         if not in_way:
             p.stuck = True

@@ -228,3 +228,26 @@ def test_a_cube_implied_by_the_executed_moves_is_inferred_and_flagged(service_fa
     with client_for(service_factory()) as client:
         reply = client.decide(goal=goal, current=SceneGraph(entities=[hidden]))
     assert reply.object.id == "h" and reply.object.inferred and not reply.goal.inferred
+
+
+def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
+    """The only move left is refused because the hand would pass a cube already placed: that cube,
+    on top of its goal stack, is set aside to clear the way (and the demo holds it back)."""
+    from pickgraph.demo import HeldBack
+    from pickgraph.proto.messages import SceneGraph
+    from pickgraph.service.convert import graph_of, reply_of
+
+    planner = Planner.random(n_types=4, seed=1)
+    scene = stacks([[0], [1]], [[0], [1]]).move(0, 0)  # o0 placed in g0; o1 waits for g1
+    refused = Avoid({("o1", "g1"): "no_clearance: passes o0"}, blockers=["o0"])
+    decision = planner.decide(scene, avoid=refused)
+    assert (
+        decision.action == "set_aside" and decision.object.id == "o0" and "in the way" in decision.correction
+    )
+    held = HeldBack()
+    goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
+    held.hold(reply_of(decision, model_id="m", instance="i", scores=False), goals, scene.edge)
+    after = graph_of(scene.moved(0, *decision.target))
+    assert [(a.object, a.goal) for a in held.avoid(after, scene.edge)] == [("o0", "goal/g0")]
+    held.release()
+    assert held.avoid(after, scene.edge) == []
