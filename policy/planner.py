@@ -312,6 +312,12 @@ class Planner:
         if why is None and (p.obj, p.goal) in avoid:
             move = f"{p.scene.ids[p.obj]} -> {p.scene.goal(p.goal).id}"
             why = f"the cell cannot carry out {move}: {avoid[p.obj, p.goal]}"
+        if why is None:  # the common case: the GNN's pair keeps to the fewest (or the search ran out)
+            try:
+                if not outlook.exact or search.finishable(state.apply(p.obj, p.goal), outlook.set_asides):
+                    return False
+            except SearchBudgetExceeded:
+                return False
         by_object: dict[int, list[int]] = {}
         for o, g in state.moves():
             if (o, g) not in avoid:
@@ -323,8 +329,6 @@ class Planner:
             if not outlook.exact:
                 raise SearchBudgetExceeded("the outlook ran out of its budget")
             k = outlook.set_asides
-            if why is None and search.finishable(state.apply(p.obj, p.goal), k):
-                return False
             if why is None:
                 why = (
                     "the move leads into a deadlock; another move keeps the task completable"
@@ -339,8 +343,7 @@ class Planner:
             if chosen is None:  # the cell refused every move that keeps to the fewest
                 raise SearchBudgetExceeded("no move the cell can carry out keeps to the fewest set-asides")
         except SearchBudgetExceeded:  # keep to valid moves; set aside only when none is left
-            if why is None:
-                return False
+            assert why is not None
             if ranked:
                 return self._place_instead(p, ranked[0], by_object[ranked[0]], why)
             if not asides:
