@@ -130,6 +130,7 @@ def robot_time(args: argparse.Namespace) -> None:
     from pickgraph.plugins import registry
     from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
+    from pickgraph.proto.cell import CellDescription
     from pickgraph.service.convert import graph_of, scene_of_goal
 
     policy = Planner.load(None)
@@ -139,7 +140,10 @@ def robot_time(args: argparse.Namespace) -> None:
     knocked: list[str] = []
     filled_total = goals_total = refused = 0
     for seed in tqdm(range(args.tasks), desc="demo tasks", unit="task", leave=False):
-        spec = TaskSpec(type_slots=policy.n_types, types=(4, 4), objects=(12, 12), region="anywhere")
+        spec = TaskSpec(
+            type_slots=policy.n_types, types=(4, 4), objects=(12, 12), region="anywhere",
+            max_stack=CellDescription.default().max_stack_cubes,
+        )  # fmt: skip
         graph = graph_of(sample_unfiltered_task(spec, np.random.default_rng(seed)))
         cell = registry.load("sim", "sapien")
         cell.reset(graph)

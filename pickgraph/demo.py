@@ -117,34 +117,32 @@ def settings_of(args: argparse.Namespace) -> DemoSettings:
 
 @dataclasses.dataclass
 class HeldBack:
-    """Cubes taken out of their goal to clear the way for a refused move (the guard sets a placed
-    cube aside when a refusal names it): until another placement is made, putting one back is
-    avoided — else the guard would put it straight back where it was in the way."""
+    """Cubes taken out of their goals to clear the way for a refused move (the guard sets placed
+    cubes aside when a refusal names one, or one under them): until another placement is made, every
+    move of one is avoided — else the guard would put it straight back, into its goal or another of
+    its type, where it was in the way."""
 
-    entries: list[tuple[tuple[float, float, float], str]] = dataclasses.field(default_factory=list)
-    """(where the cube was set aside, the id of the goal it came out of)."""
+    spots: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
+    """Where each held cube was set aside."""
 
     def hold(self, reply: DecideReply, shown: SceneGraph, edge: float) -> None:
         """After a set-aside: hold the cube back if it came out of a goal."""
-        from pickgraph.service.convert import GOAL_ID_PREFIX
-
         assert reply.object is not None and reply.target is not None
         here = np.asarray(reply.object.position)
-        for goal in shown.entities:
-            if np.linalg.norm(np.asarray(goal.position) - here) < edge / 2:
-                self.entries.append((reply.target.position, GOAL_ID_PREFIX + goal.id))
+        if any(np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 for goal in shown.entities):
+            self.spots.append(reply.target.position)
 
     def avoid(self, cubes: SceneGraph, edge: float) -> list[AvoidMove]:
         out = []
-        for spot, goal in self.entries:
+        for spot in self.spots:
             near = [e for e in cubes.entities if np.linalg.norm(np.subtract(e.position, spot)) < edge / 2]
             if near:
-                reason = "held back: it was taken out of this goal to clear the way for another move"
-                out.append(AvoidMove(object=near[0].id, goal=goal, reason=reason))
+                reason = "held back: it was taken out of a goal to clear the way for another move"
+                out.append(AvoidMove(object=near[0].id, stage="pick", reason=reason))
         return out
 
     def release(self) -> None:
-        self.entries.clear()
+        self.spots.clear()
 
 
 def _report(sight) -> None:  # type: ignore[no-untyped-def]
@@ -207,9 +205,14 @@ def run(args: argparse.Namespace) -> int:
         region="anywhere",
         edge=description.cube_edge_m,
         table_z=description.table_z_m,
+        max_stack=description.max_stack_cubes,  # no stack taller than the arm reaches
     )
     draw = sample_task if options.filtered else sample_unfiltered_task
-    task = draw(spec, np.random.default_rng(options.seed))
+    try:
+        task = draw(spec, np.random.default_rng(options.seed))
+    except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
+        print(f"error: {exc} (the cell's max_stack_m is {description.max_stack_m} m)", file=sys.stderr)
+        return 2
     graph = graph_of(task)
     try:
         cell = registry.load(
@@ -250,7 +253,8 @@ def run(args: argparse.Namespace) -> int:
         set_asides, outlook = 0, None
         placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         held_back = HeldBack()
-        for step in range(1, 2 * options.objects + 2):  # a plan sets each cube aside at most once
+        # A plan sets each cube aside at most once; clearing the way for refused motions takes more.
+        for step in range(1, 3 * options.objects + 2):
             if options.fault and step == options.fault_step:
                 moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
                 print(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
@@ -305,11 +309,12 @@ def run(args: argparse.Namespace) -> int:
                     spot = reply.target.position if goal_id is None else None
                     why = f"{code}: {exc}"[:500]
                     blocker = getattr(exc, "entity", None)  # the cube in the way, if the refusal names one
-                    avoid.append(
-                        AvoidMove(
-                            object=reply.object.id, goal=goal_id, target=spot, blocker=blocker, reason=why
-                        )
-                    )
+                    stage = "pick" if getattr(exc, "stage", None) == "pick" else "place"
+                    refused = AvoidMove(
+                        object=reply.object.id, goal=goal_id, target=spot, blocker=blocker, stage=stage,
+                        reason=why,
+                    )  # fmt: skip
+                    avoid.append(refused)
             if reply.status != "ok":
                 print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
                 break

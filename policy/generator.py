@@ -11,6 +11,7 @@ independent draws of object and goal stacks are rarely completable (~12-20 % at 
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -57,6 +58,30 @@ class TaskSpec:
     edges for larger cubes."""
     edge: float = CUBE_EDGE_M
     """The cube edge (metres)."""
+    max_stack: int | None = None
+    """The most cubes one stack (of objects or goals) holds; None: no limit, as in the paper. A robot
+    cell's reach sets it (``CellDescription.max_stack_cubes``)."""
+
+    def __post_init__(self) -> None:
+        if self.max_stack is not None and self.max_stack < 1:
+            raise ValueError(f"max_stack must be at least 1, got {self.max_stack}")
+
+    def stack_split(self, total: int, stacks: tuple[int, int], rng: np.random.Generator) -> list[int]:
+        """Stack sizes for ``total`` cubes: a number of stacks from ``stacks`` (raised as far as
+        ``max_stack`` needs), then a uniform split within the cap. Where the cap does not bind, the
+        draws are the paper's (the same numbers from the same generator state)."""
+        low, high = stacks[0], min(stacks[1], total)
+        if self.max_stack is None:
+            return composition(total, int(rng.integers(low, high + 1)), rng)
+        low = max(low, -(-total // self.max_stack))
+        if low > high:
+            raise ValueError(f"{total} cubes do not fit in {stacks[1]} stacks of at most {self.max_stack}")
+        parts = int(rng.integers(low, high + 1))
+        for _ in range(100):  # rejection: where the cap is loose, the draw is the uncapped one
+            sizes = composition(total, parts, rng)
+            if max(sizes) <= self.max_stack:
+                return sizes
+        return capped_composition(total, parts, self.max_stack, rng)
 
     @property
     def spacing(self) -> float:
@@ -78,6 +103,28 @@ def composition(total: int, parts: int, rng: np.random.Generator) -> list[int]:
     cuts = rng.choice(np.arange(1, total), size=parts - 1, replace=False) if parts > 1 else np.zeros(0)
     edges: list[int] = [0, *np.sort(cuts).astype(int).tolist(), total]
     return [int(b - a) for a, b in itertools.pairwise(edges)]
+
+
+def capped_composition(total: int, parts: int, cap: int, rng: np.random.Generator) -> list[int]:
+    """A uniformly random split of ``total`` into ``parts`` sizes in ``1..cap``: each size is drawn
+    in turn, weighted by how many splits of the rest it leaves (counted once, by recursion)."""
+
+    @functools.cache
+    def splits(rest: int, k: int) -> int:
+        if k == 0:
+            return int(rest == 0)
+        return sum(splits(rest - size, k - 1) for size in range(1, min(cap, rest) + 1))
+
+    if not splits(total, parts):
+        raise ValueError(f"{total} cubes cannot be split into {parts} stacks of at most {cap}")
+    sizes: list[int] = []
+    for k in range(parts, 0, -1):
+        options = list(range(1, min(cap, total) + 1))
+        weights = np.array([splits(total - size, k - 1) for size in options], dtype=float)
+        size = options[int(rng.choice(len(options), p=weights / weights.sum()))]
+        sizes.append(size)
+        total -= size
+    return sizes
 
 
 def _in_region(x: float, y: float, region: Region) -> bool:
@@ -151,10 +198,8 @@ def sample_task(spec: TaskSpec, rng: np.random.Generator, n_objects: int | None 
     """A completable task drawn from ``spec`` (``n_objects`` overrides the spec's range)."""
     n, type_bag = _type_bag(spec, rng, n_objects)
 
-    goal_sizes = composition(n, int(rng.integers(spec.goal_stacks[0], min(spec.goal_stacks[1], n) + 1)), rng)
-    object_sizes = composition(
-        n, int(rng.integers(spec.object_stacks[0], min(spec.object_stacks[1], n) + 1)), rng
-    )
+    goal_sizes = spec.stack_split(n, spec.goal_stacks, rng)
+    object_sizes = spec.stack_split(n, spec.object_stacks, rng)
     goal_types = [int(t) for t in rng.permutation(type_bag)]
     goal_columns, start = [], 0
     for size in goal_sizes:
@@ -193,7 +238,7 @@ def sample_unfiltered_task(
         raise ValueError(f"a task of {n} objects can have 0..{n - 1} spare objects, not {spare}")
     columns = []
     for kind_stacks, count in ((spec.goal_stacks, n - spare), (spec.object_stacks, n)):
-        sizes = composition(count, int(rng.integers(kind_stacks[0], min(kind_stacks[1], count) + 1)), rng)
+        sizes = spec.stack_split(count, kind_stacks, rng)
         types = [int(t) for t in rng.permutation(type_bag)[:count]]
         starts = np.cumsum([0, *sizes])
         columns.append([types[a:b] for a, b in itertools.pairwise(starts.tolist())])

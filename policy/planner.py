@@ -38,6 +38,7 @@ from pickgraph.policy.scene import (
     SceneError,
     SearchBudgetExceeded,
     TaskState,
+    bits,
 )
 from pickgraph.policy.table import TableArea, free_spot
 
@@ -143,17 +144,23 @@ class Avoid:
     moves: Mapping[tuple[str, str | None], str] = field(default_factory=dict)
     spots: Sequence[tuple[float, float, float]] = ()
     blockers: Sequence[str] = ()
-    """Cubes the refusals named as in the way: set aside when no other move is left."""
+    """Cubes the refusals named as in the way: set aside when no other move is left (a cube under
+    others: the one on top of it first)."""
+    unpickable: Mapping[str, str] = field(default_factory=dict)
+    """Objects the cell cannot pick at all (object id -> why): every move of them is avoided."""
 
 
-def _avoided(scene: Scene, avoid: Mapping[tuple[str, str | None], str]) -> dict[tuple[int, int], str]:
+def _avoided(scene: Scene, avoid: Avoid) -> dict[tuple[int, int], str]:
     """The moves to avoid as node indices; ids the scene does not have are ignored."""
     objects = {scene.ids[i]: i for i in range(scene.n_objects)}
     goals = {scene.ids[i]: i - scene.n_objects for i in range(scene.n_objects, len(scene))}
     out = {}
-    for (obj, goal), why in avoid.items():
+    for (obj, goal), why in avoid.moves.items():
         if obj in objects and (goal is None or goal in goals):
             out[objects[obj], -1 if goal is None else goals[goal]] = why
+    for obj, why in avoid.unpickable.items():
+        if obj in objects:
+            out.update({(objects[obj], g): f"no move of it: {why}" for g in range(-1, scene.n_goals)})
     return out
 
 
@@ -245,7 +252,7 @@ class Planner:
                 continue
             p = _Pending(scene, state, encode(scene, state, self.n_types))
             if avoid and avoid[k] is not None:
-                p.avoid = _avoided(scene, avoid[k].moves)  # type: ignore[union-attr]
+                p.avoid = _avoided(scene, avoid[k])  # type: ignore[arg-type]
                 p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
                 p.blockers = avoid[k].blockers  # type: ignore[union-attr]
             if guard:
@@ -355,9 +362,11 @@ class Planner:
 
     @staticmethod
     def _clear_the_way(p: _Pending) -> bool:
-        """Every move left was refused: set aside the best-scoring cube a refusal named as in the way
-        (one more set-aside than planned) — a pickable one, or one placed at the top of its goal stack
-        (it goes back later) — or say that nothing is left."""
+        """Every move left was refused: set aside the best-scoring cube that clears the way for one
+        (one more set-aside than planned), or say that nothing is left. A cube a refusal named as in
+        the way clears it if it can be taken: pickable, or placed at the top of its goal stack (it
+        goes back later). Under other cubes, the top of its pile is taken first: each set-aside
+        uncovers the next, down to the cube in the way."""
         assert p.p_obj is not None
         state, layout = p.state, p.state.layout
         movable = set(state.pickable())
@@ -367,18 +376,33 @@ class Planner:
             covered = layout.object_blockers[o] & state.remaining or layout.goal_carries[g] & state.occupied
             if not covered:
                 movable.add(o)
-        ids = {p.scene.ids[o]: o for o in movable}
-        in_way = [ids[b] for b in p.blockers if b in ids and (ids[b], -1) not in p.avoid]
+        ids = {p.scene.ids[o]: o for o in range(p.scene.n_objects)}
+        in_way: set[int] = set()
+        for blocker in p.blockers:
+            if blocker not in ids:
+                continue
+            pile, tops = {ids[blocker]}, set()
+            while pile:  # the blocker and what rests on it, up to what can be taken
+                o = pile.pop()
+                if o in movable:
+                    tops.add(o)
+                else:
+                    pile.update(bits(layout.object_blockers[o]))
+            in_way.update(o for o in tops if (o, -1) not in p.avoid)
         if not in_way:
             p.stuck = True
             p.reason = "every move that could finish the task is one the cell cannot carry out"
             return False
         p.obj = max(in_way, key=lambda o: p.p_obj[o])  # type: ignore[index]
         p.set_aside = True
-        p.reason = (
-            f"every move left was refused by the cell; {p.scene.ids[p.obj]} is in the way of one: "
-            "it is set aside to clear it"
+        named = p.scene.ids[p.obj]
+        under = ", ".join(b for b in p.blockers if b in ids and b != named)
+        purpose = (
+            "to clear the way: it is in the way of one"
+            if named in p.blockers
+            else f"to uncover {under}, in the way of one"
         )
+        p.reason = f"every move left was refused by the cell; {named} is set aside {purpose}"
         return False
 
     @staticmethod

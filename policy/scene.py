@@ -654,19 +654,19 @@ class Feasibility:
             pickable = self._pickable(remaining, aside)
             open_goals = self._open_masks(occupied)
             placement = next(
-                ((o, g) for o in _bits(pickable) for g in _bits(open_goals) if ot[o] == gt[g]), None
+                ((o, g) for o in bits(pickable) for g in bits(open_goals) if ot[o] == gt[g]), None
             )
             if placement is not None:
                 remaining &= ~(1 << placement[0])
                 aside &= ~(1 << placement[0])
                 occupied |= 1 << placement[1]
                 continue
-            candidates = [o for o in _bits(pickable & ~aside) if layout.object_supports[o] & remaining]
-            wanted = {gt[g] for g in _bits(open_goals)}
+            candidates = [o for o in bits(pickable & ~aside) if layout.object_supports[o] & remaining]
+            wanted = {gt[g] for g in bits(open_goals)}
             useful = [
                 o
                 for o in candidates
-                if any(ot[b] in wanted for b in _bits(layout.object_supports[o] & remaining))
+                if any(ot[b] in wanted for b in bits(layout.object_supports[o] & remaining))
             ]
             aside |= 1 << (useful or candidates)[0]
             count += 1
@@ -686,7 +686,7 @@ class Feasibility:
     def _pickable(self, remaining: int, aside: int) -> int:
         blocking = remaining & ~aside
         blockers = self.layout.object_blockers
-        return sum(1 << o for o in _bits(remaining) if aside >> o & 1 or not blockers[o] & blocking)
+        return sum(1 << o for o in bits(remaining) if aside >> o & 1 or not blockers[o] & blocking)
 
     def _open_masks(self, occupied: int) -> int:
         return sum(
@@ -795,7 +795,7 @@ class Feasibility:
         return False
 
 
-def _bits(mask: int) -> list[int]:
+def bits(mask: int) -> list[int]:
     """The indices of the set bits of ``mask``, lowest first."""
     out = []
     while mask:

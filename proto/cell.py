@@ -229,6 +229,15 @@ class CellDescription(_Model):
     table_z_m: float = Field(TABLE_Z_M, allow_inf_nan=False)
     workspace_x_m: tuple[float, float] = WORKSPACE_X_M
     workspace_y_m: tuple[float, float] = WORKSPACE_Y_M
+    max_stack_m: float = Field(
+        0.18,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="the tallest stack (m above the table) the cell's arm builds and takes apart: "
+        "tasks are drawn within it. The default Panda, top-down with its transfer clearance, picks "
+        "from a 0.18 m stack at the workspace's far corners (0.7, +-0.2) and not from a taller one "
+        "(tests/test_cell.py)",
+    )
     table_rgb: tuple[int, int, int] = Field(
         TABLE_RGB,
         description="the table top's colour under the light the palette was measured in: perception "
@@ -247,6 +256,8 @@ class CellDescription(_Model):
         ):
             if not (math.isfinite(low) and math.isfinite(high) and low < high):
                 raise _refusal(axis, "must be (low, high) with low < high")
+        if self.max_stack_m < self.cube_edge_m:
+            raise _refusal("max_stack_m", f"{self.max_stack_m} m holds no cube of {self.cube_edge_m} m")
         if any(not 0 < c <= 255 for c in self.table_rgb):
             raise _refusal("table_rgb", f"components must be 1..255, got {self.table_rgb}")
         _unique("palette", [c.name for c in self.palette])
@@ -266,6 +277,11 @@ class CellDescription(_Model):
     def default(cls) -> CellDescription:
         """Today's world (``pickgraph.proto.world``) with the default fixed and wrist cameras."""
         return cls()
+
+    @property
+    def max_stack_cubes(self) -> int:
+        """The most cubes one stack holds in this cell."""
+        return int(self.max_stack_m / self.cube_edge_m + 1e-9)
 
     @property
     def colours(self) -> tuple[tuple[int, int, int], ...]:

@@ -24,10 +24,11 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
-REVISION = 3
+REVISION = 4
 """Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
 task outlook and the scene's cube edge; 3 frame sets (several views of one instant), frames that
-name a camera of the service's cell description, and the views of each perceived entity. Every
+name a camera of the service's cell description, and the views of each perceived entity; 4 avoided
+moves refused at the pick (no move of that object at all), and blockers under other cubes. Every
 addition is optional with a default, so earlier messages parse unchanged."""
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
@@ -242,6 +243,11 @@ class AvoidMove(_Model):
     )
     blocker: EntityId | None = Field(
         None, description="the cube the refusal names as in the way: set aside when no other move is left"
+    )
+    stage: Literal["pick", "place"] = Field(
+        "place",
+        description="pick (r4): every move of the object is avoided, goal and target ignored (the cell "
+        "cannot pick it, or holds it back); place: only this goal, or this table spot",
     )
     reason: str = Field("", max_length=512, description="why, for the decision's correction")
 

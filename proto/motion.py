@@ -20,6 +20,9 @@ FailureCode = Literal[
 ]
 """``no_clearance``: every motion the backend tried passes closer to another cube than it keeps
 clear (``MotionFailure.entity`` names the cube most in the way)."""
+MotionStage = Literal["pick", "place"]
+"""Where a refused motion fails: at ``pick`` no move of the cube can be made (whatever its goal or
+table spot); at ``place`` another goal or spot may do."""
 
 
 class MotionPose(Pose):
@@ -159,6 +162,9 @@ class MotionFailure(_Message):
     code: FailureCode
     message: str
     entity: str | None = Field(None, description="the cube the refusal is about (id or position), if any")
+    stage: MotionStage | None = Field(
+        None, description="pick: the cube cannot be picked at all; place: not put there; null: unknown"
+    )
 
 
 class ExecutionReport(_Message):

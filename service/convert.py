@@ -84,16 +84,19 @@ def _chosen(entity: Entity | None, inferred: frozenset[str]) -> ChosenEntity | N
 
 def avoid_of(options: DecideOptions) -> Avoid | None:
     """What a request asks the guard to avoid, as the planner takes it: a set-aside refused at a
-    given spot only rules out that spot."""
+    given spot only rules out that spot; a refusal at the pick, every move of the object."""
     if not options.avoid:
         return None
-    spots = [a.target for a in options.avoid if a.goal is None and a.target is not None]
+    placing = [a for a in options.avoid if a.stage == "place"]
+    spots = [a.target for a in placing if a.goal is None and a.target is not None]
     moves = {
         (a.object, a.goal): a.reason or "refused by the cell"
-        for a in options.avoid
+        for a in placing
         if a.goal is not None or a.target is None
     }
-    return Avoid(moves, spots, [a.blocker for a in options.avoid if a.blocker is not None])
+    unpickable = {a.object: a.reason or "refused by the cell" for a in options.avoid if a.stage == "pick"}
+    blockers = [a.blocker for a in options.avoid if a.blocker is not None]
+    return Avoid(moves, spots, blockers, unpickable)
 
 
 def _outlook(decision: Decision) -> Outlook | None:

@@ -16,6 +16,7 @@ from pickgraph.proto.cell import (
     CellError,
     TypeColour,
     load_cell,
+    parse_cell,
     pose_matrix,
     save_cell,
 )
@@ -156,3 +157,11 @@ def test_with_palette_revalidates():
     with pytest.raises(CellError):
         cell.with_palette(clash)
     assert math.isclose(TypeColour(name="r", rgb=(255, 0, 0)).hue_deg, 0.0)
+
+
+def test_the_tallest_stack_holds_at_least_one_cube():
+    assert CellDescription().max_stack_cubes == 9
+    assert CellDescription(cube_edge_m=0.025).max_stack_cubes == 7
+    with pytest.raises(CellError) as refused:
+        parse_cell({"cube_edge_m": 0.05, "max_stack_m": 0.04})
+    assert refused.value.field == "max_stack_m"

@@ -3,8 +3,9 @@
 import math
 
 import numpy as np
+import pytest
 
-from pickgraph.policy.generator import TaskSpec, demonstrate, sample_task
+from pickgraph.policy.generator import TaskSpec, demonstrate, sample_task, sample_unfiltered_task
 from pickgraph.policy.scene import Feasibility, TaskState
 from pickgraph.proto.world import CUBE_EDGE_M, TEST_DISC_CENTRE_M, TEST_DISC_RADIUS_M
 
@@ -64,3 +65,26 @@ def test_the_generator_is_seeded():
     a = sample_task(spec, np.random.default_rng(7))
     b = sample_task(spec, np.random.default_rng(7))
     assert a == b
+
+
+def test_a_stack_cap_keeps_every_stack_within_it_and_splits_uniformly():
+    from collections import Counter
+
+    from pickgraph.policy.generator import capped_composition, composition
+
+    rng = np.random.default_rng(0)
+    splits = Counter(tuple(capped_composition(6, 3, 3, rng)) for _ in range(7000))
+    # The splits of 6 into 3 parts of 1..3: 7 of them, each drawn about 1000 times.
+    assert len(splits) == 7 and all(sum(s) == 6 and max(s) <= 3 for s in splits)
+    assert min(splits.values()) > 850 and max(splits.values()) < 1150
+    spec = TaskSpec(types=(5, 5), objects=(18, 18), region="anywhere", max_stack=9)
+    for seed in range(50):
+        for draw in (sample_task, sample_unfiltered_task):
+            scene = draw(spec, np.random.default_rng(seed))
+            assert max(e.position[2] for e in (*scene.objects, *scene.goals)) < spec.table_z + 9 * spec.edge
+    # Where the cap does not bind, the draws are the paper's: the same from the same generator state.
+    for cap in (None, 18):
+        a, b = np.random.default_rng(3), np.random.default_rng(3)
+        assert TaskSpec(max_stack=cap).stack_split(18, (1, 4), a) == composition(18, int(b.integers(1, 5)), b)
+    with pytest.raises(ValueError, match="do not fit"):
+        TaskSpec(max_stack=2).stack_split(18, (1, 4), rng)

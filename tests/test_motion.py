@@ -558,6 +558,18 @@ def test_a_cube_walled_in_by_tall_stacks_is_refused_naming_a_neighbour() -> None
     assert refusal.value.code == "no_clearance"
     assert refusal.value.entity is not None and refusal.value.entity.startswith("n")
     assert refusal.value.entity in refusal.value.message
+    assert refusal.value.stage == "pick"  # no move of this cube can be made, wherever it goes
+    # The same ring around the goal instead: the cube can be picked, not put there.
+    walled_goal = request.model_copy(
+        update={
+            "pick": request.place,
+            "place": request.pick,
+            "obstacles": [(0.4, 0.15, stack_z(0)), *neighbours],
+        }
+    )
+    with pytest.raises(MotionError) as at_the_goal:
+        PandaPickAndPlace().plan(walled_goal)
+    assert (at_the_goal.value.code, at_the_goal.value.stage) == ("no_clearance", "place")
     # Single cubes 6.5 cm away: the hand passes above them, the fingers between them.
     low = _ring((0.5, 0.0), 0.065, 1)
     request = request.model_copy(
@@ -609,3 +621,28 @@ def test_the_cell_description_sets_the_cube_and_the_table() -> None:
     # The fingertips grasp above the cube's centre just enough to miss the table by SUPPORT_GAP.
     grasp = tcp_during(samples, "close")[0, :3, 3]
     assert grasp[2] == pytest.approx(0.1125 + planner.grasp_lift, abs=1e-4) and planner.grasp_lift < 0.005
+
+
+def test_the_default_cells_tallest_stack_is_the_one_the_arm_reaches() -> None:
+    """``CellDescription.max_stack_m``: the Panda picks from a stack that tall at the workspace's
+    far corner and carries the cube to the near one; one cube taller is refused."""
+    from pickgraph.proto.cell import CellDescription
+
+    cell = CellDescription.default()
+    planner = PandaPickAndPlace(cell=cell)
+    corner = (cell.workspace_x_m[1], cell.workspace_y_m[1])
+
+    def from_stack(height: int) -> MotionRequest:
+        column = [(*corner, cell.table_z_m + cell.cube_edge_m * (k + 0.5)) for k in range(height)]
+        return MotionRequest(
+            pick={"position": column[-1]},
+            place={"position": (cell.workspace_x_m[0], cell.workspace_y_m[0], column[0][2])},
+            joint_positions=READY.tolist(),
+            gripper_width=0.08,
+            obstacles=column,
+        )
+
+    planner.plan(from_stack(cell.max_stack_cubes))
+    with pytest.raises(MotionError) as refusal:
+        planner.plan(from_stack(cell.max_stack_cubes + 1))
+    assert refusal.value.code == "unreachable"

@@ -248,6 +248,48 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
     held.hold(reply_of(decision, model_id="m", instance="i", scores=False), goals, scene.edge)
     after = graph_of(scene.moved(0, *decision.target))
-    assert [(a.object, a.goal) for a in held.avoid(after, scene.edge)] == [("o0", "goal/g0")]
+    assert [(a.object, a.stage) for a in held.avoid(after, scene.edge)] == [("o0", "pick")]
     held.release()
     assert held.avoid(after, scene.edge) == []
+
+
+def test_a_covered_cube_in_the_way_is_uncovered_top_down():
+    """The cube a refusal names sits in its goal under another placed cube: the one on top is set
+    aside first, then the cube in the way; each decision says which it clears."""
+    planner = Planner.random(n_types=4, seed=1)
+    scene = stacks([[0, 1], [2]], [[0, 1], [2]]).move(1, 1).move(0, 0)  # o0 in g0, o1 on it in g1
+    refused = {("o2", "g2"): "no_clearance: passes o0"}
+    first = planner.decide(scene, avoid=Avoid(refused, blockers=["o0"]))
+    assert (first.action, first.object.id) == ("set_aside", "o1")
+    assert "to uncover o0" in first.correction
+    uncovered = scene.moved(1, *first.target)
+    held = {**refused, ("o1", "g1"): "held back"}
+    second = planner.decide(uncovered, avoid=Avoid(held, blockers=["o0"]))
+    assert (second.action, second.object.id) == (
+        "set_aside",
+        "o0",
+    ) and "it is in the way" in second.correction
+    # Without a blocker named, nothing is taken apart.
+    stuck = planner.decide(scene, avoid=Avoid(refused))
+    assert stuck.status == "deadlock"
+
+
+def test_an_object_the_cell_cannot_pick_is_never_chosen():
+    """A refusal at the pick (the arm cannot reach or clear the cube itself) rules out every move of
+    that cube: its placements and its set-aside."""
+    from pickgraph.proto.messages import AvoidMove, DecideOptions
+    from pickgraph.service.convert import avoid_of
+
+    planner = Planner.random(n_types=4, seed=1)
+    scene = stacks([[0], [0]], [[0]])
+    first = planner.decide(scene)
+    other = "o1" if first.object.id == "o0" else "o0"
+    options = DecideOptions(avoid=[AvoidMove(object=first.object.id, stage="pick", reason="unreachable")])
+    avoid = avoid_of(options)
+    assert avoid is not None and avoid.unpickable == {first.object.id: "unreachable"} and not avoid.moves
+    second = planner.decide(scene, avoid=avoid)
+    assert second.object.id == other and "no move of it: unreachable" in second.correction
+    blocked = stacks([[0, 1], [0, 1]], [[0, 1]])  # a set-aside is needed: not of the unpickable cube
+    aside = planner.decide(blocked)
+    again = planner.decide(blocked, avoid=Avoid(unpickable={aside.object.id: "no_clearance"}))
+    assert again.action == "set_aside" and again.object.id != aside.object.id

@@ -72,7 +72,14 @@ from pickgraph.plugins.motion.primitive import (
 )
 from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix
-from pickgraph.proto.motion import GripperCommand, JointTrajectory, MotionRequest, Segment, SpeedScales
+from pickgraph.proto.motion import (
+    GripperCommand,
+    JointTrajectory,
+    MotionRequest,
+    MotionStage,
+    Segment,
+    SpeedScales,
+)
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
 QUARTER_TURN = math.pi / 2
@@ -265,25 +272,32 @@ class PandaPickAndPlace:
 
         tightest: tuple[Clearance, str] | None = None  # the least bad clearance failure
         refusals: list[MotionError] = []
+        picked = False  # some approach and descent onto the cube was clear: a refusal is at the place
         for transfer_z in (self._safe_height(request), self._safe_height(request) + TRANSFER_RAISE):
             above_pick = np.array([grasp[0], grasp[1], transfer_z])
             above_place = np.array([release[0], release[1], transfer_z])
             try:
                 descents = self._descents(q_start, above_pick, grasp, pick_yaw, transfer_z, base, to_base)
             except MotionError as refusal:
+                refusal.stage = "pick"
                 refusals.append(refusal)
                 continue
             # Each candidate's approach, descent (and the lift that retraces it).
             approaches = [(np.stack([q_start, descend[0]]), descend) for descend in descents]
             for (_, descend), blocked in self._ranked(approaches, around, placing=False):
                 if not blocked.ok:
-                    tightest = _less_tight(tightest, blocked, around.names)
+                    if not picked:
+                        tightest = _less_tight(tightest, blocked, around.names)
                     continue
+                if not picked:  # from here on only failures at the place count
+                    picked, tightest = True, None
+                    refusals = [r for r in refusals if r.stage != "pick"]
                 try:
                     placings = list(
                         self._placings(descend, above_pick, above_place, release, place_yaw, base, to_base)
                     )
                 except MotionError as refusal:
+                    refusal.stage = "place"
                     refusals.append(refusal)
                     continue
                 # The retreat retraces the descent onto the goal, beside the placed cube (in ``arm``).
@@ -297,14 +311,17 @@ class PandaPickAndPlace:
                         if blocked.ok:
                             return samples
                     tightest = _less_tight(tightest, blocked, around.names)
+        stage: MotionStage = "place" if picked else "pick"
         if tightest is not None:
             clearance, name = tightest
             raise MotionError(
                 "no_clearance",
                 f"every motion tried passes {1e3 * -clearance.margin:.1f} mm too close to {name} "
-                f"(the {clearance.link})",
+                f"(the {clearance.link}) at the {stage}",
                 entity=name,
+                stage=stage,
             )
+        refusals[0].stage = refusals[0].stage or stage
         raise refusals[0]
 
     # --- what to keep clear of ---------------------------------------------------------------
