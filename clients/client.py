@@ -15,7 +15,7 @@ import json
 import threading
 import time
 from pathlib import Path
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
@@ -191,11 +191,13 @@ class PickgraphClient:
         scores: bool = True,
         set_aside: bool = True,
         avoid: list[m.AvoidMove] | None = None,
+        build_order: Literal["policy", "low_first"] = "policy",
         request_id: str | None = None,
     ) -> m.DecideReply:
         """Which object to pick and where to put it: ``scene`` alone, or ``goal`` with ``current``.
         ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed;
-        ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids.
+        ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids;
+        ``build_order`` ``low_first``: of the good placements, one into the lowest goal.
         ``goal`` and ``current`` may each be a scene graph, a frame, or several views of one instant."""
         writer = FrameWriter()
         sources = [_source(writer, s) for s in (goal, current)]
@@ -203,7 +205,9 @@ class PickgraphClient:
             scene=scene,
             goal=sources[0],
             current=sources[1],
-            options=m.DecideOptions(guard=guard, scores=scores, set_aside=set_aside, avoid=avoid or []),
+            options=m.DecideOptions(
+                guard=guard, scores=scores, set_aside=set_aside, avoid=avoid or [], build_order=build_order
+            ),
             request_id=request_id,
         )
         if any(isinstance(s, RgbdFrame | list) for s in (goal, current)):

@@ -118,31 +118,62 @@ def settings_of(args: argparse.Namespace) -> DemoSettings:
 @dataclasses.dataclass
 class HeldBack:
     """Cubes taken out of their goals to clear the way for a refused move (the guard sets placed
-    cubes aside when a refusal names one, or one under them): until another placement is made, every
-    move of one is avoided — else the guard would put it straight back, into its goal or another of
-    its type, where it was in the way."""
+    cubes aside when a refusal names one, or one under them), and the refusals that made it: until
+    another placement is made, every move of a held cube is avoided — else the guard would put it
+    straight back, into its goal or another of its type, where it was in the way — and the refusals
+    stand, so that the next decision goes on clearing the way. Cubes are found again by where they
+    are (a camera's ids are its own from one picture to the next)."""
 
     spots: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
     """Where each held cube was set aside."""
+    refusals: list[tuple[AvoidMove, tuple[float, ...], tuple[float, ...] | None]] = dataclasses.field(
+        default_factory=list
+    )
+    """Each refusal that led to a hold, with where its object and its blocker were."""
 
-    def hold(self, reply: DecideReply, shown: SceneGraph, edge: float) -> None:
-        """After a set-aside: hold the cube back if it came out of a goal."""
+    def hold(
+        self, reply: DecideReply, shown: SceneGraph, cubes: SceneGraph, refused: list[AvoidMove], edge: float
+    ) -> None:
+        """After a set-aside: hold the cube back if it came out of a goal, with the step's refusals
+        (``refused``, of the ``cubes`` as they were)."""
         assert reply.object is not None and reply.target is not None
         here = np.asarray(reply.object.position)
-        if any(np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 for goal in shown.entities):
-            self.spots.append(reply.target.position)
+        if not any(np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 for goal in shown.entities):
+            return
+        self.spots.append(reply.target.position)
+        where = {e.id: e.position for e in cubes.entities}
+        known = {(m.goal, m.stage, m.target, position) for m, position, _ in self.refusals}
+        for move in refused:  # those of earlier holds come back through ``avoid``: kept once
+            if move.blocker is not None and move.object in where:
+                position = where[move.object]
+                if (move.goal, move.stage, move.target, position) not in known:
+                    self.refusals.append((move, position, where.get(move.blocker)))
 
     def avoid(self, cubes: SceneGraph, edge: float) -> list[AvoidMove]:
+        def at(spot: tuple[float, ...] | None) -> str | None:
+            near = [
+                e.id
+                for e in cubes.entities
+                if e.kind == "object"
+                and spot is not None
+                and np.linalg.norm(np.subtract(e.position, spot)) < edge / 2
+            ]
+            return near[0] if near else None
+
         out = []
         for spot in self.spots:
-            near = [e for e in cubes.entities if np.linalg.norm(np.subtract(e.position, spot)) < edge / 2]
-            if near:
+            if (cube := at(spot)) is not None:
                 reason = "held back: it was taken out of a goal to clear the way for another move"
-                out.append(AvoidMove(object=near[0].id, stage="pick", reason=reason))
+                out.append(AvoidMove(object=cube, stage="pick", reason=reason))
+        for move, position, blocker in self.refusals:  # while its cube and its blocker stay put
+            cube, in_way = at(position), at(blocker)
+            if cube is not None and (blocker is None or in_way is not None):
+                out.append(move.model_copy(update={"object": cube, "blocker": in_way}))
         return out
 
     def release(self) -> None:
         self.spots.clear()
+        self.refusals.clear()
 
 
 def _report(sight) -> None:  # type: ignore[no-untyped-def]
@@ -275,8 +306,9 @@ def run(args: argparse.Namespace) -> int:
                 t0 = time.perf_counter()
                 try:
                     reply = client.decide(
-                        goal=shown, current=current, guard=options.guard, scores=False, avoid=avoid
-                    )
+                        goal=shown, current=current, guard=options.guard, scores=False, avoid=avoid,
+                        build_order="low_first",  # the hand cannot reach down between taller stacks
+                    )  # fmt: skip
                 except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
                     hint = " (after looking again: see the doubts above)" if eyes else ""
                     print(f"  service refused the step: {error.code}: {error.message}{hint}")
@@ -324,7 +356,7 @@ def run(args: argparse.Namespace) -> int:
                 placed.append((reply.object.type, reply.target.position))
                 held_back.release()
             else:
-                held_back.hold(reply, shown, description.cube_edge_m)
+                held_back.hold(reply, shown, around, avoid, description.cube_edge_m)
             robot_s += done.duration_s
             set_asides += reply.action == "set_aside"
             note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"

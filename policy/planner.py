@@ -31,6 +31,7 @@ from pickgraph.policy.features import encode, feature_size, mark_chosen
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.scene import (
+    REST_Z_TOL,
     Entity,
     Feasibility,
     Outlook,
@@ -112,6 +113,7 @@ class _Pending:
     """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
     refused_spots: Sequence[tuple[float, float, float]] = ()
     blockers: Sequence[str] = ()
+    low_first: bool = False
     stuck: bool = False
     """No move is left that the cell can carry out."""
 
@@ -148,6 +150,9 @@ class Avoid:
     others: the one on top of it first)."""
     unpickable: Mapping[str, str] = field(default_factory=dict)
     """Objects the cell cannot pick at all (object id -> why): every move of them is avoided."""
+    low_first: bool = False
+    """The cell would rather fill low goals first: of the placements that keep to the fewest
+    set-asides, the guard takes one into the lowest goal (the network's pair if it is one)."""
 
 
 def _avoided(scene: Scene, avoid: Avoid) -> dict[tuple[int, int], str]:
@@ -255,6 +260,7 @@ class Planner:
                 p.avoid = _avoided(scene, avoid[k])  # type: ignore[arg-type]
                 p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
                 p.blockers = avoid[k].blockers  # type: ignore[union-attr]
+                p.low_first = avoid[k].low_first  # type: ignore[union-attr]
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -319,6 +325,17 @@ class Planner:
         if why is None and (p.obj, p.goal) in avoid:
             move = f"{p.scene.ids[p.obj]} -> {p.scene.goal(p.goal).id}"
             why = f"the cell cannot carry out {move}: {avoid[p.obj, p.goal]}"
+        if p.low_first and outlook.exact:
+            try:
+                lowest = self._lowest_good_placement(p)
+            except SearchBudgetExceeded:
+                lowest = None
+            if lowest is not None:
+                obj, goals, z = lowest
+                if why is None and p.scene.goal_z(p.goal) <= z + REST_Z_TOL * p.scene.edge:
+                    return False  # the network's pair is as low as any good one
+                reason = why or "the cell builds low first: a lower goal is filled first"
+                return self._place_instead(p, obj, goals, reason)
         if why is None:  # the common case: the GNN's pair keeps to the fewest (or the search ran out)
             try:
                 if not outlook.exact or search.finishable(state.apply(p.obj, p.goal), outlook.set_asides):
@@ -361,12 +378,35 @@ class Planner:
         return False
 
     @staticmethod
+    def _lowest_good_placement(p: _Pending) -> tuple[int, list[int], float] | None:
+        """The best-scoring object of the placements into the lowest goals that keep to the fewest
+        set-asides, with its goals at that height and the height; None when no placement does."""
+        assert p.outlook is not None and p.p_obj is not None
+        state, search, k = p.state, p.search, p.outlook.set_asides
+        scores, scene = p.p_obj, p.scene
+        moves = sorted(
+            ((o, g) for o, g in state.moves() if (o, g) not in p.avoid),
+            key=lambda move: (scene.goal_z(move[1]), -scores[move[0]]),
+        )
+        for o, g in moves:
+            if search.finishable(state.apply(o, g), k):
+                z = scene.goal_z(g)
+                level = [
+                    h for obj, h in moves
+                    if obj == o and scene.goal_z(h) <= z + REST_Z_TOL * scene.edge
+                    and search.finishable(state.apply(o, h), k)
+                ]  # fmt: skip
+                return o, level, z
+        return None
+
+    @staticmethod
     def _clear_the_way(p: _Pending) -> bool:
         """Every move left was refused: set aside the best-scoring cube that clears the way for one
         (one more set-aside than planned), or say that nothing is left. A cube a refusal named as in
         the way clears it if it can be taken: pickable, or placed at the top of its goal stack (it
         goes back later). Under other cubes, the top of its pile is taken first: each set-aside
-        uncovers the next, down to the cube in the way."""
+        uncovers the next, down to the cube in the way. With none named, a cube still to be moved
+        is set aside: picked anew from an open table spot, it may go where it could not."""
         assert p.p_obj is not None
         state, layout = p.state, p.state.layout
         movable = set(state.pickable())
@@ -389,9 +429,18 @@ class Planner:
                 else:
                     pile.update(bits(layout.object_blockers[o]))
             in_way.update(o for o in tops if (o, -1) not in p.avoid)
-        if not in_way:
-            p.stuck = True
-            p.reason = "every move that could finish the task is one the cell cannot carry out"
+        if not in_way:  # last, a cube still to be moved: from the table it is grasped anew
+            spare = [o for o in state.pickable() if (o, -1) not in p.avoid]
+            if not spare:
+                p.stuck = True
+                p.reason = "every move that could finish the task is one the cell cannot carry out"
+                return False
+            p.obj = max(spare, key=lambda o: p.p_obj[o])  # type: ignore[index]
+            p.set_aside = True
+            p.reason = (
+                f"every move left was refused by the cell and nothing named in the way can be taken; "
+                f"{p.scene.ids[p.obj]} is set aside, to be picked anew from the table"
+            )
             return False
         p.obj = max(in_way, key=lambda o: p.p_obj[o])  # type: ignore[index]
         p.set_aside = True

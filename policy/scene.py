@@ -189,6 +189,10 @@ class Scene:
     def goal(self, index: int) -> Entity:
         return self.goals[index] if "goals" in self.__dict__ else self.entity(self.n_objects + index)
 
+    def goal_z(self, index: int) -> float:
+        """The height of goal ``index``'s centre."""
+        return float(self.positions[self.n_objects + index, 2])
+
     @cached_property
     def objects(self) -> tuple[Entity, ...]:
         return tuple(self.entity(i) for i in range(self.n_objects))

@@ -28,7 +28,8 @@ REVISION = 4
 """Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
 task outlook and the scene's cube edge; 3 frame sets (several views of one instant), frames that
 name a camera of the service's cell description, and the views of each perceived entity; 4 avoided
-moves refused at the pick (no move of that object at all), and blockers under other cubes. Every
+moves refused at the pick (no move of that object at all), blockers under other cubes, and the
+build order. Every
 addition is optional with a default, so earlier messages parse unchanged."""
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
@@ -266,6 +267,12 @@ class DecideOptions(_Model):
         default_factory=list,
         max_length=MAX_ENTITIES,
         description="moves the cell cannot carry out, e.g. refused no_clearance by its motion plugin (r2)",
+    )
+    build_order: Literal["policy", "low_first"] = Field(
+        "policy",
+        description="low_first (r4): of the placements that keep to the fewest set-asides, one into the "
+        "lowest goal (a hand that keeps clear of its neighbours cannot reach down between stacks "
+        "built taller); policy: the network's choice",
     )
 
 

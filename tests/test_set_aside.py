@@ -180,7 +180,11 @@ def test_moves_the_cell_cannot_carry_out_are_avoided():
     second = planner.decide(scene, avoid=Avoid(refused))
     assert second.object.id == other and second.corrected and "no_clearance" in second.correction
     both = {**refused, (other, "g0"): "no_clearance"}
-    stuck = planner.decide(scene, avoid=Avoid(both))
+    # With no cube named in the way, one still to be moved is set aside, to be picked anew.
+    anew = planner.decide(scene, avoid=Avoid(both))
+    assert anew.action == "set_aside" and "picked anew" in anew.correction
+    nowhere = {**both, ("o0", None): "no_free_spot", ("o1", None): "no_free_spot"}
+    stuck = planner.decide(scene, avoid=Avoid(nowhere))
     assert stuck.status == "deadlock" and "cannot carry out" in stuck.correction
     # When the refusals name a pickable cube in the way, it is set aside to clear the way.
     cleared = planner.decide(scene, avoid=Avoid(both, blockers=[other]))
@@ -246,7 +250,9 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     )
     held = HeldBack()
     goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
-    held.hold(reply_of(decision, model_id="m", instance="i", scores=False), goals, scene.edge)
+    held.hold(
+        reply_of(decision, model_id="m", instance="i", scores=False), goals, graph_of(scene), [], scene.edge
+    )
     after = graph_of(scene.moved(0, *decision.target))
     assert [(a.object, a.stage) for a in held.avoid(after, scene.edge)] == [("o0", "pick")]
     held.release()
@@ -269,9 +275,9 @@ def test_a_covered_cube_in_the_way_is_uncovered_top_down():
         "set_aside",
         "o0",
     ) and "it is in the way" in second.correction
-    # Without a blocker named, nothing is taken apart.
-    stuck = planner.decide(scene, avoid=Avoid(refused))
-    assert stuck.status == "deadlock"
+    # Without a blocker named, nothing placed is taken apart: the cube still to be moved is set aside.
+    anew = planner.decide(scene, avoid=Avoid(refused))
+    assert (anew.action, anew.object.id) == ("set_aside", "o2") and "picked anew" in anew.correction
 
 
 def test_an_object_the_cell_cannot_pick_is_never_chosen():
@@ -293,3 +299,43 @@ def test_an_object_the_cell_cannot_pick_is_never_chosen():
     aside = planner.decide(blocked)
     again = planner.decide(blocked, avoid=Avoid(unpickable={aside.object.id: "no_clearance"}))
     assert again.action == "set_aside" and again.object.id != aside.object.id
+
+
+def test_low_first_fills_the_lowest_good_goal():
+    """build_order low_first: of the good placements, one into the lowest goal, whatever the
+    network prefers; the network's pair stands when it is as low."""
+    scene = stacks([[0], [0], [1]], [[1, 0], [0]]).move(2, 0)  # g1 (type 0) now open on g0; g2 below
+    for seed in range(8):  # the network's pair: o1 -> g1 at seed 2, o0 -> g2 at seed 7
+        planner = Planner.random(n_types=4, seed=seed)
+        decision = planner.decide(scene, avoid=Avoid(low_first=True))
+        assert decision.goal.id == "g2"
+        raw = planner.decide(scene, guard=False)
+        valid = TaskState.of(scene).is_valid(scene.ids.index(raw.object.id), int(raw.goal.id[1:]))
+        if valid and raw.goal.id == "g1":
+            assert "low first" in decision.correction
+        elif valid:
+            assert not decision.corrected
+
+
+def test_the_refusals_behind_a_hold_stand_while_their_blocker_stays():
+    from pickgraph.demo import HeldBack
+    from pickgraph.proto.messages import AvoidMove, SceneGraph
+    from pickgraph.service.convert import graph_of, reply_of
+
+    planner = Planner.random(n_types=4, seed=1)
+    scene = stacks([[0], [1]], [[0], [1]]).move(0, 0)
+    refused = AvoidMove(object="o1", goal="goal/g1", blocker="o0", reason="no_clearance")
+    decision = planner.decide(scene, avoid=Avoid({("o1", "g1"): "no_clearance"}, blockers=["o0"]))
+    held = HeldBack()
+    goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
+    reply = reply_of(decision, model_id="m", instance="i", scores=False)
+    held.hold(reply, goals, graph_of(scene), [refused], scene.edge)
+    after = graph_of(scene.moved(0, *decision.target))
+    # o0 moved to the table: the refusal it caused no longer stands; the hold does.
+    assert [(a.object, a.stage) for a in held.avoid(after, scene.edge)] == [("o0", "pick")]
+    # A blocker that stays put (here the refused cube itself, for the test): the refusal stands, once.
+    held = HeldBack()
+    for _ in range(2):
+        held.hold(reply, goals, graph_of(scene), [refused.model_copy(update={"blocker": "o1"})], scene.edge)
+    kept = [a for a in held.avoid(after, scene.edge) if a.stage == "place"]
+    assert [(a.object, a.goal, a.blocker) for a in kept] == [("o1", "goal/g1", "o1")]
