@@ -26,6 +26,7 @@ import socket
 import sys
 import time
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -38,6 +39,9 @@ from pickgraph.proto.messages import AvoidMove, DecideReply, SceneGraph
 
 MAX_DEMO_OBJECTS = 40
 """Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
+DEFAULT_FOOTPRINT_M = 0.12
+"""How near a taller stack may wall a site in, for a motion plugin that does not say
+(``footprint_radius_m``; the Panda's is 0.114 m with 2 cm cubes)."""
 MAX_REFUSALS_PER_STEP = 8
 """Motions refused in one step before the demo gives up (each refused move is avoided next)."""
 
@@ -115,65 +119,125 @@ def settings_of(args: argparse.Namespace) -> DemoSettings:
     return DemoSettings(**values(args, DemoSettings))
 
 
+def _at(cubes: SceneGraph, spot: Sequence[float] | None, edge: float) -> str | None:
+    """The id of the cube at ``spot`` (within half an edge), if one is there."""
+    if spot is None:
+        return None
+    for e in cubes.entities:
+        if e.kind == "object" and np.linalg.norm(np.subtract(e.position, spot)) < edge / 2:
+            return e.id
+    return None
+
+
 @dataclasses.dataclass
 class HeldBack:
-    """Cubes taken out of their goals to clear the way for a refused move (the guard sets placed
-    cubes aside when a refusal names one, or one under them), and the refusals that made it: until
-    another placement is made, every move of a held cube is avoided — else the guard would put it
-    straight back, into its goal or another of its type, where it was in the way — and the refusals
-    stand, so that the next decision goes on clearing the way. Cubes are found again by where they
-    are (a camera's ids are its own from one picture to the next)."""
+    """Cubes taken out of their goals to clear the way for refused moves (the guard sets placed
+    cubes aside when a refusal names one, or one under them). Until one of the refused cubes has
+    been moved, every move of a held cube is avoided, and so is refilling the goal it came out of —
+    else the guard would build straight back what was in the way. Cubes are found again by where
+    they are (a camera's ids are its own from one picture to the next)."""
 
-    spots: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
-    """Where each held cube was set aside."""
-    refusals: list[tuple[AvoidMove, tuple[float, ...], tuple[float, ...] | None]] = dataclasses.field(
+    entries: list[tuple[tuple[float, ...], str, int, list[tuple[float, ...]]]] = dataclasses.field(
         default_factory=list
     )
-    """Each refusal that led to a hold, with where its object and its blocker were."""
+    """(where the held cube was set aside, the goal it came out of, that goal's type, where the
+    cubes whose moves were refused stood)."""
 
     def hold(
-        self, reply: DecideReply, shown: SceneGraph, cubes: SceneGraph, refused: list[AvoidMove], edge: float
+        self, reply: DecideReply, shown: SceneGraph, refused: list[AvoidMove], cubes: SceneGraph, edge: float
     ) -> None:
-        """After a set-aside: hold the cube back if it came out of a goal, with the step's refusals
-        (``refused``, of the ``cubes`` as they were)."""
+        """After a set-aside: hold the cube back if it came out of a goal, for the ``refused`` moves
+        (of the ``cubes`` as they were) that named something in the way."""
+        from pickgraph.service.convert import GOAL_ID_PREFIX
+
         assert reply.object is not None and reply.target is not None
         here = np.asarray(reply.object.position)
-        if not any(np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 for goal in shown.entities):
-            return
-        self.spots.append(reply.target.position)
         where = {e.id: e.position for e in cubes.entities}
-        known = {(m.goal, m.stage, m.target, position) for m, position, _ in self.refusals}
-        for move in refused:  # those of earlier holds come back through ``avoid``: kept once
-            if move.blocker is not None and move.object in where:
-                position = where[move.object]
-                if (move.goal, move.stage, move.target, position) not in known:
-                    self.refusals.append((move, position, where.get(move.blocker)))
+        waiting = [where[m.object] for m in refused if m.blocker is not None and m.object in where]
+        for goal in shown.entities:
+            if np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 and waiting:
+                self.entries.append((reply.target.position, GOAL_ID_PREFIX + goal.id, goal.type, waiting))
 
     def avoid(self, cubes: SceneGraph, edge: float) -> list[AvoidMove]:
-        def at(spot: tuple[float, ...] | None) -> str | None:
-            near = [
-                e.id
-                for e in cubes.entities
-                if e.kind == "object"
-                and spot is not None
-                and np.linalg.norm(np.subtract(e.position, spot)) < edge / 2
-            ]
-            return near[0] if near else None
-
+        """What the holds rule out now; a hold ends once one of its refused cubes has moved."""
+        self.entries = [e for e in self.entries if all(_at(cubes, p, edge) for p in e[3])]
         out = []
-        for spot in self.spots:
-            if (cube := at(spot)) is not None:
-                reason = "held back: it was taken out of a goal to clear the way for another move"
-                out.append(AvoidMove(object=cube, stage="pick", reason=reason))
-        for move, position, blocker in self.refusals:  # while its cube and its blocker stay put
-            cube, in_way = at(position), at(blocker)
-            if cube is not None and (blocker is None or in_way is not None):
-                out.append(move.model_copy(update={"object": cube, "blocker": in_way}))
+        for spot, goal, goal_type, _ in self.entries:
+            if (cube := _at(cubes, spot, edge)) is not None:
+                why = "held back: it was taken out of a goal to clear the way for another move"
+                out.append(AvoidMove(object=cube, stage="pick", reason=why))
+            why = f"held open: {goal} was emptied to clear the way for another move"
+            out += [
+                AvoidMove(object=c.id, goal=goal, reason=why) for c in cubes.entities if c.type == goal_type
+            ]
         return out
 
     def release(self) -> None:
-        self.spots.clear()
-        self.refusals.clear()
+        self.entries.clear()
+
+
+@dataclasses.dataclass
+class Standing:
+    """Motions the cell refused because a cube was in the way, kept from step to step while that
+    cube and the refused one stay put (the refusal would come again), and the goals each would wall
+    in: a refused placement into a goal (or a refused pick) defers placements into the unfilled goals
+    above that site's level within the hand's ``footprint`` — built first, they would leave the hand
+    no way in."""
+
+    footprint: float
+    entries: list[tuple[AvoidMove, tuple[float, ...], tuple[float, ...] | None]] = dataclasses.field(
+        default_factory=list
+    )
+    """Each refusal with where its object and its blocker were."""
+
+    def add(self, refused: list[AvoidMove], cubes: SceneGraph) -> None:
+        where = {e.id: e.position for e in cubes.entities}
+        known = {(m.goal, m.stage, m.target, position) for m, position, _ in self.entries}
+        for move in refused:
+            if move.blocker is None or move.object not in where:
+                continue
+            key = (move.goal, move.stage, move.target, where[move.object])
+            if key not in known:
+                known.add(key)
+                self.entries.append((move, where[move.object], where.get(move.blocker)))
+
+    def moves(self, cubes: SceneGraph, edge: float) -> list[AvoidMove]:
+        """The refusals that stand, with the cubes' ids of this picture; the rest are dropped."""
+        out, kept = [], []
+        for move, position, blocker in self.entries:
+            cube, in_way = _at(cubes, position, edge), _at(cubes, blocker, edge)
+            if cube is not None and in_way is not None:
+                kept.append((move, position, blocker))
+                out.append(move.model_copy(update={"object": cube, "blocker": in_way}))
+        self.entries = kept
+        return out
+
+    def deferred(self, cubes: SceneGraph, shown: SceneGraph, edge: float) -> list[AvoidMove]:
+        """Placements into the unfilled goals that would wall in a standing refused goal."""
+        from pickgraph.service.convert import GOAL_ID_PREFIX
+
+        goals = {GOAL_ID_PREFIX + g.id: g for g in shown.entities}
+        walled: list[tuple[str, tuple[float, ...]]] = []  # (what was refused, the site)
+        for move, position, _ in self.entries:
+            if move.stage == "pick":  # the refused cube's site, while it is there
+                walled.append((f"the pick of {move.object}", position))
+            elif move.goal in goals and _at(cubes, goals[move.goal].position, edge) is None:
+                walled.append((f"goal {goals[move.goal].id}", goals[move.goal].position))
+        out = []
+        for goal in shown.entities:
+            if _at(cubes, goal.position, edge) is not None:
+                continue
+            for what, site in walled:
+                near = np.linalg.norm(np.subtract(goal.position[:2], site[:2])) < self.footprint
+                if near and goal.position[2] > site[2] + edge / 2:
+                    why = f"deferred: built first, it would wall in {what} (refused)"
+                    out += [
+                        AvoidMove(object=c.id, goal=GOAL_ID_PREFIX + goal.id, reason=why)
+                        for c in cubes.entities
+                        if c.kind == "object" and c.type == goal.type
+                    ]
+                    break
+        return out
 
 
 def _report(sight) -> None:  # type: ignore[no-untyped-def]
@@ -284,8 +348,9 @@ def run(args: argparse.Namespace) -> int:
         set_asides, outlook = 0, None
         placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         held_back = HeldBack()
+        standing = Standing(getattr(motion, "footprint_radius_m", DEFAULT_FOOTPRINT_M))
         # A plan sets each cube aside at most once; clearing the way for refused motions takes more.
-        for step in range(1, 3 * options.objects + 2):
+        for step in range(1, 5 * options.objects + 2):
             if options.fault and step == options.fault_step:
                 moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
                 print(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
@@ -300,14 +365,17 @@ def run(args: argparse.Namespace) -> int:
                     print(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
                 around = around.model_copy(update={"entities": [*around.entities, *implied]})
                 current = around if sight.looked_again or implied else sight.frame
-            avoid = held_back.avoid(around, description.cube_edge_m)  # and the moves refused at this step
+            edge = description.cube_edge_m
+            # The moves refused at this step are added as they come.
+            avoid = [*held_back.avoid(around, edge), *standing.moves(around, edge)]
+            deferred = standing.deferred(around, shown, edge)
             refusals = 0
             while True:
                 t0 = time.perf_counter()
                 try:
                     reply = client.decide(
-                        goal=shown, current=current, guard=options.guard, scores=False, avoid=avoid,
-                        build_order="low_first",  # the hand cannot reach down between taller stacks
+                        goal=shown, current=current, guard=options.guard, scores=False,
+                        avoid=avoid + deferred, build_order="low_first",  # the hand needs room
                     )  # fmt: skip
                 except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
                     hint = " (after looking again: see the doubts above)" if eyes else ""
@@ -319,6 +387,11 @@ def run(args: argparse.Namespace) -> int:
                     needed = "none" if outlook.direct else f"{outlook.set_asides}"
                     exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
                     print(f"  outlook: completable {outlook.completable}, set-asides needed: {needed}{exact}")
+                if reply.status == "deadlock" and (deferred or held_back.entries):  # all that is left
+                    print("  deferred and held-back moves taken up again: nothing else is left")
+                    deferred, avoid = [], [m for m in avoid if not m.reason.startswith("held ")]
+                    held_back.release()
+                    continue
                 if reply.status != "ok":
                     break
                 assert reply.object is not None and reply.target is not None
@@ -351,12 +424,12 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
                 break
             plan_ms.append((time.perf_counter() - t0) * 1e3)
+            standing.add(avoid, around)  # before the move: where the cubes were when refused
             done = cell.execute(trajectory)
             if reply.action == "place":
                 placed.append((reply.object.type, reply.target.position))
-                held_back.release()
             else:
-                held_back.hold(reply, shown, around, avoid, description.cube_edge_m)
+                held_back.hold(reply, shown, avoid, around, edge)
             robot_s += done.duration_s
             set_asides += reply.action == "set_aside"
             note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"

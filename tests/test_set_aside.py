@@ -238,7 +238,7 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     """The only move left is refused because the hand would pass a cube already placed: that cube,
     on top of its goal stack, is set aside to clear the way (and the demo holds it back)."""
     from pickgraph.demo import HeldBack
-    from pickgraph.proto.messages import SceneGraph
+    from pickgraph.proto.messages import AvoidMove, SceneGraph
     from pickgraph.service.convert import graph_of, reply_of
 
     planner = Planner.random(n_types=4, seed=1)
@@ -250,13 +250,17 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     )
     held = HeldBack()
     goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
-    held.hold(
-        reply_of(decision, model_id="m", instance="i", scores=False), goals, graph_of(scene), [], scene.edge
-    )
+    reply = reply_of(decision, model_id="m", instance="i", scores=False)
+    refusal = AvoidMove(object="o1", goal="goal/g1", blocker="o0", reason="no_clearance")
+    held.hold(reply, goals, [refusal], graph_of(scene), scene.edge)
     after = graph_of(scene.moved(0, *decision.target))
-    assert [(a.object, a.stage) for a in held.avoid(after, scene.edge)] == [("o0", "pick")]
-    held.release()
-    assert held.avoid(after, scene.edge) == []
+    # o0 goes nowhere, and nothing of its type refills g0, until the refused cube o1 has moved.
+    assert {(a.object, a.goal, a.stage) for a in held.avoid(after, scene.edge)} == {
+        ("o0", None, "pick"),
+        ("o0", "goal/g0", "place"),
+    }
+    done = graph_of(scene.moved(0, *decision.target).move(1, 1))
+    assert held.avoid(done, scene.edge) == [] and held.entries == []
 
 
 def test_a_covered_cube_in_the_way_is_uncovered_top_down():
@@ -317,25 +321,26 @@ def test_low_first_fills_the_lowest_good_goal():
             assert not decision.corrected
 
 
-def test_the_refusals_behind_a_hold_stand_while_their_blocker_stays():
-    from pickgraph.demo import HeldBack
+def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would_wall_in():
+    """A refused placement stands from step to step while its cube and its blocker stay put; while
+    it stands, placements into the unfilled goals above its goal's level, within the hand's
+    footprint, are deferred."""
+    from pickgraph.demo import Standing
     from pickgraph.proto.messages import AvoidMove, SceneGraph
-    from pickgraph.service.convert import graph_of, reply_of
+    from pickgraph.service.convert import graph_of
 
-    planner = Planner.random(n_types=4, seed=1)
-    scene = stacks([[0], [1]], [[0], [1]]).move(0, 0)
-    refused = AvoidMove(object="o1", goal="goal/g1", blocker="o0", reason="no_clearance")
-    decision = planner.decide(scene, avoid=Avoid({("o1", "g1"): "no_clearance"}, blockers=["o0"]))
-    held = HeldBack()
-    goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
-    reply = reply_of(decision, model_id="m", instance="i", scores=False)
-    held.hold(reply, goals, graph_of(scene), [refused], scene.edge)
-    after = graph_of(scene.moved(0, *decision.target))
-    # o0 moved to the table: the refusal it caused no longer stands; the hold does.
-    assert [(a.object, a.stage) for a in held.avoid(after, scene.edge)] == [("o0", "pick")]
-    # A blocker that stays put (here the refused cube itself, for the test): the refusal stands, once.
-    held = HeldBack()
-    for _ in range(2):
-        held.hold(reply, goals, graph_of(scene), [refused.model_copy(update={"blocker": "o1"})], scene.edge)
-    kept = [a for a in held.avoid(after, scene.edge) if a.stage == "place"]
-    assert [(a.object, a.goal, a.blocker) for a in kept] == [("o1", "goal/g1", "o1")]
+    # Goal g0 alone at x = 0.35; a stack g1 (type 0) < g2 (type 1) at x = 0.41, 6 cm away.
+    scene = stacks([[0], [1], [0]], [[0], [0, 1]])
+    objects = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "object"])
+    shown = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
+    refused = AvoidMove(object="o0", goal="goal/g0", blocker="o1", reason="no_clearance")
+    standing = Standing(footprint=0.114)
+    standing.add([refused, refused, AvoidMove(object="o2", goal="goal/g1", reason="no blocker")], objects)
+    assert [(m.object, m.goal) for m in standing.moves(objects, scene.edge)] == [("o0", "goal/g0")]
+    deferred = standing.deferred(objects, shown, scene.edge)
+    assert {(m.object, m.goal) for m in deferred} == {("o1", "goal/g2")}  # above g0's level, 6 cm away
+    assert Standing(footprint=0.05, entries=standing.entries).deferred(objects, shown, scene.edge) == []
+    # The blocker moved: the refusal is gone, and so are the deferrals.
+    moved = scene.moved(1, (0.6, 0.15, scene.objects[1].position[2]), scene.objects[1].orientation)
+    after = SceneGraph(entities=[e for e in graph_of(moved).entities if e.kind == "object"])
+    assert standing.moves(after, scene.edge) == [] and standing.deferred(after, shown, scene.edge) == []

@@ -46,6 +46,7 @@ from pickgraph.plugins.motion.clearance import (
     pieces_clearance,
 )
 from pickgraph.plugins.motion.kinematics import (
+    CAPSULES,
     GRIPPER_MAX_WIDTH,
     JOINT_NAMES,
     Q_MAX,
@@ -246,6 +247,14 @@ class PandaPickAndPlace:
         self.grasp_lift = max(0.0, FINGERTIP_REACH + SUPPORT_GAP - cube_size / 2)
         """How far above the cube's centre the tool centre point grasps it."""
         self._held = held_cube_cover(cube_size, self.grasp_lift)
+
+    @property
+    def footprint_radius_m(self) -> float:
+        """How far from a pick or place site (in the table's plane) a cube can be in the hand's way:
+        the hand's capsule reaches 9 cm from its axis, plus the clearance kept and a cube's
+        half-diagonal. Taller neighbours within it can wall a site in."""
+        hand = next(c for c in CAPSULES if c.link == "panda_hand")
+        return hand.length / 2 + hand.radius + self.keep_clear + self.cube_size / math.sqrt(2)
 
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
