@@ -167,9 +167,8 @@ class HeldBack:
                 why = "held back: it was taken out of a goal to clear the way for another move"
                 out.append(AvoidMove(object=cube, stage="pick", reason=why))
             why = f"held open: {goal} was emptied to clear the way for another move"
-            out += [
-                AvoidMove(object=c.id, goal=goal, reason=why) for c in cubes.entities if c.type == goal_type
-            ]
+            same_type = [c for c in cubes.entities if c.kind == "object" and c.type == goal_type]
+            out += [AvoidMove(object=c.id, goal=goal, reason=why) for c in same_type]
         return out
 
     def release(self) -> None:
