@@ -192,12 +192,14 @@ class PickgraphClient:
         set_aside: bool = True,
         avoid: list[m.AvoidMove] | None = None,
         build_order: Literal["policy", "low_first"] = "policy",
+        clear_for: list[str] | None = None,
         request_id: str | None = None,
     ) -> m.DecideReply:
         """Which object to pick and where to put it: ``scene`` alone, or ``goal`` with ``current``.
         ``set_aside`` false: a client that only places gets ``deadlock`` where a set-aside is needed;
         ``avoid``: moves the cell cannot carry out (their motion was refused), which the guard avoids;
-        ``build_order`` ``low_first``: of the good placements, one into the lowest goal.
+        ``build_order`` ``low_first``: of the good placements, one into the lowest goal; ``clear_for``:
+        cubes the cell cleared the way for (set aside when every other move is avoided).
         ``goal`` and ``current`` may each be a scene graph, a frame, or several views of one instant."""
         writer = FrameWriter()
         sources = [_source(writer, s) for s in (goal, current)]
@@ -206,7 +208,12 @@ class PickgraphClient:
             goal=sources[0],
             current=sources[1],
             options=m.DecideOptions(
-                guard=guard, scores=scores, set_aside=set_aside, avoid=avoid or [], build_order=build_order
+                guard=guard,
+                scores=scores,
+                set_aside=set_aside,
+                avoid=avoid or [],
+                build_order=build_order,
+                clear_for=clear_for or [],
             ),
             request_id=request_id,
         )

@@ -26,9 +26,9 @@ import socket
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
@@ -36,6 +36,10 @@ from pydantic_core import PydanticCustomError
 
 from pickgraph.proto.flags import add_flag, flag_error, values
 from pickgraph.proto.messages import AvoidMove, DecideReply, SceneGraph
+
+if TYPE_CHECKING:
+    from pickgraph.policy.planner import Planner
+    from pickgraph.proto.cell import CellDescription
 
 MAX_DEMO_OBJECTS = 40
 """Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
@@ -171,6 +175,11 @@ class HeldBack:
             out += [AvoidMove(object=c.id, goal=goal, reason=why) for c in same_type]
         return out
 
+    def waiting(self, cubes: SceneGraph, edge: float) -> list[str]:
+        """The cubes the holds cleared the way for."""
+        ids = (_at(cubes, p, edge) for _, _, _, positions in self.entries for p in positions)
+        return sorted({cube for cube in ids if cube is not None})
+
     def release(self) -> None:
         self.entries.clear()
 
@@ -239,12 +248,12 @@ class Standing:
         return out
 
 
-def _report(sight) -> None:  # type: ignore[no-untyped-def]
+def _report(sight, say: Callable[[str], None]) -> None:  # type: ignore[no-untyped-def]
     """Say what looking again did, and what is still in doubt."""
     for line in sight.result.looks:
-        print(f"  looked again: {line}")
+        say(f"  looked again: {line}")
     for doubt in sight.result.doubts:
-        print(f"  still in doubt: {doubt}")
+        say(f"  still in doubt: {doubt}")
 
 
 def _free_port() -> int:
@@ -253,29 +262,50 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class SetUpError(Exception):
+    """The demo cannot start (a bad cell, task or plugin): a one-line reason; the exit code is 2."""
+
+
+class _Stop(Exception):
+    """The loop gives up before the goal configuration: why."""
+
+
+@dataclasses.dataclass
+class EpisodeReport:
+    """What one closed-loop episode did."""
+
+    goals: int
+    filled: int = 0
+    set_asides: int = 0
+    planned_set_asides: int | None = None
+    decide_ms: list[float] = dataclasses.field(default_factory=list)
+    plan_ms: list[float] = dataclasses.field(default_factory=list)
+    robot_s: float = 0.0
+    knocked: list[str] = dataclasses.field(default_factory=list)
+    """Cubes the cell reports moved without being picked, over the whole episode."""
+    judged: int = 0
+    """Steps in a state that placements alone can finish, where the network's own pair was judged."""
+    correct: int = 0
+    """Of those, steps whose network pair was a good move: the paper's accuracy with replay is
+    ``correct / judged`` (a wrong pair is replaced, here by the guard's move)."""
+    stopped: str | None = None
+    """Why the loop stopped before the goal configuration was reached, if it did."""
+
+    @property
+    def completed(self) -> bool:
+        return self.filled == self.goals
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         options = settings_of(args)
     except ValidationError as exc:
         print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
         return 2
-    import numpy as np
-
-    from pickgraph.clients.client import PickgraphClient, PickgraphError
-    from pickgraph.looking import CellCameras, infer_placed
-    from pickgraph.plugins import registry
-    from pickgraph.plugins.perception.hsv import HsvDepthPerception
-    from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
     from pickgraph.policy.table import table_of
     from pickgraph.policy.threads import configure_threads
     from pickgraph.proto.cell import CellDescription, CellError, load_cell
-    from pickgraph.proto.frames import RgbdFrame
-    from pickgraph.proto.messages import AvoidMove, Pose
-    from pickgraph.proto.motion import MotionRequest
-    from pickgraph.service.convert import graph_of
-    from pickgraph.service.server import PlannerService
-    from pickgraph.service.settings import ServiceSettings
 
     try:
         description = load_cell(options.cell_file) if options.cell_file else CellDescription.default()
@@ -284,13 +314,63 @@ def run(args: argparse.Namespace) -> int:
         return 2
     configure_threads(1)
     planner = Planner.load(options.model, table=table_of(description))
+    try:
+        report = play(options, description, planner)
+    except SetUpError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    planned = f" of {report.planned_set_asides} planned" if report.planned_set_asides is not None else ""
+    print(
+        f"goal configuration reached: {report.filled}/{report.goals} goals filled by a cube of their type; "
+        f"{report.set_asides} set-aside{'' if report.set_asides == 1 else 's'} executed{planned}; "
+        f"decide p50 {np.median(report.decide_ms):.1f} ms (client round trip), motion planning p50 "
+        f"{np.median(report.plan_ms) if report.plan_ms else float('nan'):.0f} ms, "
+        f"robot time {report.robot_s:.1f} s"
+    )
+    return 0 if report.completed else 1
+
+
+def _judge(report: EpisodeReport, planner: Planner, goal: SceneGraph, truth: SceneGraph, edge: float) -> None:
+    """Score the network's own pair on the cell's true state, where placements alone can finish it."""
+    from pickgraph.policy.scene import Feasibility, TaskState
+    from pickgraph.service.convert import scene_of_goal
+
+    scene = scene_of_goal(goal, truth, edge)
+    state = TaskState.of(scene)
+    search = Feasibility(state.layout)
+    if state.done or not search.completable(state):
+        return
+    raw = planner.decide(scene, guard=False)
+    report.judged += 1
+    if raw.object is not None and raw.goal is not None:
+        pair = (scene.ids.index(raw.object.id), scene.ids.index(raw.goal.id) - scene.n_objects)
+        report.correct += pair in search.good_moves(state)
+
+
+def play(
+    options: DemoSettings,
+    description: CellDescription,
+    planner: Planner,
+    say: Callable[[str], None] = print,
+    judge: bool = False,
+) -> EpisodeReport:
+    """One closed-loop episode: the task of ``options`` in its cell, through a service of ``planner``
+    (``judge``: also score the network's own pair at each step). Raises SetUpError before it starts."""
+    from pickgraph.clients.client import PickgraphClient, PickgraphError
+    from pickgraph.looking import CellCameras, infer_placed
+    from pickgraph.plugins import registry
+    from pickgraph.plugins.perception.hsv import HsvDepthPerception
+    from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
+    from pickgraph.proto.frames import RgbdFrame
+    from pickgraph.proto.messages import AvoidMove, Pose
+    from pickgraph.proto.motion import MotionRequest
+    from pickgraph.service.convert import graph_of
+    from pickgraph.service.server import PlannerService
+    from pickgraph.service.settings import ServiceSettings
+
     context = {"cell": description, "n_types": planner.n_types}  # for plugin factories that take them
     if options.types > planner.n_types:
-        print(
-            f"error: the model knows {planner.n_types} types, the task asks for {options.types}",
-            file=sys.stderr,
-        )
-        return 2
+        raise SetUpError(f"the model knows {planner.n_types} types, the task asks for {options.types}")
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     spec = TaskSpec(
         type_slots=planner.n_types,
@@ -305,8 +385,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         task = draw(spec, np.random.default_rng(options.seed))
     except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
-        print(f"error: {exc} (the cell's max_stack_m is {description.max_stack_m} m)", file=sys.stderr)
-        return 2
+        raise SetUpError(f"{exc} (the cell's max_stack_m is {description.max_stack_m} m)") from None
     graph = graph_of(task)
     try:
         cell = registry.load(
@@ -314,8 +393,7 @@ def run(args: argparse.Namespace) -> int:
         )
         motion = registry.load("motion", options.motion, context)
     except registry.PluginError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        raise SetUpError(str(exc)) from None
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
     perception = registry.load("perception", "hsv", context) if options.rgbd else None
     eyes = (
@@ -323,11 +401,10 @@ def run(args: argparse.Namespace) -> int:
         if options.rgbd
         else None
     )
-    print(
+    say(
         f"service on {endpoint} with model {planner.model_id}; "
         f"cell {options.cell!r}, motion {options.motion!r}"
     )
-    decide_ms, plan_ms, robot_s = [], [], 0.0
     with (
         PlannerService(planner, settings, perception, "hsv" if options.rgbd else None, description) as _,
         PickgraphClient(connect=[endpoint], timeout=10.0) as client,
@@ -338,120 +415,127 @@ def run(args: argparse.Namespace) -> int:
         shown = goal
         if eyes:
             sight = eyes.see(goal)
-            _report(sight)
+            _report(sight, say)
             shown = sight.result.scene.graph() if sight.looked_again else client.perceive(sight.frame).scene
         expected = Counter(e.type for e in shown.entities)  # each goal needs one cube of its type
-        print(
-            f"task: {options.objects} cubes of {options.types} types, {len(goal.entities)} goals shown once"
-        )
-        set_asides, outlook = 0, None
+        say(f"task: {options.objects} cubes of {options.types} types, {len(goal.entities)} goals shown once")
+        report, outlook = EpisodeReport(goals=len(goal.entities)), None
+        decide_ms, plan_ms = report.decide_ms, report.plan_ms
         placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         held_back = HeldBack()
         standing = Standing(getattr(motion, "footprint_radius_m", DEFAULT_FOOTPRINT_M))
         # A plan sets each cube aside at most once; clearing the way for refused motions takes more.
-        for step in range(1, 5 * options.objects + 2):
-            if options.fault and step == options.fault_step:
-                moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
-                print(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
-            current: SceneGraph | RgbdFrame = cell.observe()
-            around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
-            if eyes:  # the client knows the cubes only from the pictures
-                sight = eyes.see(current, expected)
-                _report(sight)
-                around = sight.result.scene.graph()
-                implied = infer_placed(around, expected, placed, description.cube_edge_m)
-                for cube in implied:
-                    print(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
-                around = around.model_copy(update={"entities": [*around.entities, *implied]})
-                current = around if sight.looked_again or implied else sight.frame
-            edge = description.cube_edge_m
-            # The moves refused at this step are added as they come.
-            avoid = [*held_back.avoid(around, edge), *standing.moves(around, edge)]
-            deferred = standing.deferred(around, shown, edge)
-            refusals = 0
-            while True:
-                t0 = time.perf_counter()
-                try:
-                    reply = client.decide(
-                        goal=shown, current=current, guard=options.guard, scores=False,
-                        avoid=avoid + deferred, build_order="low_first",  # the hand needs room
-                    )  # fmt: skip
-                except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
-                    hint = " (after looking again: see the doubts above)" if eyes else ""
-                    print(f"  service refused the step: {error.code}: {error.message}{hint}")
-                    return 1
-                decide_ms.append((time.perf_counter() - t0) * 1e3)
-                if outlook is None and reply.outlook is not None:
-                    outlook = reply.outlook
-                    needed = "none" if outlook.direct else f"{outlook.set_asides}"
-                    exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
-                    print(f"  outlook: completable {outlook.completable}, set-asides needed: {needed}{exact}")
-                if reply.status == "deadlock" and (deferred or held_back.entries):  # all that is left
-                    print("  deferred and held-back moves taken up again: nothing else is left")
-                    deferred, avoid = [], [m for m in avoid if not m.reason.startswith("held ")]
-                    held_back.release()
-                    continue
+        try:
+            for step in range(1, 5 * options.objects + 2):
+                if options.fault and step == options.fault_step:
+                    moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
+                    say(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
+                current: SceneGraph | RgbdFrame = cell.observe()
+                if judge:
+                    _judge(report, planner, goal, current, description.cube_edge_m)
+                around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
+                if eyes:  # the client knows the cubes only from the pictures
+                    sight = eyes.see(current, expected)
+                    _report(sight, say)
+                    around = sight.result.scene.graph()
+                    implied = infer_placed(around, expected, placed, description.cube_edge_m)
+                    for cube in implied:
+                        say(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
+                    around = around.model_copy(update={"entities": [*around.entities, *implied]})
+                    current = around if sight.looked_again or implied else sight.frame
+                edge = description.cube_edge_m
+                # The moves refused at this step are added as they come.
+                avoid = [*held_back.avoid(around, edge), *standing.moves(around, edge)]
+                deferred = standing.deferred(around, shown, edge)
+                refusals = 0
+                while True:
+                    t0 = time.perf_counter()
+                    try:
+                        reply = client.decide(
+                            goal=shown, current=current, guard=options.guard, scores=False,
+                            avoid=avoid + deferred, build_order="low_first",  # the hand needs room
+                            clear_for=held_back.waiting(around, edge),
+                        )  # fmt: skip
+                    except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
+                        hint = " (after looking again: see the doubts above)" if eyes else ""
+                        raise _Stop(
+                            f"service refused the step: {error.code}: {error.message}{hint}"
+                        ) from None
+                    decide_ms.append((time.perf_counter() - t0) * 1e3)
+                    if outlook is None and reply.outlook is not None:
+                        outlook = reply.outlook
+                        report.planned_set_asides = outlook.set_asides
+                        needed = "none" if outlook.direct else f"{outlook.set_asides}"
+                        exact = "" if outlook.exact else f" (bounded search: at least {outlook.lower_bound})"
+                        complete = f"completable {outlook.completable}"
+                        say(f"  outlook: {complete}, set-asides needed: {needed}{exact}")
+                    if reply.status == "deadlock" and (deferred or held_back.entries):  # all that is left
+                        say("  deferred and held-back moves taken up again: nothing else is left")
+                        deferred, avoid = [], [m for m in avoid if not m.reason.startswith("held ")]
+                        held_back.release()
+                        continue
+                    if reply.status != "ok":
+                        break
+                    assert reply.object is not None and reply.target is not None
+                    where = reply.goal.id if reply.goal is not None else "the table (set aside)"
+                    picked = Pose(position=reply.object.position, orientation=reply.object.orientation)
+                    put = Pose(position=reply.target.position, orientation=reply.target.orientation)
+                    request = MotionRequest.among(picked, put, cell.joint_positions, around)
+                    t0 = time.perf_counter()
+                    try:
+                        trajectory = motion.plan(request)
+                        break
+                    except Exception as exc:  # a refusal carries a code: ask the service for another move
+                        code = getattr(exc, "code", type(exc).__name__)
+                        say(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
+                        refusals += 1
+                        if refusals > MAX_REFUSALS_PER_STEP:
+                            raise _Stop(f"{refusals} motions refused in one step") from None
+                        # A refused set-aside rules out its spot; a refused placement, the move.
+                        goal_id = reply.goal.id if reply.goal is not None else None
+                        spot = reply.target.position if goal_id is None else None
+                        why = f"{code}: {exc}"[:500]
+                        blocker = getattr(
+                            exc, "entity", None
+                        )  # the cube in the way, if the refusal names one
+                        stage = "pick" if getattr(exc, "stage", None) == "pick" else "place"
+                        refused = AvoidMove(
+                            object=reply.object.id, goal=goal_id, target=spot, blocker=blocker, stage=stage,
+                            reason=why,
+                        )  # fmt: skip
+                        avoid.append(refused)
                 if reply.status != "ok":
+                    say(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
+                    if reply.status != "done":
+                        report.stopped = f"service: {reply.status}: {reply.correction}"
                     break
-                assert reply.object is not None and reply.target is not None
-                where = reply.goal.id if reply.goal is not None else "the table (set aside)"
-                picked = Pose(position=reply.object.position, orientation=reply.object.orientation)
-                put = Pose(position=reply.target.position, orientation=reply.target.orientation)
-                request = MotionRequest.among(picked, put, cell.joint_positions, around)
-                t0 = time.perf_counter()
-                try:
-                    trajectory = motion.plan(request)
-                    break
-                except Exception as exc:  # a refusal carries a code: ask the service for another move
-                    code = getattr(exc, "code", type(exc).__name__)
-                    print(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
-                    refusals += 1
-                    if refusals > MAX_REFUSALS_PER_STEP:
-                        return 1
-                    # A refused set-aside rules out its spot; a refused placement, the move.
-                    goal_id = reply.goal.id if reply.goal is not None else None
-                    spot = reply.target.position if goal_id is None else None
-                    why = f"{code}: {exc}"[:500]
-                    blocker = getattr(exc, "entity", None)  # the cube in the way, if the refusal names one
-                    stage = "pick" if getattr(exc, "stage", None) == "pick" else "place"
-                    refused = AvoidMove(
-                        object=reply.object.id, goal=goal_id, target=spot, blocker=blocker, stage=stage,
-                        reason=why,
-                    )  # fmt: skip
-                    avoid.append(refused)
-            if reply.status != "ok":
-                print(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
-                break
-            plan_ms.append((time.perf_counter() - t0) * 1e3)
-            standing.add(avoid, around)  # before the move: where the cubes were when refused
-            done = cell.execute(trajectory)
-            if reply.action == "place":
-                placed.append((reply.object.type, reply.target.position))
-            else:
-                held_back.hold(reply, shown, avoid, around, edge)
-            robot_s += done.duration_s
-            set_asides += reply.action == "set_aside"
-            note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"
-            print(
-                f"  {step:2d}. {reply.object.id} (type {reply.object.type}) -> {where}: "
-                f"decide {decide_ms[-1]:.1f} ms, plan {plan_ms[-1]:.0f} ms, robot {done.duration_s:.1f} s"
-                f"{'  ' + done.message if done.message else ''}{note if reply.corrected else ''}"
-            )
+                plan_ms.append((time.perf_counter() - t0) * 1e3)
+                standing.add(avoid, around)  # before the move: where the cubes were when refused
+                done = cell.execute(trajectory)
+                if reply.action == "place":
+                    placed.append((reply.object.type, reply.target.position))
+                else:
+                    held_back.hold(reply, shown, avoid, around, edge)
+                report.robot_s += done.duration_s
+                report.set_asides += reply.action == "set_aside"
+                report.knocked += done.knocked
+                note = f"  [{'why' if reply.action == 'set_aside' else 'corrected'}: {reply.correction}]"
+                say(
+                    f"  {step:2d}. {reply.object.id} (type {reply.object.type}) -> {where}: "
+                    f"decide {decide_ms[-1]:.1f} ms, plan {plan_ms[-1]:.0f} ms, robot {done.duration_s:.1f} s"
+                    f"{'  ' + done.message if done.message else ''}{note if reply.corrected else ''}"
+                )
+        except _Stop as stop:
+            report.stopped = str(stop)
+            say(f"  {stop}")
         final = cell.observe()
     cell.close()
     cubes = [(np.array(e.position), e.type) for e in final.entities]
-    filled = sum(
+    report.filled = sum(
         any(
             t == g.type and np.linalg.norm(p - np.array(g.position)) < description.cube_edge_m / 2
             for p, t in cubes
         )
         for g in goal.entities
     )
-    planned = f" of {outlook.set_asides} planned" if outlook is not None else ""
-    print(
-        f"goal configuration reached: {filled}/{len(goal.entities)} goals filled by a cube of their type; "
-        f"{set_asides} set-aside{'' if set_asides == 1 else 's'} executed{planned}; "
-        f"decide p50 {np.median(decide_ms):.1f} ms (client round trip), motion planning p50 "
-        f"{np.median(plan_ms) if plan_ms else float('nan'):.0f} ms, robot time {robot_s:.1f} s"
-    )
-    return 0 if filled == len(goal.entities) else 1
+    return report

@@ -113,6 +113,7 @@ class _Pending:
     """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
     refused_spots: Sequence[tuple[float, float, float]] = ()
     blockers: Sequence[str] = ()
+    clear_for: Sequence[str] = ()
     low_first: bool = False
     stuck: bool = False
     """No move is left that the cell can carry out."""
@@ -150,6 +151,8 @@ class Avoid:
     others: the one on top of it first)."""
     unpickable: Mapping[str, str] = field(default_factory=dict)
     """Objects the cell cannot pick at all (object id -> why): every move of them is avoided."""
+    clear_for: Sequence[str] = ()
+    """Objects the cell cleared the way for: when every other move is avoided, one is set aside."""
     low_first: bool = False
     """The cell would rather fill low goals first: of the placements that keep to the fewest
     set-asides, the guard takes one into the lowest goal (the network's pair if it is one)."""
@@ -261,6 +264,7 @@ class Planner:
                 p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
                 p.blockers = avoid[k].blockers  # type: ignore[union-attr]
                 p.low_first = avoid[k].low_first  # type: ignore[union-attr]
+                p.clear_for = avoid[k].clear_for  # type: ignore[union-attr]
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -405,8 +409,9 @@ class Planner:
         (one more set-aside than planned), or say that nothing is left. A cube a refusal named as in
         the way clears it if it can be taken: pickable, or placed at the top of its goal stack (it
         goes back later). Under other cubes, the top of its pile is taken first: each set-aside
-        uncovers the next, down to the cube in the way. With none named, a cube still to be moved
-        is set aside: picked anew from an open table spot, it may go where it could not."""
+        uncovers the next, down to the cube in the way. With none named, a cube the way was cleared
+        for (``clear_for``), else one still to be moved that stands on another, is set aside: picked
+        anew from an open table spot, it may go where it could not."""
         assert p.p_obj is not None
         state, layout = p.state, p.state.layout
         movable = set(state.pickable())
@@ -429,8 +434,11 @@ class Planner:
                 else:
                     pile.update(bits(layout.object_blockers[o]))
             in_way.update(o for o in tops if (o, -1) not in p.avoid)
-        if not in_way:  # last, a cube still to be moved: from the table it is grasped anew
-            spare = [o for o in state.pickable() if (o, -1) not in p.avoid]
+        if not in_way:  # last, a cube the way was cleared for, or one off a stack: grasped anew
+            pickable = [o for o in state.pickable() if (o, -1) not in p.avoid]
+            spare = [o for o in pickable if p.scene.ids[o] in p.clear_for] or [
+                o for o in pickable if layout.object_supports[o]
+            ]
             if not spare:
                 p.stuck = True
                 p.reason = "every move that could finish the task is one the cell cannot carry out"

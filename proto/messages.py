@@ -268,6 +268,12 @@ class DecideOptions(_Model):
         max_length=MAX_ENTITIES,
         description="moves the cell cannot carry out, e.g. refused no_clearance by its motion plugin (r2)",
     )
+    clear_for: list[EntityId] = Field(
+        default_factory=list,
+        max_length=MAX_ENTITIES,
+        description="r4: objects whose refused moves the cell cleared the way for; when every other "
+        "move is avoided, one of them is set aside, to be picked anew from the table",
+    )
     build_order: Literal["policy", "low_first"] = Field(
         "policy",
         description="low_first (r4): of the placements that keep to the fewest set-asides, one into the "

@@ -86,7 +86,7 @@ def avoid_of(options: DecideOptions) -> Avoid | None:
     """What a request asks the guard to avoid, as the planner takes it (with its build order): a
     set-aside refused at a given spot only rules out that spot; a refusal at the pick, every move
     of the object."""
-    if not options.avoid and options.build_order == "policy":
+    if not options.avoid and not options.clear_for and options.build_order == "policy":
         return None
     placing = [a for a in options.avoid if a.stage == "place"]
     spots = [a.target for a in placing if a.goal is None and a.target is not None]
@@ -97,7 +97,9 @@ def avoid_of(options: DecideOptions) -> Avoid | None:
     }
     unpickable = {a.object: a.reason or "refused by the cell" for a in options.avoid if a.stage == "pick"}
     blockers = [a.blocker for a in options.avoid if a.blocker is not None]
-    return Avoid(moves, spots, blockers, unpickable, low_first=options.build_order == "low_first")
+    return Avoid(
+        moves, spots, blockers, unpickable, options.clear_for, low_first=options.build_order == "low_first"
+    )
 
 
 def _outlook(decision: Decision) -> Outlook | None:

@@ -180,12 +180,14 @@ def test_moves_the_cell_cannot_carry_out_are_avoided():
     second = planner.decide(scene, avoid=Avoid(refused))
     assert second.object.id == other and second.corrected and "no_clearance" in second.correction
     both = {**refused, (other, "g0"): "no_clearance"}
-    # With no cube named in the way, one still to be moved is set aside, to be picked anew.
-    anew = planner.decide(scene, avoid=Avoid(both))
-    assert anew.action == "set_aside" and "picked anew" in anew.correction
-    nowhere = {**both, ("o0", None): "no_free_spot", ("o1", None): "no_free_spot"}
-    stuck = planner.decide(scene, avoid=Avoid(nowhere))
+    # With no cube named in the way, none is moved from the table to the table again ...
+    stuck = planner.decide(scene, avoid=Avoid(both))
     assert stuck.status == "deadlock" and "cannot carry out" in stuck.correction
+    # ... unless the cell cleared the way for it: then it is set aside, to be picked anew.
+    anew = planner.decide(scene, avoid=Avoid(both, clear_for=[other]))
+    assert (anew.action, anew.object.id) == ("set_aside", other) and "picked anew" in anew.correction
+    nowhere = {**both, (other, None): "no_free_spot"}
+    assert planner.decide(scene, avoid=Avoid(nowhere, clear_for=[other])).status == "deadlock"
     # When the refusals name a pickable cube in the way, it is set aside to clear the way.
     cleared = planner.decide(scene, avoid=Avoid(both, blockers=[other]))
     assert cleared.action == "set_aside" and cleared.object.id == other and "in the way" in cleared.correction
@@ -279,8 +281,9 @@ def test_a_covered_cube_in_the_way_is_uncovered_top_down():
         "set_aside",
         "o0",
     ) and "it is in the way" in second.correction
-    # Without a blocker named, nothing placed is taken apart: the cube still to be moved is set aside.
-    anew = planner.decide(scene, avoid=Avoid(refused))
+    # Without a blocker named, nothing placed is taken apart.
+    assert planner.decide(scene, avoid=Avoid(refused)).status == "deadlock"
+    anew = planner.decide(scene, avoid=Avoid(refused, clear_for=["o2"]))
     assert (anew.action, anew.object.id) == ("set_aside", "o2") and "picked anew" in anew.correction
 
 
