@@ -20,6 +20,7 @@ COMMANDS = {
     "info": "pickgraph.clients.commands.info",
     "rollout": "pickgraph.clients.commands.rollout",
     "calibrate": "pickgraph.calibrate",
+    "hardware": "pickgraph.hardware",
 }
 
 

@@ -180,9 +180,8 @@ class CellCameras:
         return camera.render(graph)
 
     def see(self, graph: SceneGraph, expected: dict[int, int] | None = None) -> Sight:
-        """The fixed camera's picture of ``graph``, and wrist pictures while it is in doubt."""
-        fixed = self.cell.fixed_cameras()[0].name
-        frame = self._render(fixed, graph)
+        """The fixed camera's picture of ``graph`` (in a cell with a wrist camera only, the wrist's
+        from ``survey_pose``), and wrist pictures while it is in doubt."""
 
         def take(camera: str, link_pose: Pose) -> RgbdFrame | None:
             position = np.asarray(link_pose.position)
@@ -191,12 +190,34 @@ class CellCameras:
                 return None
             return self._render(camera, graph, link_pose)
 
-        wrists = self.cell.wrist_cameras()
+        fixed, wrists = self.cell.fixed_cameras(), self.cell.wrist_cameras()
+        if fixed:
+            first = fixed[0].name
+            frame = self._render(first, graph)
+        elif wrists:
+            first = wrists[0].name
+            frame = self._render(first, graph, survey_pose(self.cell, first))
+        else:
+            raise ValueError("the cell description has no camera")
         if not wrists:  # nothing to look again with: the fixed view is all there is
             return Sight(
-                frame, LookResult(fuse([(fixed, self.perception.read(frame))], self.cell.cube_edge_m))
+                frame, LookResult(fuse([(first, self.perception.read(frame))], self.cell.cube_edge_m))
             )
-        return Sight(frame, look_again(self.perception, [(fixed, frame)], take, expected, wrists[0].name))
+        return Sight(frame, look_again(self.perception, [(first, frame)], take, expected, wrists[0].name))
+
+
+def survey_pose(cell: CellDescription, camera: str) -> Pose:
+    """The pose of a wrist camera's link from which the camera looks down at the centre of the
+    workspace from 0.55 m above the table, 0.12 m towards the robot (78° below the horizon): the
+    0.4 x 0.4 m workspace fits a 640 x 480 picture of the default wrist camera (67° across), and the
+    Panda reaches the pose (0.6 m from its shoulder)."""
+    spec = cell.camera(camera)
+    if spec.mount_pose is None:
+        raise ValueError(f"camera {camera!r} is not a wrist camera")
+    centre = np.array([sum(cell.workspace_x_m) / 2, sum(cell.workspace_y_m) / 2, cell.table_z_m], dtype=float)
+    eye = centre + np.array([-0.12, 0.0, 0.55])
+    camera_pose = look_at(tuple(float(v) for v in eye), tuple(float(v) for v in centre))  # type: ignore[arg-type]
+    return matrix_pose(pose_matrix(camera_pose) @ np.linalg.inv(pose_matrix(spec.mount_pose)))
 
 
 def infer_placed(

@@ -13,11 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.messages import EntityMsg, SceneGraph
 from pickgraph.proto.motion import ExecutionReport, JointTrajectory
-from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
-GRASP_TOL_M = 0.4 * CUBE_EDGE_M
+GRASP_TOL = 0.4
+"""How near (in cube edges) the fingers must close to a cube's centre to carry it."""
 """How close the fingertips' centre must be to a cube's centre for the gripper to take it."""
 READY_Q = (0.0, -0.7854, 0.0, -2.3562, 0.0, 1.5708, 0.7854)
 """The Panda's usual ready configuration, where the arm starts."""
@@ -50,13 +51,23 @@ class _Cube:
 
 @dataclass
 class KinematicCell:
-    """Entry point ``kinematic`` of ``pickgraph.sim``; options: ``table_z``, ``start_q``."""
+    """Entry point ``kinematic`` of ``pickgraph.sim``; options: ``cell`` (a ``CellDescription``: its
+    cube edge and table), ``table_z`` (overrides the cell's), ``start_q``."""
 
-    table_z: float = TABLE_Z_M
+    cell: CellDescription = field(default_factory=CellDescription.default)
+    table_z: float | None = None
     start_q: tuple[float, ...] = READY_Q
     _cubes: list[_Cube] = field(default_factory=list)
     _goals: list[EntityMsg] = field(default_factory=list)
     _q: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.table_z is None:
+            self.table_z = self.cell.table_z_m
+
+    @property
+    def edge(self) -> float:
+        return self.cell.cube_edge_m
 
     def reset(self, task: SceneGraph) -> None:
         self._cubes = [
@@ -90,17 +101,18 @@ class KinematicCell:
 
     def _rest_height(self, xy: np.ndarray, ignore: _Cube) -> float:
         """Centre height of a cube dropped at ``xy``: on the table or on the highest cube under it."""
-        z = self.table_z + CUBE_EDGE_M / 2
+        assert self.table_z is not None
+        z = self.table_z + self.edge / 2
         for c in self._cubes:
-            if c is not ignore and np.linalg.norm(c.position[:2] - xy) < CUBE_EDGE_M:
-                z = max(z, c.position[2] + CUBE_EDGE_M)
+            if c is not ignore and np.linalg.norm(c.position[:2] - xy) < self.edge:
+                z = max(z, c.position[2] + self.edge)
         return z
 
     def _covered(self, cube: _Cube) -> bool:
         return any(
             c is not cube
-            and np.linalg.norm(c.position[:2] - cube.position[:2]) < CUBE_EDGE_M
-            and 0 < c.position[2] - cube.position[2] < 1.5 * CUBE_EDGE_M
+            and np.linalg.norm(c.position[:2] - cube.position[:2]) < self.edge
+            and 0 < c.position[2] - cube.position[2] < 1.5 * self.edge
             for c in self._cubes
         )
 
@@ -116,7 +128,7 @@ class KinematicCell:
             closing = command.force is not None
             if closing and held is None:
                 near = min(self._cubes, key=lambda c: np.linalg.norm(c.position - tcp[k]), default=None)
-                if near is None or np.linalg.norm(near.position - tcp[k]) > GRASP_TOL_M:
+                if near is None or np.linalg.norm(near.position - tcp[k]) > GRASP_TOL * self.edge:
                     report.message = f"the gripper closed on nothing at {np.round(tcp[k], 3).tolist()}"
                     continue
                 if self._covered(near):

@@ -1,0 +1,195 @@
+"""Run the paper's hardware protocol in simulation: closed-loop episodes seen through a wrist camera.
+
+As in the paper's experiments on a Franka Panda (its Sec. V): the model trained on 5 types and at
+most 12 objects (shipped as ``pickgraph/models/types5_max12``), cubes of 2.5 cm, and a camera on the
+robot's wrist only; each episode draws its own number of cubes (3 to 12), of types (1 to 5) and of
+cubes per type, and its own configurations (tasks that placements alone can finish, as the paper's
+were). The goal configuration is shown once, from the wrist camera's survey pose; the cubes then
+stand where the start configuration puts them, drawn apart from the goal (the paper displaced them
+by hand). Each episode is one ``pickgraph demo --rgbd`` loop through the decision service, in the
+``sapien`` physics cell by default.
+
+Reported, beside the paper's (1.0, 1.0, 30 of 30): accuracy with replay (at each step whose state
+placements alone can finish, is the network's own pair a good move? A wrong one is replaced by the
+guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without a wrong
+pair), and episodes completed with nothing knocked (the cell reports every cube that moved without
+being picked). Results go to OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/.
+
+    pickgraph hardware                      # 30 episodes (wall time: docs/results.md)
+    pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pickgraph.proto.flags import add_flag, flag_error, values
+
+PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
+"""The paper's figures for its hardware runs (30 episodes)."""
+
+
+class HardwareSettings(BaseModel):
+    """Everything ``pickgraph hardware`` is run with: the one definition of each flag's default and help."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    episodes: int = Field(30, ge=1, le=1000, description="episodes to run, as the paper's 30")
+    seed: int = Field(0, ge=0, description="seed of the episodes' draws (episode k uses seed*1000 + k)")
+    cell: str = Field("sapien", description="robot cell: a pickgraph.sim plugin (sapien reports knocks)")
+    model: Path | None = Field(
+        None, description="model path (default: the shipped 5-type model, trained on at most 12 objects)"
+    )
+    cube_edge_m: float = Field(0.025, gt=0.0, le=0.05, description="cube edge (m): the paper's 2.5 cm")
+    min_objects: int = Field(3, ge=1, description="fewest cubes in an episode")
+    max_objects: int = Field(12, ge=1, le=12, description="most cubes in an episode (the model's 12)")
+    out: Path = Field(Path("docs/results/hardware"), description="results directory")
+    quiet: bool = Field(False, description="no progress bar")
+
+
+_FLAGS = {
+    "--episodes": "episodes", "--seed": "seed", "--cell": "cell", "--model": "model",
+    "--cube-edge": "cube_edge_m", "--min-objects": "min_objects", "--max-objects": "max_objects",
+    "--out": "out", "--quiet": "quiet",
+}  # fmt: skip
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    for flag, field in _FLAGS.items():
+        add_flag(parser, flag, HardwareSettings, field)
+
+
+def wrist_cell(edge: float):  # type: ignore[no-untyped-def]
+    """The default cell with cubes of ``edge`` and the wrist camera as its only camera."""
+    from pickgraph.proto.cell import CellDescription, parse_cell
+
+    data = CellDescription.default().model_dump()
+    data["cube_edge_m"] = edge
+    data["cameras"] = [c for c in data["cameras"] if c.get("mount_link")]
+    return parse_cell(data)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        settings = HardwareSettings(**values(args, HardwareSettings))
+        if settings.min_objects > settings.max_objects:
+            raise ValueError(
+                f"--min-objects {settings.min_objects} is above --max-objects {settings.max_objects}"
+            )
+    except ValidationError as exc:
+        print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from tqdm import tqdm
+
+    from pickgraph.demo import DemoSettings, SetUpError, play
+    from pickgraph.policy import checkpoint
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
+    from pickgraph.policy.threads import configure_threads
+
+    configure_threads(1)
+    description = wrist_cell(settings.cube_edge_m)
+    model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
+    planner = Planner.load(model, table=table_of(description))
+    logs = settings.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    rows = []
+    started = time.perf_counter()
+    for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
+        seed = settings.seed * 1000 + k
+        rng = np.random.default_rng(seed)
+        objects = int(rng.integers(settings.min_objects, settings.max_objects + 1))
+        types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
+        options = DemoSettings(
+            objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
+            model=model,
+        )  # fmt: skip
+        lines: list[str] = []
+        try:
+            report = play(options, description, planner, say=lines.append, judge=True)
+        except SetUpError as exc:
+            print(f"error: episode {k}: {exc}", file=sys.stderr)
+            return 2
+        (logs / f"episode{k:02d}.txt").write_text("\n".join(lines) + "\n")
+        rows.append(
+            {
+                "episode": k, "seed": seed, "objects": objects, "types": types,
+                "judged": report.judged, "correct": report.correct,
+                "accuracy_replay": report.correct / report.judged if report.judged else None,
+                "completed": report.completed, "filled": report.filled, "goals": report.goals,
+                "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
+                "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
+            }
+        )  # fmt: skip
+    summary = _summary(rows, time.perf_counter() - started, settings, planner.model_id)
+    (settings.out / "results.json").write_text(
+        json.dumps({"summary": summary, "episodes": rows}, indent=2) + "\n"
+    )
+    (settings.out / "hardware.md").write_text(_markdown(summary, rows))
+    print(
+        f"accuracy with replay {summary['accuracy_replay']:.3f} (paper 1.0), end-of-episode "
+        f"{summary['accuracy_end_of_episode']:.3f} (paper 1.0), completed with nothing knocked "
+        f"{summary['completed_nothing_knocked']} of {len(rows)} (paper 30 of 30); "
+        f"written to {settings.out}/hardware.md"
+    )
+    return 0
+
+
+def _summary(rows: list[dict], seconds: float, settings: HardwareSettings, model_id: str) -> dict:
+    scored = [r for r in rows if r["judged"]]
+    return {
+        "episodes": len(rows),
+        "model": model_id,
+        "cell": settings.cell,
+        "cube_edge_m": settings.cube_edge_m,
+        "accuracy_replay": float(np.mean([r["accuracy_replay"] for r in scored])) if scored else float("nan"),
+        "steps_judged": sum(r["judged"] for r in rows),
+        "accuracy_end_of_episode": float(np.mean([r["correct"] == r["judged"] for r in scored]))
+        if scored
+        else float("nan"),
+        "completed": sum(r["completed"] for r in rows),
+        "completed_nothing_knocked": sum(r["completed"] and not r["knocked"] for r in rows),
+        "wall_s": round(seconds, 1),
+        "command": f"pickgraph hardware --episodes {settings.episodes} --seed {settings.seed} "
+        f"--cell {settings.cell}",
+    }
+
+
+def _markdown(summary: dict, rows: list[dict]) -> str:
+    out = [
+        "# The paper's hardware protocol, in simulation",
+        "",
+        f"`{summary['command']}`: {summary['episodes']} episodes, model {summary['model']}, cell "
+        f"`{summary['cell']}`, {1e2 * summary['cube_edge_m']:.1f} cm cubes, wrist camera only; "
+        f"{summary['wall_s']:.0f} s.",
+        "",
+        "| metric | ours | paper |",
+        "|---|---|---|",
+        f"| accuracy with replay | {summary['accuracy_replay']:.3f} ({summary['steps_judged']} steps) "
+        "| 1.0 |",
+        f"| end-of-episode accuracy | {summary['accuracy_end_of_episode']:.3f} | 1.0 |",
+        f"| completed, nothing knocked | {summary['completed_nothing_knocked']} of {summary['episodes']} "
+        "| 30 of 30 |",
+        "",
+        "| episode | cubes | types | steps judged | network right | completed | knocked | set-asides "
+        "| robot s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        knocked = ", ".join(r["knocked"]) or "none"
+        out.append(
+            f"| {r['episode']} | {r['objects']} | {r['types']} | {r['judged']} | {r['correct']} | "
+            f"{'yes' if r['completed'] else 'no: ' + str(r['stopped'])} | {knocked} | {r['set_asides']} "
+            f"| {r['robot_s']} |"
+        )
+    return "\n".join(out) + "\n"
