@@ -285,9 +285,12 @@ class EpisodeReport:
     """Cubes the cell reports moved without being picked, over the whole episode."""
     judged: int = 0
     """Steps in a state that placements alone can finish, where the network's own pair was judged."""
+    valid: int = 0
+    """Of those, steps whose network pair was a valid move: the paper's accuracy with replay is
+    ``valid / judged`` (a wrong pair is replaced, here by the guard's move)."""
     correct: int = 0
-    """Of those, steps whose network pair was a good move: the paper's accuracy with replay is
-    ``correct / judged`` (a wrong pair is replaced, here by the guard's move)."""
+    """Of those, steps whose network pair was a good move (valid, and placements alone can still
+    finish): strict accuracy."""
     stopped: str | None = None
     """Why the loop stopped before the goal configuration was reached, if it did."""
 
@@ -343,8 +346,9 @@ def _judge(report: EpisodeReport, planner: Planner, goal: SceneGraph, truth: Sce
     raw = planner.decide(scene, guard=False)
     report.judged += 1
     if raw.object is not None and raw.goal is not None:
-        pair = (scene.ids.index(raw.object.id), scene.ids.index(raw.goal.id) - scene.n_objects)
-        report.correct += pair in search.good_moves(state)
+        obj, goal_index = scene.ids.index(raw.object.id), scene.ids.index(raw.goal.id) - scene.n_objects
+        report.valid += state.is_valid(obj, goal_index)
+        report.correct += (obj, goal_index) in search.good_moves(state)
 
 
 def play(

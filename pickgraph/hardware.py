@@ -10,10 +10,11 @@ by hand). Each episode is one ``pickgraph demo --rgbd`` loop through the decisio
 ``sapien`` physics cell by default.
 
 Reported, beside the paper's (1.0, 1.0, 30 of 30): accuracy with replay (at each step whose state
-placements alone can finish, is the network's own pair a good move? A wrong one is replaced by the
-guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without a wrong
-pair), and episodes completed with nothing knocked (the cell reports every cube that moved without
-being picked). Results go to OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/.
+placements alone can finish, is the network's own pair a valid move? A wrong one is replaced by the
+guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without an invalid
+pair), strict accuracy (the pair must also keep the task finishable), and episodes completed with
+nothing knocked (the cell reports every cube that moved without being picked). Results go to
+OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/.
 
     pickgraph hardware                      # 30 episodes (wall time: docs/results.md)
     pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
@@ -124,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
         rows.append(
             {
                 "episode": k, "seed": seed, "objects": objects, "types": types,
-                "judged": report.judged, "correct": report.correct,
-                "accuracy_replay": report.correct / report.judged if report.judged else None,
+                "judged": report.judged, "valid": report.valid, "correct": report.correct,
+                "accuracy_replay": report.valid / report.judged if report.judged else None,
+                "strict_accuracy": report.correct / report.judged if report.judged else None,
                 "completed": report.completed, "filled": report.filled, "goals": report.goals,
                 "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
                 "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
@@ -154,9 +156,10 @@ def _summary(rows: list[dict], seconds: float, settings: HardwareSettings, model
         "cube_edge_m": settings.cube_edge_m,
         "accuracy_replay": float(np.mean([r["accuracy_replay"] for r in scored])) if scored else float("nan"),
         "steps_judged": sum(r["judged"] for r in rows),
-        "accuracy_end_of_episode": float(np.mean([r["correct"] == r["judged"] for r in scored]))
+        "accuracy_end_of_episode": float(np.mean([r["valid"] == r["judged"] for r in scored]))
         if scored
         else float("nan"),
+        "strict_accuracy": float(np.mean([r["strict_accuracy"] for r in scored])) if scored else float("nan"),
         "completed": sum(r["completed"] for r in rows),
         "completed_nothing_knocked": sum(r["completed"] and not r["knocked"] for r in rows),
         "wall_s": round(seconds, 1),
@@ -178,17 +181,19 @@ def _markdown(summary: dict, rows: list[dict]) -> str:
         f"| accuracy with replay | {summary['accuracy_replay']:.3f} ({summary['steps_judged']} steps) "
         "| 1.0 |",
         f"| end-of-episode accuracy | {summary['accuracy_end_of_episode']:.3f} | 1.0 |",
+        f"| strict accuracy (valid and still finishable) | {summary['strict_accuracy']:.3f} | — |",
         f"| completed, nothing knocked | {summary['completed_nothing_knocked']} of {summary['episodes']} "
         "| 30 of 30 |",
         "",
-        "| episode | cubes | types | steps judged | network right | completed | knocked | set-asides "
+        "| episode | cubes | types | steps judged | valid | good | completed | knocked | set-asides "
         "| robot s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         knocked = ", ".join(r["knocked"]) or "none"
         out.append(
-            f"| {r['episode']} | {r['objects']} | {r['types']} | {r['judged']} | {r['correct']} | "
+            f"| {r['episode']} | {r['objects']} | {r['types']} | {r['judged']} | {r['valid']} "
+            f"| {r['correct']} | "
             f"{'yes' if r['completed'] else 'no: ' + str(r['stopped'])} | {knocked} | {r['set_asides']} "
             f"| {r['robot_s']} |"
         )

@@ -46,12 +46,30 @@ class LookResult:
         return not self.doubts
 
 
-def doubts_of(scene: FusedScene, expected: dict[int, int] | None) -> list[str]:
-    """Why ``scene`` cannot be right: cut cubes, and counts per type unlike ``expected``."""
+def doubts_of(
+    scene: FusedScene, expected: dict[int, int] | None, cell: CellDescription | None = None
+) -> list[str]:
+    """Why ``scene`` cannot be right: cut cubes, counts per type unlike ``expected``, and (with the
+    ``cell``'s table) cubes that rest on nothing seen — the cubes under them are out of view."""
     out = [
         f"a type-{c.type} cube near ({', '.join(f'{x:.3f}' for x in c.position)}) is cut by {view!r}'s border"
         for view, c in scene.cut
     ]
+    if cell is not None and scene.cubes:
+        from pickgraph.policy.scene import Scene
+
+        cubes = Scene.from_arrays(
+            [f"c{k}" for k in range(len(scene.cubes))],
+            len(scene.cubes),
+            np.array([c.type for c in scene.cubes]),
+            np.array([c.position for c in scene.cubes]),
+            np.tile([1.0, 0.0, 0.0, 0.0], (len(scene.cubes), 1)),
+            cell.cube_edge_m,
+        )
+        for c, floating in zip(scene.cubes, cubes.floating(cell.table_z_m), strict=True):
+            if floating:
+                where = ", ".join(f"{x:.3f}" for x in c.position)
+                out.append(f"a type-{c.type} cube at ({where}) rests on nothing seen")
     if expected is not None:
         seen = Counter(c.type for c in scene.cubes)
         for t in sorted(set(seen) | set(expected)):
@@ -115,7 +133,7 @@ def look_again(
     cell, edge = perception.cell, perception.cell.cube_edge_m
     readings: list[tuple[str, Reading]] = [(name, perception.read(frame)) for name, frame in frames]
     result = LookResult(fuse(readings, edge))
-    result.doubts = doubts_of(result.scene, expected)
+    result.doubts = doubts_of(result.scene, expected, cell)
     taken = 0
     for target, distance in _targets(result.scene, edge):
         for pose in wrist_link_poses(cell, camera, target, distance):
@@ -136,7 +154,7 @@ def look_again(
                 continue
             readings.append(reading)
             result.scene = fused
-            result.doubts = doubts_of(result.scene, expected)
+            result.doubts = doubts_of(result.scene, expected, cell)
             result.looks.append(
                 f"{name}: looked {where}: {len(result.scene.cubes)} cubes, {len(result.doubts)} in doubt"
             )

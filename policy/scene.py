@@ -337,18 +337,25 @@ class Scene:
                     second.id,
                 )
 
+    def floating(self, table_z: float | None = None) -> np.ndarray:
+        """Per node: neither on the table (at ``table_z``; None: the plane under the lowest cube) nor
+        resting on a cube of its kind."""
+        edge = self.edge
+        bottoms = self.positions[:, 2] - edge / 2
+        table = bottoms.min() if table_z is None else table_z
+        on_table = np.abs(bottoms - table) < REST_Z_TOL * edge
+        obj_on_obj, goal_on_goal = self.rests_on()
+        resting = np.concatenate([obj_on_obj.any(axis=1), goal_on_goal.any(axis=1)])
+        return ~(on_table | resting)
+
     def _check_support(self) -> None:
         """Every cube lies on the table (the plane under the lowest cube) or rests on cubes of its kind."""
         if not len(self):
             return
-        edge = self.edge
-        bottoms = self.positions[:, 2] - edge / 2
-        on_table = np.abs(bottoms - bottoms.min()) < REST_Z_TOL * edge
-        obj_on_obj, goal_on_goal = self.rests_on()
-        resting = np.concatenate([obj_on_obj.any(axis=1), goal_on_goal.any(axis=1)])
-        floating = ~(on_table | resting)
+        floating = self.floating()
         if floating.any():
             e = self.entity(int(np.argmax(floating)))
+            bottoms = self.positions[:, 2] - self.edge / 2
             gap = bottoms[int(np.argmax(floating))] - bottoms.min()
             raise SceneError(
                 "floating",

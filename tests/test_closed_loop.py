@@ -94,3 +94,78 @@ def test_the_demo_completes_a_task_seen_only_through_rgbd_frames(capsys):
     assert demo.run(args) == 0
     out = capsys.readouterr().out
     assert "service: done" in out and "6/6 goals filled" in out
+
+
+def test_the_hardware_protocol_runs_and_reports_beside_the_paper(tmp_path, capsys):
+    """Two episodes of the paper's hardware protocol (2.5 cm cubes, the wrist camera only), in the
+    kinematic cell: the network's pairs are judged, each episode completes, the table is written."""
+    import json
+
+    from pickgraph import hardware
+
+    parser = argparse.ArgumentParser()
+    hardware.add_arguments(parser)
+    args = parser.parse_args(["--episodes", "2", "--cell", "kinematic", "--out", str(tmp_path), "--quiet"])
+    assert hardware.run(args) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    summary, episodes = results["summary"], results["episodes"]
+    assert summary["episodes"] == 2 and summary["cube_edge_m"] == 0.025
+    assert all(e["completed"] and e["judged"] > 0 for e in episodes)
+    assert summary["completed_nothing_knocked"] == 2 and 0.0 <= summary["accuracy_replay"] <= 1.0
+    assert "| accuracy with replay |" in (tmp_path / "hardware.md").read_text()
+    assert len(list((tmp_path / "logs").iterdir())) == 2
+    bad = parser.parse_args(["--min-objects", "9", "--max-objects", "4", "--out", str(tmp_path)])
+    assert hardware.run(bad) == 2 and "above --max-objects" in capsys.readouterr().err
+
+
+def test_a_wrist_only_cell_sees_the_whole_workspace_from_its_survey_pose():
+    from collections import Counter
+
+    from pickgraph.hardware import wrist_cell
+    from pickgraph.looking import CellCameras
+    from pickgraph.plugins.perception.hsv import HsvDepthPerception
+    from pickgraph.policy.generator import TaskSpec, sample_task
+    from pickgraph.service.convert import graph_of
+
+    cell = wrist_cell(0.025)
+    assert not cell.fixed_cameras() and cell.wrist_cameras()
+    eyes = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5))
+    spec = TaskSpec(types=(1, 5), objects=(3, 12), region="anywhere", edge=0.025, max_stack=7)
+    for seed in range(4):
+        graph = graph_of(sample_task(spec, np.random.default_rng(seed)))
+        cubes = graph.model_copy(update={"entities": [e for e in graph.entities if e.kind == "object"]})
+        expected = Counter(e.type for e in cubes.entities)
+        sight = eyes.see(cubes, expected)
+        assert sight.result.complete, sight.result.doubts
+        assert Counter(c.type for c in sight.result.scene.cubes) == expected
+
+
+def test_the_kinematic_cell_stacks_cubes_of_the_cells_edge():
+    from pickgraph.plugins.sim.kinematic import KinematicCell
+    from pickgraph.proto.cell import CellDescription
+
+    cell = KinematicCell(cell=CellDescription(cube_edge_m=0.03, table_z_m=0.1))
+    assert (cell.edge, cell.table_z) == (0.03, 0.1)
+    assert cell._rest_height(np.array([0.5, 0.0]), ignore=None) == pytest.approx(0.115)  # type: ignore[arg-type]
+
+
+def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
+    """Seen from above, a stack shows little more than its top: a cube that rests on nothing seen
+    is a doubt, and the wrist looks again from the sides until the cubes under it are seen."""
+    from pickgraph.hardware import wrist_cell
+    from pickgraph.looking import CellCameras
+    from pickgraph.plugins.perception.hsv import HsvDepthPerception
+    from pickgraph.proto.messages import SceneGraph
+
+    cell = wrist_cell(0.025)
+    edge = cell.cube_edge_m
+    stack = [
+        EntityMsg(
+            id=f"c{k}", kind="object", type=k % 4, position=(0.38, 0.0, cell.table_z_m + edge * (k + 0.5))
+        )
+        for k in range(6)
+    ]
+    sight = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5)).see(SceneGraph(entities=stack))
+    assert sight.looked_again and sight.result.complete, sight.result.doubts
+    heights = sorted(c.position[2] for c in sight.result.scene.cubes)
+    assert heights == pytest.approx([e.position[2] for e in stack], abs=0.003)

@@ -87,6 +87,10 @@ QUARTER_TURN = math.pi / 2
 DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
 COARSE_STEP = 0.02  # rad between joint samples of a first clearance check of a candidate path
 CHECK_STEP = 0.004  # rad between them when the first check failed
+CHECK_MARGIN = 0.001
+"""Planned clear by this much more than ``keep_clear`` (m): a check of the played trajectory on its
+own samples of the arm's shapes (tests/clearance_check.py, 1 kHz, 1 mm grid) can understate a
+distance by up to 0.7 mm; with 0 of margin it flagged 2 of 1000 crowded plans, by at most 0.33 mm."""
 TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
 RELEASE_DROP = 0.002
 """The held cube is let go this far above its goal: it drops onto the cube below rather than
@@ -359,7 +363,7 @@ class PandaPickAndPlace:
             return (np.linalg.norm(centres[:, :2] - spot[:2], axis=1) < half) & (centres[:, 2] < spot[2])
 
         support = under(pick) | under(place)
-        required = np.where(support, self.support_clearance, self.keep_clear)
+        required = np.where(support, self.support_clearance, self.keep_clear + CHECK_MARGIN)
         arm = Cubes(centres, yaws, self.cube_size, required)
         placed = Cubes(
             np.vstack([centres, place]),
