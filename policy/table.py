@@ -36,9 +36,22 @@ class TableArea:
     """Grid of candidate spots."""
 
 
+SPOT_CLEARANCE_PER_EDGE = 1.25
+SPOT_CLEARANCE_BASE_M = 0.025
+"""A spot's clearance grows with the cube: half an edge for the fingers opened around it and the
+neighbour's half-diagonal (0.71 edge), beside 2.5 cm of finger and clearance: 5 cm at 2 cm cubes,
+5.6 cm at 2.5 cm. At 5 cm, 2.5 cm cubes set aside were refused (their neighbours 0.1-0.6 mm too
+close to the fingers, `pickgraph hardware`)."""
+
+
 def table_of(cell: CellDescription) -> TableArea:
-    """The table area of a cell description (its workspace; the hand's clearances as above)."""
-    return TableArea(Workspace(cell.workspace_x_m, cell.workspace_y_m))
+    """The table area of a cell description: its workspace, and the hand's clearances for its cubes."""
+    clearance = SPOT_CLEARANCE_BASE_M + SPOT_CLEARANCE_PER_EDGE * cell.cube_edge_m
+    return TableArea(
+        Workspace(cell.workspace_x_m, cell.workspace_y_m),
+        clearance_m=clearance,
+        preferred_clearance_m=max(TableArea.preferred_clearance_m, 2 * clearance),
+    )
 
 
 def free_spot(

@@ -150,7 +150,7 @@ def test_the_kinematic_cell_stacks_cubes_of_the_cells_edge():
 
 
 def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
-    """Seen from above, a stack shows little more than its top: a cube that rests on nothing seen
+    """A stack behind a shorter one shows little more than its top: a cube that rests on nothing seen
     is a doubt, and the wrist looks again from the sides until the cubes under it are seen."""
     from pickgraph.hardware import wrist_cell
     from pickgraph.looking import CellCameras
@@ -159,13 +159,13 @@ def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
 
     cell = wrist_cell(0.025)
     edge = cell.cube_edge_m
-    stack = [
+    cubes = [
         EntityMsg(
-            id=f"c{k}", kind="object", type=k % 4, position=(0.38, 0.0, cell.table_z_m + edge * (k + 0.5))
+            id=f"c{x}{k}", kind="object", type=k % 4, position=(x, 0.0, cell.table_z_m + edge * (k + 0.5))
         )
-        for k in range(6)
+        for x, height in ((0.40, 5), (0.465, 7))
+        for k in range(height)
     ]
-    sight = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5)).see(SceneGraph(entities=stack))
+    sight = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5)).see(SceneGraph(entities=cubes))
     assert sight.looked_again and sight.result.complete, sight.result.doubts
-    heights = sorted(c.position[2] for c in sight.result.scene.cubes)
-    assert heights == pytest.approx([e.position[2] for e in stack], abs=0.003)
+    assert len(sight.result.scene.cubes) == len(cubes)

@@ -87,10 +87,11 @@ QUARTER_TURN = math.pi / 2
 DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
 COARSE_STEP = 0.02  # rad between joint samples of a first clearance check of a candidate path
 CHECK_STEP = 0.004  # rad between them when the first check failed
-CHECK_MARGIN = 0.001
+CHECK_MARGIN = 0.0005
 """Planned clear by this much more than ``keep_clear`` (m): a check of the played trajectory on its
-own samples of the arm's shapes (tests/clearance_check.py, 1 kHz, 1 mm grid) can understate a
-distance by up to 0.7 mm; with 0 of margin it flagged 2 of 1000 crowded plans, by at most 0.33 mm."""
+own samples of the arm's shapes (tests/clearance_check.py, 1 kHz, 1 mm grid) understates distances
+by up to 0.7 mm; with no margin it flagged 2 of 1000 crowded plans, by at most 0.33 mm (each margin
+refuses a few more motions, so it is kept small)."""
 TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
 RELEASE_DROP = 0.002
 """The held cube is let go this far above its goal: it drops onto the cube below rather than
