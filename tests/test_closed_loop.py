@@ -169,3 +169,13 @@ def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
     sight = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5)).see(SceneGraph(entities=cubes))
     assert sight.looked_again and sight.result.complete, sight.result.doubts
     assert len(sight.result.scene.cubes) == len(cubes)
+
+
+def test_the_demo_clears_the_way_when_every_move_left_is_refused(capsys):
+    """Seed 11's last cube can be neither picked nor put until the hand has room: the loop uncovers
+    the cube in the way, sets it aside, picks the waiting cube anew from the table and finishes."""
+    args = _demo_args("--objects", "12", "--types", "4", "--seed", "11", "--cell", "kinematic")
+    assert demo.run(args) == 0
+    out = capsys.readouterr().out
+    assert "to uncover" in out and "to clear the way" in out and "to be picked anew" in out
+    assert "12/12 goals filled" in out

@@ -347,3 +347,18 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
     moved = scene.moved(1, (0.6, 0.15, scene.objects[1].position[2]), scene.objects[1].orientation)
     after = SceneGraph(entities=[e for e in graph_of(moved).entities if e.kind == "object"])
     assert standing.moves(after, scene.edge) == [] and standing.deferred(after, shown, scene.edge) == []
+
+
+def test_the_service_takes_the_build_order_and_the_cubes_cleared_for(service_factory):
+    from pickgraph.proto.messages import AvoidMove
+    from pickgraph.service.convert import graph_of
+    from tests.conftest import client_for
+
+    lower = graph_of(stacks([[0], [0], [1]], [[1, 0], [0]]).move(2, 0))
+    refused = graph_of(stacks([[0], [0]], [[0]]))
+    both = [AvoidMove(object=o, goal="g0", reason="no_clearance") for o in ("o0", "o1")]
+    with client_for(service_factory()) as client:
+        assert client.decide(lower, build_order="low_first").goal.id == "g2"
+        assert client.decide(refused, avoid=both).status == "deadlock"
+        anew = client.decide(refused, avoid=both, clear_for=["o1"])
+        assert (anew.action, anew.object.id) == ("set_aside", "o1")
