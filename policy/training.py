@@ -3,6 +3,11 @@
 Targets per state: ``P_y_obj`` is 1 at the expert's object o* and goal g*; ``P_y_goal`` is 1 at
 o* and at every open goal of o*'s type. GNN_goal is trained on the graph in which o* is the only
 reachable object (the expert's object, not GNN_obj's choice), so the two train independently.
+
+Past the paper, ``targets="good"`` marks what keeps the task finishable instead: ``P_y_obj`` is 1
+at every object and goal of a good move (valid, and placements alone can still finish), and
+``P_y_goal`` at o* and the goals of o*'s good moves only. The paper's targets call a valid move
+into a deadlock right, so the network is never taught to avoid one.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -20,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from pickgraph.policy.features import encode, mark_chosen, reachable_column
 from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.policy.scene import Feasibility
 
 
 class DataConfig(BaseModel):
@@ -69,6 +75,11 @@ class TrainConfig(BaseModel):
     learning_rate: float = Field(1e-3, gt=0, description="Adam learning rate")
     threads: int = Field(1, ge=1, description="torch and BLAS threads")
     init: str | None = Field(None, description="start from this model's weights (same architecture)")
+    targets: Literal["paper", "good"] = Field(
+        "paper",
+        description="paper: the expert's move and every open goal of its type (IV-D); good: every "
+        "good move, and only the goals that keep the task finishable (past the paper)",
+    )
     later_ties: bool = Field(
         False,
         description="keep the latest of equally good epochs: where validation saturates at once (one "
@@ -94,9 +105,11 @@ class Batchable:
         return Batchable(*(t[index] for t in vars(self).values()))
 
 
-def encode_steps(steps: list[Step], n_types: int) -> Batchable:
-    """The training tensors of demonstration steps."""
+def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Batchable:
+    """The training tensors of demonstration steps, with the paper's targets or the ``good`` ones
+    (the module's docstring)."""
     size = max(len(s.scene) for s in steps)
+    search: Feasibility | None = None  # one per demonstration: its steps share a layout
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
     x_goal = np.zeros_like(x_obj)
@@ -111,6 +124,13 @@ def encode_steps(steps: list[Step], n_types: int) -> Batchable:
         x_goal[k, :m] = mark_chosen(features, n_o, step.object, n_types)
         mask[k, :m] = 1.0
         is_object[k, :n_o] = 1.0
+        if targets == "good":
+            if search is None or k == 0 or step.state.layout is not steps[k - 1].state.layout:
+                search = Feasibility(step.state.layout)
+            good = search.good_moves(step.state)
+            y_obj[k, [o for o, _ in good] + [n_o + g for _, g in good]] = 1.0
+            y_goal[k, [step.object, *(n_o + g for o, g in good if o == step.object)]] = 1.0
+            continue
         y_obj[k, [step.object, n_o + step.goal]] = 1.0
         obj_type = step.state.layout.object_types[step.object]
         same_type = [g for g in step.state.open_goals() if step.state.layout.goal_types[g] == obj_type]
@@ -190,8 +210,8 @@ def train(
         spec = replace(config.data.task_spec(n_types), objects=(n, n), region="anywhere")
         train_steps = [s for d in demos for s in d]
         val_steps = [s for _ in range(n_val) for s in demonstrate(sample_task(spec, rng), rng)]
-    train_data = encode_steps(train_steps, n_types)
-    val_data = encode_steps(val_steps, n_types) if val_steps else None
+    train_data = encode_steps(train_steps, n_types, config.targets)
+    val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
 
     policy = TwoGNNPolicy(config.policy)
     if initial is not None:

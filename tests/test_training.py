@@ -120,3 +120,39 @@ def test_a_gat_planner_decides(tmp_path):
 
     d = planner.decide(stacks([[0, 1]], [[1], [0]]))
     assert d.status == "ok" and (d.object.id, d.goal.id) == ("o1", "g0")  # the guard keeps it valid
+
+
+def test_good_targets_mark_the_good_moves_only():
+    """``targets="good"``: the objects and goals of good moves, and for the expert's object only
+    the goals that keep the task finishable; the paper's targets mark every open goal of its type."""
+    from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
+    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.training import encode_steps
+
+    spec = TaskSpec(types=(2, 2), objects=(6, 6), region="anywhere")
+    rng = np.random.default_rng(0)
+    for _ in range(200):  # the first demonstrated state where the expert's cube has a bad goal too
+        steps = demonstrate(sample_task(spec, rng), rng)
+        search = Feasibility(steps[0].state.layout)
+
+        def goals(moves: list[tuple[int, int]], obj: int) -> set[int]:
+            return {g for o, g in moves if o == obj}
+
+        found = [
+            s
+            for s in steps
+            if goals(s.state.moves(), s.object) != goals(search.good_moves(s.state), s.object)
+        ]
+        if found:
+            step: Step = found[0]
+            break
+    else:
+        pytest.fail("no state with a valid move into a deadlock")
+    state, n_o = step.state, step.scene.n_objects
+    good = search.good_moves(state)
+    paper, mine = encode_steps([step], 4, "paper"), encode_steps([step], 4, "good")
+    goals_of = lambda y: {int(i) - n_o for i in y[0].nonzero() if i >= n_o}  # noqa: E731
+    assert goals_of(paper.y_goal) == {g for o, g in state.moves() if o == step.object}
+    assert goals_of(mine.y_goal) == {g for o, g in good if o == step.object}
+    assert goals_of(mine.y_goal) < goals_of(paper.y_goal)
+    assert {int(i) for i in mine.y_obj[0].nonzero() if i < n_o} == {o for o, _ in good}

@@ -49,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--no-yaw", DataConfig, "random_yaw", negate=True)
     add_flag(parser, "--val-objects", DataConfig, "validation_objects", dest="val_objects")
     add_flag(parser, "--init", TrainConfig, "init", type=Path)
+    add_flag(parser, "--targets", TrainConfig, "targets")
     add_flag(parser, "--seed", TrainConfig, "seed")
     add_flag(parser, "--threads", TrainConfig, "threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         learning_rate=args.lr,
         threads=args.threads,
         init=str(args.init) if args.init else None,
+        targets=args.targets,
     )
     configure_threads(config.threads)
     stages = [config]
