@@ -215,6 +215,7 @@ def pieces_clearance(
     finger_width: float,
     held: SphereCover | None = None,
     arm: bool = True,
+    box_margin: float = 0.0,
 ) -> list[Clearance]:
     """The worst clearance margin of the Panda (and of ``held``, spheres fixed to the hand) over
     each path of joint samples ``(n_i, 7)`` in ``pieces`` (``arm=False``: of ``held`` alone), the
@@ -224,6 +225,8 @@ def pieces_clearance(
 
     Links whose bounding sphere stays farther from the cubes' bounding box than any requirement are
     skipped without computing their spheres: near the table only the hand and the fingers are.
+    ``box_margin`` is required beyond the cubes' clearance of the boxes only (the fingers, and the
+    held cube): their covers are grids of spheres, the capsules' are exact.
     """
     if len(cubes) == 0 or (held is None and not arm) or not any(len(piece) for piece in pieces):
         return [CLEAR] * len(pieces)
@@ -243,6 +246,8 @@ def pieces_clearance(
     worst_link = np.full(len(q), -1)
     for cover in covers:
         for link, local, radii, lever in cover.by_link:
+            boxed = cover is held or LINK_NAMES[link].startswith("panda_finger")
+            extra = box_margin if boxed else 0.0
             steps = shifts[:, link] + lever * turns[:, link]
             padding = np.zeros(len(q))
             padding[1:] = 0.5 * steps
@@ -254,7 +259,7 @@ def pieces_clearance(
                 continue
             rotation, origin = rotations[:, link], origins[:, link]
             # Then each (sample, cube) pair on its own: most cubes are far from the link at any time.
-            reach = bound[rows, None] + 0.5 * cubes.edge * math.sqrt(3.0) + cubes.required[None, :]
+            reach = bound[rows, None] + 0.5 * cubes.edge * math.sqrt(3.0) + cubes.required[None, :] + extra
             apart = np.linalg.norm(origin[rows, None, :] - cubes.centres[None, :, :], axis=-1)
             pair_rows, pair_cubes = np.nonzero(apart < reach)
             if len(pair_rows) == 0:
@@ -263,7 +268,9 @@ def pieces_clearance(
             centres = np.swapaxes(rotation[samples] @ local.T, 1, 2) + origin[samples, None, :]  # (p, m, 3)
             offset = centres - cubes.centres[pair_cubes, None, :]
             gaps = cube_distance(offset, cubes.yaws[pair_cubes, None], cubes.edge)
-            margins = (gaps - radii[None, :]).min(axis=1) - cubes.required[pair_cubes] - padding[samples]
+            margins = (
+                (gaps - radii[None, :]).min(axis=1) - cubes.required[pair_cubes] - padding[samples] - extra
+            )
             # The smallest margin per sample: sorted by sample, then margin; the first of each sample.
             order = np.lexsort((margins, samples))
             first = order[np.concatenate([[True], samples[order][1:] != samples[order][:-1]])]

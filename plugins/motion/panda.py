@@ -88,10 +88,13 @@ DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
 COARSE_STEP = 0.02  # rad between joint samples of a first clearance check of a candidate path
 CHECK_STEP = 0.004  # rad between them when the first check failed
 CHECK_MARGIN = 0.0005
-"""Planned clear by this much more than ``keep_clear`` (m): a check of the played trajectory on its
-own samples of the arm's shapes (tests/clearance_check.py, 1 kHz, 1 mm grid) understates distances
-by up to 0.7 mm; with no margin it flagged 2 of 1000 crowded plans, by at most 0.33 mm (each margin
-refuses a few more motions, so it is kept small)."""
+"""The fingers and the held cube are planned clear by this much more than ``keep_clear`` (m): a
+check of the played trajectory on its own samples of their surfaces (tests/clearance_check.py,
+1 kHz, 1 mm grid) understates distances by up to 0.7 mm; with no margin it flagged 2 of 1000
+crowded plans, by at most 0.33 mm. The capsules (hand and links) get none: the planner's distance
+to a capsule is exact (the check's, its axis sampled every 1 mm, at most 0.5 mm short), and with
+0.5 mm on them too a pick beside a neighbour was refused 0.4 mm short (demo --rgbd --objects 18
+--types 5 --seed 22)."""
 TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
 RELEASE_DROP = 0.002
 """The held cube is let go this far above its goal: it drops onto the cube below rather than
@@ -364,7 +367,7 @@ class PandaPickAndPlace:
             return (np.linalg.norm(centres[:, :2] - spot[:2], axis=1) < half) & (centres[:, 2] < spot[2])
 
         support = under(pick) | under(place)
-        required = np.where(support, self.support_clearance, self.keep_clear + CHECK_MARGIN)
+        required = np.where(support, self.support_clearance, self.keep_clear)
         arm = Cubes(centres, yaws, self.cube_size, required)
         placed = Cubes(
             np.vstack([centres, place]),
@@ -394,7 +397,7 @@ class PandaPickAndPlace:
         self, candidates: list[list[FloatArray]], cubes: Cubes, held: SphereCover | None, step: float
     ) -> list[Clearance]:
         pieces = [densify(path, step) for paths in candidates for path in paths]
-        results = pieces_clearance(pieces, cubes, self.open_width, held, arm=held is None)
+        results = pieces_clearance(pieces, cubes, self.open_width, held, held is None, CHECK_MARGIN)
         out, k = [], 0
         for paths in candidates:
             out.append(
@@ -447,7 +450,7 @@ class PandaPickAndPlace:
         def worst(rows: np.ndarray) -> Clearance:
             results = [
                 pieces_clearance(
-                    [samples.positions[rows & mask]], cubes, self.open_width, held, held is None
+                    [samples.positions[rows & mask]], cubes, self.open_width, held, held is None, CHECK_MARGIN
                 )[0]
                 for mask, cubes, held in checks
             ]
