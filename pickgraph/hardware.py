@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pickgraph.proto.cell import CellDescription, parse_cell
 from pickgraph.proto.flags import add_flag, flag_error, values
 
 PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
@@ -67,10 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         add_flag(parser, flag, HardwareSettings, field)
 
 
-def wrist_cell(edge: float):  # type: ignore[no-untyped-def]
+def wrist_cell(edge: float) -> CellDescription:
     """The default cell with cubes of ``edge`` and the wrist camera as its only camera."""
-    from pickgraph.proto.cell import CellDescription, parse_cell
-
     data = CellDescription.default().model_dump()
     data["cube_edge_m"] = edge
     data["cameras"] = [c for c in data["cameras"] if c.get("mount_link")]
@@ -80,15 +79,14 @@ def wrist_cell(edge: float):  # type: ignore[no-untyped-def]
 def run(args: argparse.Namespace) -> int:
     try:
         settings = HardwareSettings(**values(args, HardwareSettings))
-        if settings.min_objects > settings.max_objects:
-            raise ValueError(
-                f"--min-objects {settings.min_objects} is above --max-objects {settings.max_objects}"
-            )
     except ValidationError as exc:
         print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
         return 2
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    if settings.min_objects > settings.max_objects:
+        print(
+            f"error: --min-objects {settings.min_objects} is above --max-objects {settings.max_objects}",
+            file=sys.stderr,
+        )
         return 2
     from tqdm import tqdm
 

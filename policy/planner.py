@@ -111,10 +111,8 @@ class _Pending:
     reason: str | None = None
     avoid: dict[tuple[int, int], str] = field(default_factory=dict)
     """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
-    refused_spots: Sequence[tuple[float, float, float]] = ()
-    blockers: Sequence[str] = ()
-    clear_for: Sequence[str] = ()
-    low_first: bool = False
+    cell: Avoid = field(default_factory=lambda: Avoid())
+    """What the request says of the cell: refused spots, blockers, ``clear_for``, the build order."""
     stuck: bool = False
     """No move is left that the cell can carry out."""
 
@@ -260,11 +258,8 @@ class Planner:
                 continue
             p = _Pending(scene, state, encode(scene, state, self.n_types))
             if avoid and avoid[k] is not None:
-                p.avoid = _avoided(scene, avoid[k])  # type: ignore[arg-type]
-                p.refused_spots = avoid[k].spots  # type: ignore[union-attr]
-                p.blockers = avoid[k].blockers  # type: ignore[union-attr]
-                p.low_first = avoid[k].low_first  # type: ignore[union-attr]
-                p.clear_for = avoid[k].clear_for  # type: ignore[union-attr]
+                p.cell = avoid[k]  # type: ignore[assignment]
+                p.avoid = _avoided(scene, p.cell)
             if guard:
                 p.outlook = p.search.outlook(state)
             if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
@@ -302,7 +297,7 @@ class Planner:
                 "ok", obj, goal, *scores, corrected=p.reason is not None, correction=p.reason,
                 target=(goal.position, goal.orientation), outlook=p.outlook,
             )  # fmt: skip
-        spot = free_spot(scene, p.obj, self.table, p.refused_spots)
+        spot = free_spot(scene, p.obj, self.table, p.cell.spots)
         refusal = None
         if spot is None:
             refusal = SceneError(
@@ -329,7 +324,7 @@ class Planner:
         if why is None and (p.obj, p.goal) in avoid:
             move = f"{p.scene.ids[p.obj]} -> {p.scene.goal(p.goal).id}"
             why = f"the cell cannot carry out {move}: {avoid[p.obj, p.goal]}"
-        if p.low_first and outlook.exact:
+        if p.cell.low_first and outlook.exact:
             try:
                 lowest = self._lowest_good_placement(p)
             except SearchBudgetExceeded:
@@ -423,7 +418,7 @@ class Planner:
                 movable.add(o)
         ids = {p.scene.ids[o]: o for o in range(p.scene.n_objects)}
         in_way: set[int] = set()
-        for blocker in p.blockers:
+        for blocker in p.cell.blockers:
             if blocker not in ids:
                 continue
             pile, tops = {ids[blocker]}, set()
@@ -436,7 +431,7 @@ class Planner:
             in_way.update(o for o in tops if (o, -1) not in p.avoid)
         if not in_way:  # last, a cube the way was cleared for, or one off a stack: grasped anew
             pickable = [o for o in state.pickable() if (o, -1) not in p.avoid]
-            spare = [o for o in pickable if p.scene.ids[o] in p.clear_for] or [
+            spare = [o for o in pickable if p.scene.ids[o] in p.cell.clear_for] or [
                 o for o in pickable if layout.object_supports[o]
             ]
             if not spare:
@@ -453,10 +448,10 @@ class Planner:
         p.obj = max(in_way, key=lambda o: p.p_obj[o])  # type: ignore[index]
         p.set_aside = True
         named = p.scene.ids[p.obj]
-        under = ", ".join(b for b in p.blockers if b in ids and b != named)
+        under = ", ".join(b for b in p.cell.blockers if b in ids and b != named)
         purpose = (
             "to clear the way: it is in the way of one"
-            if named in p.blockers
+            if named in p.cell.blockers
             else f"to uncover {under}, in the way of one"
         )
         p.reason = f"every move left was refused by the cell; {named} is set aside {purpose}"
