@@ -42,7 +42,8 @@ if TYPE_CHECKING:
     from pickgraph.proto.cell import CellDescription
 
 MAX_DEMO_OBJECTS = 40
-"""Cubes a demo task may have: the workspace holds 40 in stacks of up to 4, 5 cm apart."""
+"""Cubes a demo task may have (the paper's largest tests); what fits is set by the cell's tallest stack
+and the four stacks of each kind (a set-up error says so)."""
 DEFAULT_FOOTPRINT_M = 0.12
 """How near a taller stack may wall a site in, for a motion plugin that does not say
 (``footprint_radius_m``; the Panda's is 0.114 m with 2 cm cubes)."""
@@ -376,6 +377,10 @@ def play(
     if options.types > planner.n_types:
         raise SetUpError(f"the model knows {planner.n_types} types, the task asks for {options.types}")
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    try:
+        motion = registry.load("motion", options.motion, context)
+    except registry.PluginError as exc:
+        raise SetUpError(str(exc)) from None
     spec = TaskSpec(
         type_slots=planner.n_types,
         types=(options.types,) * 2,
@@ -384,6 +389,8 @@ def play(
         edge=description.cube_edge_m,
         table_z=description.table_z_m,
         max_stack=description.max_stack_cubes,  # no stack taller than the arm reaches
+        # Stacks as far apart as the hand needs to reach down between two of them.
+        stack_spacing=max(TaskSpec.stack_spacing, getattr(motion, "stack_room_m", TaskSpec.stack_spacing)),
     )
     draw = sample_task if options.filtered else sample_unfiltered_task
     try:
@@ -395,7 +402,6 @@ def play(
         cell = registry.load(
             "sim", options.cell, context, **({"fault_seed": options.seed} if options.fault else {})
         )
-        motion = registry.load("motion", options.motion, context)
     except registry.PluginError as exc:
         raise SetUpError(str(exc)) from None
     settings = ServiceSettings(listen=(endpoint,), instance="demo")

@@ -646,3 +646,43 @@ def test_the_default_cells_tallest_stack_is_the_one_the_arm_reaches() -> None:
     with pytest.raises(MotionError) as refusal:
         planner.plan(from_stack(cell.max_stack_cubes + 1))
     assert refusal.value.code == "unreachable"
+
+
+def _between_two(distance: float, rng: np.random.Generator) -> MotionRequest:
+    """Pick a cube on the table with two cubes ``distance`` to ``distance`` + 5 mm from it (and
+    from each other) at random directions and yaws; put it down far from both."""
+    centre = np.array([rng.uniform(0.4, 0.65), rng.uniform(-0.15, 0.15)])
+    neighbours: list[np.ndarray] = []
+    while len(neighbours) < 2:
+        angle, radius = rng.uniform(0.0, 2 * math.pi), rng.uniform(distance, distance + 0.005)
+        spot = centre + radius * np.array([math.cos(angle), math.sin(angle)])
+        if all(np.linalg.norm(spot - other) >= distance for other in neighbours):
+            neighbours.append(spot)
+    z = TABLE_Z + CUBE / 2
+    return MotionRequest(
+        pick={"position": (*centre, z), "orientation": yaw_quaternion(rng.uniform(0.0, math.pi / 2))},
+        place={"position": (0.5, 0.25 if centre[1] < 0 else -0.25, z)},
+        joint_positions=READY.tolist(),
+        gripper_width=0.08,
+        obstacles=[(*spot, z) for spot in neighbours],
+        obstacle_orientations=[yaw_quaternion(rng.uniform(0.0, math.pi / 2)) for _ in neighbours],
+    )
+
+
+def test_stack_room_is_what_the_fingers_need_between_two_neighbours() -> None:
+    """``stack_room_m`` (6.7 cm with 2 cm cubes), the spacing the demo draws stacks at: a cube
+    between two neighbours that far away is picked at any yaws; at 5 cm some picks are refused."""
+    planner = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE)
+    assert planner.stack_room_m == pytest.approx(0.0666, abs=5e-4)
+    assert PandaPickAndPlace(cube_size=0.025).stack_room_m > planner.stack_room_m
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        planner.plan(_between_two(planner.stack_room_m, rng))
+    refused = 0
+    for _ in range(20):
+        try:
+            planner.plan(_between_two(0.05, rng))
+        except MotionError as refusal:
+            assert refusal.code == "no_clearance"
+            refused += 1
+    assert refused > 0

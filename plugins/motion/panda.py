@@ -47,6 +47,7 @@ from pickgraph.plugins.motion.clearance import (
 )
 from pickgraph.plugins.motion.kinematics import (
     CAPSULES,
+    FINGER_BOXES,
     GRIPPER_MAX_WIDTH,
     JOINT_NAMES,
     Q_MAX,
@@ -263,6 +264,25 @@ class PandaPickAndPlace:
         half-diagonal. Taller neighbours within it can wall a site in."""
         hand = next(c for c in CAPSULES if c.link == "panda_hand")
         return hand.length / 2 + hand.radius + self.keep_clear + self.cube_size / math.sqrt(2)
+
+    @property
+    def stack_room_m(self) -> float:
+        """How far apart (in the table's plane) two stack centres must be for the fingers to reach
+        down beside a cube of one at any yaws of both: the open fingers' widest box (the screw
+        mount, 4.2 cm from the hand's axis at the default opening), plus the clearance kept and a
+        cube's half-diagonal; 6.7 cm with 2 cm cubes. A neighbour along the other axis needs less,
+        but two neighbours can take both. Measured with this planner (2 cm cubes, a cube on the
+        table between two neighbours 5-6 cm away at random yaws): 18 of 60 picks were refused;
+        6-7 cm away: none."""
+        reach = max(
+            self.open_width / 2
+            + box.centre[1]
+            + abs(box.half_size[1] * math.cos(box.roll))
+            + abs(box.half_size[2] * math.sin(box.roll))
+            for box in FINGER_BOXES
+            if box.link == "panda_finger_left"
+        )
+        return reach + self.keep_clear + CHECK_MARGIN + self.cube_size / math.sqrt(2)
 
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
