@@ -11,7 +11,8 @@ Tasks are drawn as a user sets them up (object stacks, goal stacks and types ind
 in four 12-cube tasks need set-asides); ``--filtered`` draws only tasks direct moves can finish.
 
 With ``--rgbd`` the client sees the cell only through the cameras of its cell description (ray-cast
-by ``pickgraph.plugins.sim.camera``): the service's ``hsv`` perception plugin reads the picture of the
+by ``pickgraph.plugins.sim.camera``, or with ``--render`` drawn by the cell: SAPIEN's rasteriser, with
+shading, shadows and the robot in view): the service's ``hsv`` perception plugin reads the picture of the
 goal configuration once (``perceive``), and each step's decision is asked with the current picture.
 When the fixed camera's picture cannot be right (a cube cut by its border, or fewer cubes of a type
 than the goals need: a cube hidden behind a stack), the loop looks again with the wrist camera from
@@ -81,8 +82,13 @@ class DemoSettings(BaseModel):
     rgbd: bool = Field(
         False,
         description="show the service pictures, not scene graphs: RGB-D frames of the cell's cameras "
-        "(ray-cast), read by the service's hsv perception plugin; when the fixed camera's view cannot be "
-        "right, the loop looks again with the wrist camera",
+        "(ray-cast; drawn by the cell with --render), read by the service's hsv perception plugin; "
+        "when the fixed camera's view cannot be right, the loop looks again with the wrist camera",
+    )
+    render: bool = Field(
+        False,
+        description="with --rgbd: pictures drawn by the cell's renderer (sapien: SAPIEN's rasteriser, "
+        "the robot in view; the first picture of a process takes 10-50 s) instead of ray casting",
     )
     fault: Literal["knock", "drop"] | None = Field(
         None,
@@ -103,11 +109,18 @@ class DemoSettings(BaseModel):
             )
         return types
 
+    @field_validator("render")
+    @classmethod
+    def _pictures_need_rgbd(cls, render: bool, info: ValidationInfo) -> bool:
+        if render and not info.data.get("rgbd"):
+            raise PydanticCustomError("render_without_rgbd", "needs --rgbd (pictures are only shown with it)")
+        return render
+
 
 _FLAGS = {
     "--objects": "objects", "--types": "types", "--seed": "seed", "--filtered": "filtered", "--cell": "cell",
     "--cell-file": "cell_file", "--motion": "motion", "--model": "model", "--no-guard": "guard",
-    "--rgbd": "rgbd", "--fault": "fault", "--fault-step": "fault_step",
+    "--rgbd": "rgbd", "--render": "render", "--fault": "fault", "--fault-step": "fault_step",
 }  # fmt: skip
 """Flag -> DemoSettings field: defaults and help come from the field."""
 _METAVARS = {"cell": "NAME", "cell_file": "FILE", "motion": "NAME", "model": "PATH"}
@@ -362,7 +375,7 @@ def play(
     """One closed-loop episode: the task of ``options`` in its cell, through a service of ``planner``
     (``judge``: also score the network's own pair at each step). Raises SetUpError before it starts."""
     from pickgraph.clients.client import PickgraphClient, PickgraphError
-    from pickgraph.looking import CellCameras, infer_placed
+    from pickgraph.looking import Camera, CellCameras, infer_placed
     from pickgraph.plugins import registry
     from pickgraph.plugins.perception.hsv import HsvDepthPerception
     from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
@@ -400,10 +413,21 @@ def play(
     graph = graph_of(task)
     try:
         cell = registry.load(
-            "sim", options.cell, context, **({"fault_seed": options.seed} if options.fault else {})
+            "sim",
+            options.cell,
+            context,
+            **({"fault_seed": options.seed} if options.fault else {}),
+            **({"render": True} if options.render else {}),
         )
     except registry.PluginError as exc:
         raise SetUpError(str(exc)) from None
+    if options.render and not hasattr(cell, "picture"):
+        raise SetUpError(f"cell {options.cell!r} draws no pictures (it has no picture method)")
+
+    def pictures(goal: bool) -> Camera:
+        """The cell's own pictures: of the goal configuration, or of the cubes as they are."""
+        return lambda name, link_pose: cell.picture(name, goal=goal, link_pose=link_pose)  # type: ignore[attr-defined]
+
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
     perception = registry.load("perception", "hsv", context) if options.rgbd else None
     eyes = (
@@ -420,11 +444,13 @@ def play(
         PickgraphClient(connect=[endpoint], timeout=10.0) as client,
     ):
         cell.reset(graph)
+        if options.render:
+            say(f"pictures drawn by: {getattr(cell, 'renderer', options.cell)}")
         goal = cell.goal_configuration()  # the one-shot picture of the goal configuration
         # With cameras, the client memorises the goal configuration as the service reads it, once.
         shown = goal
         if eyes:
-            sight = eyes.see(goal)
+            sight = eyes.see(pictures(goal=True) if options.render else goal)
             _report(sight, say)
             shown = sight.result.scene.graph() if sight.looked_again else client.perceive(sight.frame).scene
         expected = Counter(e.type for e in shown.entities)  # each goal needs one cube of its type
@@ -445,7 +471,7 @@ def play(
                     _judge(report, planner, goal, current, description.cube_edge_m)
                 around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
                 if eyes:  # the client knows the cubes only from the pictures
-                    sight = eyes.see(current, expected)
+                    sight = eyes.see(pictures(goal=False) if options.render else current, expected)
                     _report(sight, say)
                     around = sight.result.scene.graph()
                     implied = infer_placed(around, expected, placed, description.cube_edge_m)

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pickgraph.plugins.perception.fusion import FusedScene, ViewsDisagree, fuse
+from pickgraph.plugins.motion.kinematics import MotionError
+from pickgraph.plugins.perception.fusion import FusedCube, FusedScene, ViewsDisagree, fuse
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading
 from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
 from pickgraph.proto.frames import RgbdFrame
@@ -46,6 +47,24 @@ class LookResult:
         return not self.doubts
 
 
+def floating_cubes(scene: FusedScene, cell: CellDescription) -> list[FusedCube]:
+    """The seen cubes that rest on nothing seen (``Scene.floating``, the one stacking rule): the
+    cubes under them are out of view."""
+    if not scene.cubes:
+        return []
+    from pickgraph.policy.scene import Scene
+
+    cubes = Scene.from_arrays(
+        [f"c{k}" for k in range(len(scene.cubes))],
+        len(scene.cubes),
+        np.array([c.type for c in scene.cubes]),
+        np.array([c.position for c in scene.cubes]),
+        np.tile([1.0, 0.0, 0.0, 0.0], (len(scene.cubes), 1)),
+        cell.cube_edge_m,
+    )
+    return [c for c, floating in zip(scene.cubes, cubes.floating(cell.table_z_m), strict=True) if floating]
+
+
 def doubts_of(
     scene: FusedScene, expected: dict[int, int] | None, cell: CellDescription | None = None
 ) -> list[str]:
@@ -55,21 +74,9 @@ def doubts_of(
         f"a type-{c.type} cube near ({', '.join(f'{x:.3f}' for x in c.position)}) is cut by {view!r}'s border"
         for view, c in scene.cut
     ]
-    if cell is not None and scene.cubes:
-        from pickgraph.policy.scene import Scene
-
-        cubes = Scene.from_arrays(
-            [f"c{k}" for k in range(len(scene.cubes))],
-            len(scene.cubes),
-            np.array([c.type for c in scene.cubes]),
-            np.array([c.position for c in scene.cubes]),
-            np.tile([1.0, 0.0, 0.0, 0.0], (len(scene.cubes), 1)),
-            cell.cube_edge_m,
-        )
-        for c, floating in zip(scene.cubes, cubes.floating(cell.table_z_m), strict=True):
-            if floating:
-                where = ", ".join(f"{x:.3f}" for x in c.position)
-                out.append(f"a type-{c.type} cube at ({where}) rests on nothing seen")
+    for c in floating_cubes(scene, cell) if cell is not None else []:
+        where = ", ".join(f"{x:.3f}" for x in c.position)
+        out.append(f"a type-{c.type} cube at ({where}) rests on nothing seen")
     if expected is not None:
         seen = Counter(c.type for c in scene.cubes)
         for t in sorted(set(seen) | set(expected)):
@@ -101,14 +108,19 @@ def wrist_link_poses(cell: CellDescription, camera: str, target: np.ndarray, dis
     return poses
 
 
-def _targets(scene: FusedScene, edge: float) -> list[tuple[np.ndarray, float]]:
-    """Where to look, with how far from: each cut cube, then each stack (its middle; farther for
-    taller stacks so that the picture holds it)."""
-    targets = [(c.position.copy(), 0.3) for _, c in scene.cut]
+def _targets(scene: FusedScene, cell: CellDescription) -> list[tuple[np.ndarray, float]]:
+    """Where to look, with how far from: under each cube that rests on nothing seen (the middle of
+    the column down to the table), each cut cube, then each stack (its middle; farther for taller
+    stacks so that the picture holds it)."""
+    targets = []
+    for cube in floating_cubes(scene, cell):
+        height = cube.position[2] - cell.table_z_m
+        targets.append((np.array([*cube.position[:2], cell.table_z_m + height / 2]), 0.3 + height))
+    targets += [(c.position.copy(), 0.3) for _, c in scene.cut]
     stacks: list[list[np.ndarray]] = []
     for cube in scene.cubes:
         for stack in stacks:
-            if np.linalg.norm(stack[0][:2] - cube.position[:2]) < 0.5 * edge:
+            if np.linalg.norm(stack[0][:2] - cube.position[:2]) < 0.5 * cell.cube_edge_m:
                 stack.append(cube.position)
                 break
         else:
@@ -129,13 +141,23 @@ def look_again(
     max_looks: int = 8,
 ) -> LookResult:
     """Fuse the named ``frames``; while the scene is in doubt and fewer than ``max_looks`` extra
-    pictures were taken, take one from the next wrist pose (see the module's docstring)."""
+    pictures were taken, take one from the next wrist pose (see the module's docstring). The
+    places to look at are chosen anew from what is known after each place's poses."""
     cell, edge = perception.cell, perception.cell.cube_edge_m
     readings: list[tuple[str, Reading]] = [(name, perception.read(frame)) for name, frame in frames]
     result = LookResult(fuse(readings, edge))
     result.doubts = doubts_of(result.scene, expected, cell)
-    taken = 0
-    for target, distance in _targets(result.scene, edge):
+    taken, looked_at = 0, []
+    while not result.complete and taken < max_looks:
+        fresh = [
+            (target, distance)
+            for target, distance in _targets(result.scene, cell)
+            if all(np.linalg.norm(target - other) > edge for other in looked_at)
+        ]
+        if not fresh:
+            break
+        target, distance = fresh[0]
+        looked_at.append(target)
         for pose in wrist_link_poses(cell, camera, target, distance):
             if result.complete or taken == max_looks:
                 return result
@@ -179,42 +201,57 @@ class Sight:
         return bool(self.result.looks)
 
 
+Camera = Callable[[str, Pose | None], RgbdFrame]
+"""(camera name, world pose of its link; None for a fixed camera) -> the camera's picture: a cell's
+renderer, or the ray caster of a scene graph (``CellCameras.ray_cast``)."""
+
+
 @dataclass
 class CellCameras:
-    """A simulated cell's cameras (ray-cast from its cell description): the first fixed camera, and
-    the wrist camera at any link pose within the Panda's reach above the table."""
+    """A cell's cameras: the first fixed camera, and the wrist camera at any link pose within the
+    Panda's reach above the table. Pictures are ray-cast from a scene graph (the cell description's
+    cameras, with noise), or drawn by whatever ``Camera`` is given (a cell's renderer)."""
 
     cell: CellDescription
     perception: HsvDepthPerception
     colour_noise: float = 2.0
     depth_noise_m: float = 0.0005
 
-    def _render(self, name: str, graph: SceneGraph, link_pose: Pose | None = None) -> RgbdFrame:
+    def ray_cast(self, graph: SceneGraph) -> Camera:
+        """The cameras' pictures of ``graph`` (every entity drawn as a cube)."""
         from pickgraph.plugins.sim.camera import RayCastCamera
 
-        camera = RayCastCamera.of(
-            self.cell, name, link_pose, colour_noise=self.colour_noise, depth_noise_m=self.depth_noise_m
-        )
-        return camera.render(graph)
+        def take(name: str, link_pose: Pose | None) -> RgbdFrame:
+            camera = RayCastCamera.of(
+                self.cell, name, link_pose, colour_noise=self.colour_noise, depth_noise_m=self.depth_noise_m
+            )
+            return camera.render(graph)
 
-    def see(self, graph: SceneGraph, expected: dict[int, int] | None = None) -> Sight:
-        """The fixed camera's picture of ``graph`` (in a cell with a wrist camera only, the wrist's
-        from ``survey_pose``), and wrist pictures while it is in doubt."""
+        return take
 
-        def take(camera: str, link_pose: Pose) -> RgbdFrame | None:
+    def see(self, scene: SceneGraph | Camera, expected: dict[int, int] | None = None) -> Sight:
+        """The fixed camera's picture (in a cell with a wrist camera only, the wrist's from
+        ``survey_pose``), and wrist pictures while it is in doubt: of ``scene`` ray-cast, or taken
+        by ``scene`` when it is a ``Camera``."""
+        camera = self.ray_cast(scene) if isinstance(scene, SceneGraph) else scene
+
+        def take(name: str, link_pose: Pose) -> RgbdFrame | None:
             position = np.asarray(link_pose.position)
             reach = np.linalg.norm(position - np.asarray(PANDA_SHOULDER_M))
             if reach > PANDA_REACH_M or position[2] < self.cell.table_z_m + 0.05:
                 return None
-            return self._render(camera, graph, link_pose)
+            try:
+                return camera(name, link_pose)
+            except MotionError:  # a cell that moves the arm there found no way
+                return None
 
         fixed, wrists = self.cell.fixed_cameras(), self.cell.wrist_cameras()
         if fixed:
             first = fixed[0].name
-            frame = self._render(first, graph)
+            frame = camera(first, None)
         elif wrists:
             first = wrists[0].name
-            frame = self._render(first, graph, survey_pose(self.cell, first))
+            frame = camera(first, survey_pose(self.cell, first))
         else:
             raise ValueError("the cell description has no camera")
         if not wrists:  # nothing to look again with: the fixed view is all there is

@@ -120,7 +120,7 @@ def load(kind: str, name: str, context: Mapping[str, Any] | None = None, **optio
     try:
         plugin = factory(**options)
     except Exception as exc:
-        given = ", ".join(f"{k}={v!r}" for k, v in options.items()) or "no options"
+        given = ", ".join(f"{k}={_short(v)}" for k, v in options.items()) or "no options"
         raise PluginError(f"{label} could not be built with {given}: {exc}") from exc
     members = _members(PROTOCOLS[group])
     # Looked up statically: a property (a cell's joint_positions) may only work after reset.
@@ -150,3 +150,9 @@ def _accepted(factory: Any, context: Mapping[str, Any]) -> dict[str, Any]:
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
         return dict(context)
     return {k: v for k, v in context.items() if k in parameters}
+
+
+def _short(value: object) -> str:
+    """An option's value as an error names it: its repr, or its type where the repr is long."""
+    text = repr(value)
+    return text if len(text) <= 60 else f"<{type(value).__name__}>"

@@ -171,11 +171,16 @@ def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
     assert len(sight.result.scene.cubes) == len(cubes)
 
 
-def test_the_demo_clears_the_way_when_every_move_left_is_refused(capsys):
-    """Seed 11's last cube can be neither picked nor put until the hand has room: the loop uncovers
-    the cube in the way, sets it aside, picks the waiting cube anew from the table and finishes."""
-    args = _demo_args("--objects", "12", "--types", "4", "--seed", "11", "--cell", "kinematic")
+@pytest.mark.parametrize(
+    "seed, ways",
+    [(30, ("to uncover", "to clear the way")), (33, ("to clear the way", "to be picked anew"))],
+)
+def test_the_demo_clears_the_way_when_every_move_left_is_refused(capsys, seed, ways):
+    """Every move left is refused until the hand has room. Seed 30: the loop uncovers the cube in
+    the way and sets it aside; seed 33: with nothing named it can take, it sets aside a cube still
+    to be moved and picks it anew from the table. Both finish."""
+    args = _demo_args("--objects", "12", "--types", "4", "--seed", str(seed), "--cell", "kinematic")
     assert demo.run(args) == 0
     out = capsys.readouterr().out
-    assert "to uncover" in out and "to clear the way" in out and "to be picked anew" in out
+    assert all(way in out for way in ways)
     assert "12/12 goals filled" in out

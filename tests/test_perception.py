@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -412,6 +413,28 @@ def test_looking_again_from_the_wrist_finds_a_cube_hidden_behind_a_stack():
     hidden = next(e.id for e in graph.entities if e.type == 4)
     assert "fixed" not in views[hidden] and views[hidden]
     assert any("fixed" in v and len(v) > 1 for v in views.values())  # seen by both: merged once
+
+
+def test_looking_again_looks_first_under_a_cube_that_rests_on_nothing_seen():
+    """Behind a tall stack the fixed camera sees the top of a 3-cube stack and not the two under
+    it: the first wrist look goes to that column, and it is read whole."""
+    from pickgraph.looking import look_again
+
+    scene = [
+        *stack("t", [0, 1, 2, 3] * 3, 0.5, -0.05, [7.0 * k for k in range(12)]),
+        *stack("b", [4, 4, 1], 0.5, 0.1, [0, 20, 40]),
+    ]
+    perception = HsvDepthPerception(n_types=5)
+    fixed = NOISY.render(m.SceneGraph(entities=scene))
+    seen = perception.perceive(fixed).entities
+    assert len(seen) < len(scene) and any(e.type == 1 and e.position[2] > 0.24 for e in seen)
+    expected = {t: sum(e.type == t for e in scene) for t in range(5)}
+    result = look_again(perception, [("fixed", fixed)], wrist_picture(scene), expected)
+    assert result.complete, result
+    first = re.match(r"wrist#1: looked toward \(([-\d.]+), ([-\d.]+), ([-\d.]+)\)", result.looks[0])
+    assert first, result.looks
+    assert np.allclose([float(v) for v in first.groups()], (0.5, 0.1, 0.225), atol=0.002), result.looks
+    assert_read_back(scene, result.scene.graph().entities, yaw_tol_deg=5.0)
 
 
 def test_looking_again_says_what_is_still_in_doubt_when_the_poses_run_out():

@@ -245,3 +245,30 @@ def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
         assert any(
             e.type == g.type and np.linalg.norm(np.subtract(e.position, g.position)) < 0.01 for e in final
         )
+
+
+def test_the_wrist_camera_looks_from_a_pose_the_arm_is_not_at(rendering_cell):
+    """Looking again: the wrist camera's picture from another link pose is taken with the arm put
+    there and back (the cube is seen, not the arm); a fixed camera takes no link pose."""
+    from pickgraph.looking import survey_pose
+
+    rendering_cell.reset(
+        SceneGraph(entities=[EntityMsg(id="a", kind="object", type=3, position=(0.5, 0.1, Z0))])
+    )
+    before = rendering_cell.link_pose("panda_hand")
+    pose = survey_pose(rendering_cell.cell, "wrist")
+    frame = rendering_cell.picture("wrist", link_pose=pose)
+    assert np.allclose(frame.camera.pose.position, _camera_position(rendering_cell, pose), atol=1e-3)
+    assert rendering_cell.link_pose("panda_hand") == before
+    assert rendering_cell.observe().entities[0].position == pytest.approx((0.5, 0.1, Z0), abs=1e-4)
+    u, v, z = _pixel(frame, (0.5, 0.1, Z0 + CUBE_EDGE_M / 2))
+    assert 0 <= u < frame.width and 0 <= v < frame.height
+    assert frame.depth_m()[v, u] == pytest.approx(z, abs=0.003)
+    red, green, blue = frame.colour[v, u].astype(int)  # type 3 (yellow): red and green, little blue
+    assert min(red, green) > blue + 40, frame.colour[v, u]
+    with pytest.raises(ValueError, match="fixed"):
+        rendering_cell.picture("fixed", link_pose=pose)
+
+
+def _camera_position(cell, link_pose):  # type: ignore[no-untyped-def]
+    return cell.cell.camera("wrist").camera_info(link_pose).pose.position

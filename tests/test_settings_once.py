@@ -160,6 +160,8 @@ def test_demo_help_shows_each_fields_help():
         (["--objects", "300"], ["--objects", f"less than or equal to {demo.MAX_DEMO_OBJECTS}"]),
         (["--objects", "3", "--types", "4"], ["--types", "1..3 (the cubes), got 4"]),
         (["--cell", "nosuch", "--objects", "3", "--types", "2"], ["nosuch"]),
+        (["--render"], ["--render", "needs --rgbd"]),
+        (["--rgbd", "--render", "--cell", "kinematic"], ["'kinematic'", "<CellDescription>", "'render'"]),
     ],
 )
 def test_demo_mistakes_are_one_line_errors(flags, words):

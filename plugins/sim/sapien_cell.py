@@ -12,7 +12,10 @@ commanded width, a grasp beyond it (they keep squeezing), and a cube moves only 
 
 Pictures (``picture``): with ``render=True`` SAPIEN's renderer draws the fixed and wrist cameras of
 the cell description (colour, and depth from the camera-frame position); the goal markers are
-hidden from every picture of the current scene (a semi-transparent marker still writes depth). On
+hidden from every picture of the current scene (a semi-transparent marker still writes depth). A
+wrist camera's picture from another link pose (``link_pose``, looking again) is taken with the arm
+put in that pose (inverse kinematics, no physics step, so no cube moves) and put back after: the
+arm and the hand show in it as they would. On
 a machine without a Vulkan device (SAPIEN's software renderer needs Mesa >= 24.3) the cell falls
 back to the ray caster of ``pickgraph.plugins.sim.camera``, logs it and says so in ``renderer``.
 The first picture of a process costs 10-20 s (SAPIEN computes a lookup table once per process);
@@ -48,6 +51,7 @@ from pickgraph.plugins.motion.kinematics import (
     HAND_YAW,
     Q_MAX,
     Q_MIN,
+    solve_ik,
 )
 from pickgraph.plugins.sim.camera import RayCastCamera
 from pickgraph.plugins.sim.kinematic import READY_Q
@@ -465,22 +469,44 @@ class SapienCell:
 
     # --- pictures -------------------------------------------------------------------------------
 
-    def picture(self, camera: str = "fixed", goal: bool = False) -> RgbdFrame:
+    def picture(self, camera: str = "fixed", goal: bool = False, link_pose: Pose | None = None) -> RgbdFrame:
         """A colour and depth picture from the cell's camera ``camera``: of the cubes as they are,
-        or (``goal``) of the goal configuration, the cubes hidden and the goals drawn as cubes."""
+        or (``goal``) of the goal configuration, the cubes hidden and the goals drawn as cubes. A
+        wrist camera takes it where its link is, or from ``link_pose`` (see the module's docstring;
+        ``MotionError`` where the arm cannot put it there)."""
         spec = self.cell.camera(camera)
-        link_pose = self.link_pose(spec.mount_link) if spec.mount_link else None
+        if link_pose is not None and not spec.is_wrist:
+            raise ValueError(f"camera {camera!r} is fixed: it takes no link pose")
         if self.renderer != "sapien":
+            if spec.mount_link and link_pose is None:
+                link_pose = self.link_pose(spec.mount_link)
             graph = self.goal_configuration() if goal else self.observe()
             return RayCastCamera.of(self.cell, camera, link_pose).render(graph)
-        return self._rendered(spec, link_pose, goal)
+        if link_pose is None:
+            return self._rendered(spec, goal)
+        assert spec.mount_link is not None
+        here = self._robot.get_qpos()
+        self._robot.set_qpos(np.concatenate([self._arm_reaching(spec.mount_link, link_pose), here[7:]]))
+        try:
+            return self._rendered(spec, goal)
+        finally:
+            self._robot.set_qpos(here)
 
-    def _rendered(self, spec: CameraSpec, link_pose: Pose | None, goal: bool) -> RgbdFrame:
+    def _arm_reaching(self, link: str, pose: Pose) -> np.ndarray:
+        """Joint positions that put ``link`` (the hand) at ``pose``, from the arm's own."""
+        if link != "panda_hand":
+            raise ValueError(f"a wrist camera on {link!r}: the cell moves cameras on panda_hand only")
+        tcp = _pose_matrix(pose)
+        tcp[:3, 3] += HAND_TCP_D * tcp[:3, 2]  # the tool centre point, down the hand's z axis
+        return solve_ik(tcp, np.asarray(self._robot.get_qpos()[:7], dtype=float))
+
+    def _rendered(self, spec: CameraSpec, goal: bool) -> RgbdFrame:
         import sapien
 
         for actors, shown in ((self._markers, goal), ([c.actor for c in self._cubes], not goal)):
             for actor in actors:
                 actor.find_component_by_type(sapien.render.RenderBodyComponent).visibility = float(shown)
+        link_pose = self.link_pose(spec.mount_link) if spec.mount_link else None
         self._scene.update_render()
         camera = self._cameras[spec.name]
         camera.take_picture()
