@@ -4,7 +4,11 @@
    machine can run 2x slower at times and every figure below moves with it;
 1. the planner in process: ``decide`` on an 18-object scene graph (p50/p99);
 2. the same through ``pickgraph serve`` on loopback zenoh (p50/p99, the service's overhead, and
-   where the time goes inside the service: queue, parse and checks, policy);
+   where the time goes inside the service: queue, parse and checks, policy), and the floor: a bare
+   zenoh-python echo of the same request and reply sizes through the same session setup (the
+   service's ``zenoh_config``, the client's), answered from zenoh's callback and, as the service
+   must to batch, from a worker thread fed by a queue; the lowest round trip any Python zenoh
+   service can have here, hence the lowest ratio of round trip to in-process decision;
 3. throughput of 16 concurrent clients, each with its own session and its own 18-object task,
    against one client (batching at work), and the service's CPU per request;
 4. the same policy built from PyTorch Geometric's SAGEConv on the fully connected graph, with our
@@ -17,12 +21,14 @@ decision (p50s of this run) and the service's CPU per request under 16 clients <
 the 0.742 ms measured on 2026-12-13).
 
     .venv/bin/python benchmarks/bench_service.py [--model PATH] [--requests 500] [--frames]
+    .venv/bin/python benchmarks/bench_service.py --floor-only [--requests 500]   # the echo alone
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import queue
 import socket
 import subprocess
 import sys
@@ -33,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import zenoh
 
 from pickgraph.clients.client import PickgraphClient
 from pickgraph.policy import checkpoint
@@ -43,8 +50,11 @@ from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import scenario
 from pickgraph.policy.scene import TaskState
 from pickgraph.policy.threads import configure_threads
-from pickgraph.proto.messages import SceneGraph
+from pickgraph.proto.messages import DecideOptions, DecideRequest, SceneGraph
+from pickgraph.proto.transport import JSON_ENCODING, deadline_attachment
 from pickgraph.service.convert import graph_of, scene_of
+from pickgraph.service.settings import ServiceSettings
+from pickgraph.service.zenoh_adapter import zenoh_config
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE_FILE = REPO / "pickgraph" / "examples" / "stacks_18.json"
@@ -83,6 +93,19 @@ def timed(fn, repeats: int, warmup: int = 20) -> list[float]:
     return out
 
 
+def fresh_scene_decisions(planner: Planner, graph: SceneGraph, repeats: int) -> list[float]:
+    """``decide`` timed on a new Scene each call (made outside the timing): the hot loop above
+    decides one Scene object again and again, whose cached pairwise geometry carries over."""
+    out = []
+    for k in range(repeats + 20):
+        scene = scene_of(graph)
+        start = time.perf_counter()
+        planner.decide(scene)
+        if k >= 20:
+            out.append(time.perf_counter() - start)
+    return out
+
+
 def model_file(path: Path | None, scratch: Path) -> tuple[Path | None, str]:
     if path is not None or checkpoint.default_model_exists():
         return path, "shipped default" if path is None else str(path)
@@ -90,6 +113,110 @@ def model_file(path: Path | None, scratch: Path) -> tuple[Path | None, str]:
     untrained = scratch / "untrained.safetensors"
     checkpoint.save(untrained, TwoGNNPolicy(PolicyConfig(n_types=5)), {"note": "benchmark stand-in"})
     return untrained, "UNTRAINED stand-in (no default model shipped yet)"
+
+
+FLOOR_FLEET = "bench-floor"
+
+
+def echo_server(endpoint: str, reply_bytes: int, worker: bool) -> int:
+    """The floor's service: a session opened as the service opens its own (``zenoh_config``), one
+    queryable on the shared decide key, and a reply of ``reply_bytes`` to every query; from zenoh's
+    callback, or (``worker``) from a Python thread that a queue feeds, as the service answers."""
+    settings = ServiceSettings(listen=(endpoint,), fleet=FLOOR_FLEET)
+    key, body, pending = settings.keys.shared("decide"), b"x" * reply_bytes, queue.Queue()
+
+    def answer(query: zenoh.Query) -> None:
+        query.payload.to_bytes()  # type: ignore[union-attr]  # the service copies the request out
+        query.reply(key, body, encoding=zenoh.Encoding(JSON_ENCODING))
+        query.drop()
+
+    def work() -> None:
+        while True:
+            answer(pending.get())
+
+    if worker:
+        threading.Thread(target=work, daemon=True).start()
+    with zenoh.open(zenoh_config(settings)) as session:
+        queryable = session.declare_queryable(key, pending.put if worker else answer, complete=True)
+        print("ready", flush=True)
+        sys.stdin.read()  # until the benchmark closes our stdin
+        queryable.undeclare()
+    return 0
+
+
+class EchoClient:
+    """A session to the echo at ``endpoint``, opened as ``PickgraphClient`` opens its own, sending
+    the query it sends."""
+
+    def __init__(self, endpoint: str, request: bytes):
+        self.session = zenoh.open(PickgraphClient._zenoh_config(None, [endpoint], None, None))
+        self.key = ServiceSettings(fleet=FLOOR_FLEET).keys.shared("decide")
+        self.request = request
+        self.encoding, self.attachment = zenoh.Encoding(JSON_ENCODING), deadline_attachment(10.0)
+
+    def one(self) -> None:
+        for reply in self.session.get(
+            self.key,
+            payload=self.request,
+            encoding=self.encoding,
+            attachment=self.attachment,
+            timeout=10.0,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        ):
+            assert reply.ok is not None, "the echo server did not answer"
+            reply.ok.payload.to_bytes()
+
+
+FLOOR_WAYS = {"zenoh's callback": False, "worker thread": True}
+"""How the echo answers: from zenoh's callback thread, or from a Python worker fed by a queue."""
+
+
+def bench_floor(request: bytes, reply_bytes: int, requests: int, block: int = 50) -> dict[str, list[float]]:
+    """Round trips of a bare echo of ``request`` (``reply_bytes`` back), per way of answering; both
+    echo servers run at once and take blocks of requests in turn, so that the load of a shared
+    machine falls on both alike."""
+    servers, clients = [], []
+    try:
+        for worker in FLOOR_WAYS.values():
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+            command = [sys.executable, __file__, "--echo-server", endpoint, "--echo-bytes", str(reply_bytes)]
+            servers.append(
+                subprocess.Popen(
+                    command + (["--echo-worker"] if worker else []),
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+            )
+            assert servers[-1].stdout is not None
+            if servers[-1].stdout.readline().strip() != "ready":
+                raise SystemExit("the echo server did not start")
+            clients.append(EchoClient(endpoint, request))
+        time.sleep(0.3)  # the queryables' declarations reach the sessions
+        out: dict[str, list[float]] = {way: [] for way in FLOOR_WAYS}
+        for _ in range(max(1, requests // block)):
+            for way, client in zip(FLOOR_WAYS, clients, strict=True):
+                out[way] += timed(client.one, block, 5)
+        return out
+    finally:
+        for client in clients:
+            client.session.close()
+        for server in servers:
+            assert server.stdin is not None
+            server.stdin.close()
+            server.wait(10)
+
+
+def print_floor(floor: dict[str, list[float]], request: int, reply: int, in_process_ms: float | None) -> None:
+    print(f"   the floor: a bare zenoh-python echo, {request} bytes in and {reply} out, same sessions")
+    for way, samples in floor.items():
+        line = f"     replied from {way:16s} {percentiles(samples)}"
+        if in_process_ms is not None:
+            ratio = (p50_ms(samples) + in_process_ms) / in_process_ms
+            line += f" -> at best (floor + in-process) / in-process = {ratio:.2f}x"
+        print(line)
 
 
 class Server:
@@ -291,14 +418,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--clients", type=int, default=16, help="concurrent clients (default %(default)s)")
     parser.add_argument("--no-guard", action="store_true", help="measure without the guard")
     parser.add_argument("--frames", action="store_true", help="also compare raw and PNG frame encoding")
+    parser.add_argument("--floor-only", action="store_true", help="only the floor: the bare zenoh echo")
+    parser.add_argument("--echo-server", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    parser.add_argument("--echo-bytes", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--echo-worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.echo_server:
+        return echo_server(args.echo_server, args.echo_bytes, args.echo_worker)
     configure_threads(1)
     guard = not args.no_guard
+    graph = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
+    request = DecideRequest(scene=graph, options=DecideOptions()).model_dump_json().encode()
+    if args.floor_only:
+        reply_bytes = 4096  # about a decision's reply with scores on stacks_18
+        print_floor(bench_floor(request, reply_bytes, args.requests), len(request), reply_bytes, None)
+        return 0
 
     with tempfile.TemporaryDirectory() as scratch:
         model, label = model_file(args.model, Path(scratch))
         planner = Planner.load(model, guard=guard)
-        graph = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
         scene = scene_of(graph)
         table1 = scenario("table1", planner.n_types).points[0]
         rng = np.random.default_rng(0)
@@ -311,6 +449,9 @@ def main(argv: list[str] | None = None) -> int:
 
         in_process = timed(lambda: planner.decide(scene), args.requests)
         print(f"1. in-process planner.decide        {percentiles(in_process)}")
+        fresh = fresh_scene_decisions(planner, graph, args.requests)
+        print(f"   the same, a new Scene each time    {percentiles(fresh)}", end="")
+        print(" (as each request brings one: the scene's derived geometry is not reused)")
         scenes = [scene_of(g) for g in tasks]
         batched = timed(lambda: planner.decide_batch(scenes), max(20, args.requests // 10))
         ceiling = args.clients * p50_ms(in_process) / p50_ms(batched)
@@ -361,9 +502,14 @@ def main(argv: list[str] | None = None) -> int:
             )
         finally:
             server.stop()
+        reply_bytes = len(served[-1].model_dump_json().encode())
+        floor = bench_floor(request, reply_bytes, args.requests)
+        print("2b.", end="")
+        print_floor(floor, len(request), reply_bytes, p50_ms(in_process))
 
         print("\ntargets:")
         zenoh_ratio = zenoh_p50 / p50_ms(in_process)
+        floor_ms = p50_ms(floor["worker thread"])
         cpu_target = CPU_PER_REQUEST_TARGET_MS
         for what, value, target, at_most in (
             ("zenoh p50 <= 1 ms", zenoh_p50, 1.0, True),
@@ -375,6 +521,20 @@ def main(argv: list[str] | None = None) -> int:
         ):
             verdict = "met" if (value <= target if at_most else value >= target) else "NOT met"
             print(f"   {what:28s} {value:7.3f}  (ratio to target {value / target:.2f})  {verdict}")
+        decision_ms = p50_ms(in_process)
+        best, room = (floor_ms + decision_ms) / decision_ms, 0.5 * decision_ms - floor_ms
+        spent = zenoh_p50 - floor_ms - decision_ms
+        print(
+            f"   the floor for zenoh / in-process: (echo from a worker {floor_ms:.3f} + in-process "
+            f"{decision_ms:.3f}) / in-process = {best:.2f}x; "
+            + (
+                f"1.5x leaves {room:.3f} ms beyond the floor for all else (the client's request and "
+                f"reply parse, the service's parse, checks and reply, what the decision costs more "
+                f"there than in a hot loop): this run spent {spent:.3f} ms on it"
+                if room > 0
+                else "1.5x is out of reach of any Python zenoh service with a worker thread here"
+            )
+        )
         print()
 
         features = encode(scene, TaskState.of(scene), planner.n_types)

@@ -51,11 +51,14 @@ def size_invariant(positions: np.ndarray, edge: float) -> np.ndarray:
 
 def encode(scene: Scene, state: TaskState, n_types: int) -> np.ndarray:
     """Features of every node of ``scene`` as float32 [n_objects + n_goals, 2N+9]."""
-    n_o, types = scene.n_objects, scene.types
-    out = np.zeros((len(scene), feature_size(n_types)), dtype=np.float32)
-    out[np.arange(len(scene)), types + np.where(np.arange(len(scene)) < n_o, 0, n_types)] = 1.0
-    quat = scene.orientations / np.linalg.norm(scene.orientations, axis=1, keepdims=True)
-    quat *= np.where(quat[:, :1] < 0, -1.0, 1.0)
+    n, n_o = len(scene), scene.n_objects
+    out = np.zeros((n, feature_size(n_types)), dtype=np.float32)
+    type_columns = scene.types.copy()
+    type_columns[n_o:] += n_types  # goals' one-hots after the objects'
+    out[np.arange(n), type_columns] = 1.0
+    q = scene.orientations
+    quat = q / np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))  # np.linalg.norm's arithmetic
+    np.negative(quat, out=quat, where=quat[:, :1] < 0)  # w >= 0
     out[:, 2 * n_types : 2 * n_types + 3] = size_invariant(scene.positions, scene.edge)
     out[:, 2 * n_types + 3 : 2 * n_types + 7] = quat
     obj_reach, goal_reach = state.reachability()

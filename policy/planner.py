@@ -73,6 +73,11 @@ class Scores(Mapping[str, float]):
     def __len__(self) -> int:
         return len(self._ids)
 
+    def as_dict(self) -> dict[str, float]:
+        """All scores as a plain dict, built once (``dict(scores)`` looks every key up: ~10 us for
+        36 nodes). The caller must not change it."""
+        return self._table
+
 
 @dataclass(frozen=True)
 class Decision:

@@ -209,13 +209,17 @@ class Scene:
     def _pairwise(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centre distance, horizontal distance and height difference (row minus column) of every pair.
 
-        One coordinate at a time on contiguous [n, n] arrays: 36 nodes took 40 us as one strided
-        [n, n, 3] difference, 16 us so (the same operations on each element, so the same values).
+        The coordinates first, so that each difference is a contiguous [n, n] block of one [3, n, n]
+        array: 36 nodes took 40 us as one strided [n, n, 3] difference, 14 us one coordinate at a
+        time, 12 us so (the same operations on each element, so the same values).
         """
-        x, y, z = np.ascontiguousarray(self.positions.T)
-        dx, dy, dz = x[:, None] - x, y[:, None] - y, z[:, None] - z
-        dxy = np.sqrt(dx**2 + dy**2)
-        return np.sqrt(dxy**2 + dz**2), dxy, dz
+        coordinates = np.ascontiguousarray(self.positions.T)
+        d = coordinates[:, :, None] - coordinates[:, None, :]
+        squares = d * d
+        dxy = np.sqrt(squares[0] + squares[1])
+        dist = dxy * dxy
+        dist += squares[2]
+        return np.sqrt(dist, out=dist), dxy, d[2]
 
     def rests_on(self) -> tuple[np.ndarray, np.ndarray]:
         """``[i, j]``: object i rests on object j; goal i rests on goal j."""
@@ -241,6 +245,17 @@ class Scene:
         on cubes of its kind. A goal configuration may use fewer cubes of a type than there are
         (the spare cubes stay, or are set aside when in the way), never more.
         """
+        self._check_entries(n_types, workspace)
+        dist = self._pairwise[0]
+        near = dist < COINCIDE_TOL * self.edge
+        n_o = self.n_objects
+        if np.count_nonzero(near[:n_o, :n_o]) + np.count_nonzero(near[n_o:, n_o:]) > len(self.ids):
+            self._check_overlap()  # more than the diagonal: say which two
+        self._check_interpenetration()
+        self._check_support()
+
+    def _check_entries(self, n_types: int | None, workspace: Workspace | None) -> None:
+        """Ids, poses, types and counts; each refusal names the first entity at fault."""
         ids, types, n_o = self.ids, self.types, self.n_objects
         if len(set(ids)) != len(ids):
             dup = next(i for i, count in Counter(ids).items() if count > 1)
@@ -272,6 +287,10 @@ class Scene:
                 f"type {t} has {goals[t]} goals but only {objects[t]} objects to fill them",
                 example.id,
             )
+
+    def _check_overlap(self) -> None:
+        """Two objects (or two goals) closer than ``COINCIDE_TOL``: the first such pair, refused."""
+        ids, n_o = self.ids, self.n_objects
         dist = self._pairwise[0]
         for block in (slice(0, n_o), slice(n_o, len(ids))):
             within = dist[block, block]
@@ -282,8 +301,6 @@ class Scene:
                 raise SceneError(
                     "overlap", f"{first.kind}s {first.id!r} and {second.id!r} occupy one place", second.id
                 )
-        self._check_interpenetration()
-        self._check_support()
 
     def _check_workspace(self, workspace: Workspace) -> None:
         margin = WORKSPACE_MARGIN * self.edge

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from itertools import chain
+
 import numpy as np
 
-from pickgraph.policy.planner import Avoid, Decision
+from pickgraph.policy.planner import Avoid, Decision, Scores
 from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import (
     ChosenEntity,
@@ -24,12 +27,16 @@ GOAL_ID_PREFIX = "goal/"
 
 def _scene(objects: list[EntityMsg], goals: list[EntityMsg], edge: float, goal_prefix: str = "") -> Scene:
     nodes = objects + goals
+    n = len(nodes)
+    # Flat iterators into np.fromiter: 4.5 us for 36 poses where np.array of the tuples takes 7.
     return Scene.from_arrays(
         ids=[e.id for e in objects] + [goal_prefix + e.id for e in goals],
         n_objects=len(objects),
-        types=np.array([e.type for e in nodes], dtype=np.int64),
-        positions=np.array([e.position for e in nodes], dtype=float),
-        orientations=np.array([e.orientation for e in nodes], dtype=float),
+        types=np.fromiter([e.type for e in nodes], np.int64, n),
+        positions=np.fromiter(chain.from_iterable([e.position for e in nodes]), float, 3 * n).reshape(n, 3),
+        orientations=np.fromiter(chain.from_iterable([e.orientation for e in nodes]), float, 4 * n).reshape(
+            n, 4
+        ),
         edge=edge,
     )
 
@@ -115,6 +122,11 @@ def _outlook(decision: Decision) -> Outlook | None:
     )
 
 
+def _plain(scores: Mapping[str, float]) -> dict[str, float]:
+    """The scores as a dict for the reply (which copies it as it validates)."""
+    return scores.as_dict() if isinstance(scores, Scores) else dict(scores)
+
+
 def reply_of(
     decision: Decision,
     *,
@@ -145,8 +157,8 @@ def reply_of(
         goal=_chosen(decision.goal, inferred),
         target=target,
         outlook=_outlook(decision),
-        object_scores=dict(decision.object_scores) if scores else {},
-        goal_scores=dict(decision.goal_scores) if scores else {},
+        object_scores=_plain(decision.object_scores) if scores else {},
+        goal_scores=_plain(decision.goal_scores) if scores else {},
         corrected=decision.corrected,
         correction=decision.correction,
         model_id=model_id,

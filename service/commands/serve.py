@@ -178,6 +178,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"pickgraph serve: cannot open the zenoh session: {reason}", file=sys.stderr)
         return 1
     try:
+        from pickgraph.service.memory import settle_heap
+
+        settle_heap()
         keys = settings.keys
         metrics = f", metrics on port {service.metrics_port}" if service.metrics_port is not None else ""
         print(
