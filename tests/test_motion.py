@@ -386,7 +386,7 @@ def test_the_slow_segments_are_slower() -> None:
         gripper_width=0.08,
     )
     slow = PandaPickAndPlace(speed={"descend": 0.25, "lift": 0.25}).plan_samples(request)
-    fast = PandaPickAndPlace().plan_samples(request)
+    fast = PandaPickAndPlace(speed={"descend": 1.0}).plan_samples(request)
     for name in ("descend", "lift"):
         slow_span, fast_span = slow.segment(name), fast.segment(name)
         # A quarter of the speed plays the segment four times slower.

@@ -96,6 +96,12 @@ crowded plans, by at most 0.33 mm. The capsules (hand and links) get none: the p
 to a capsule is exact (the check's, its axis sampled every 1 mm, at most 0.5 mm short), and with
 0.5 mm on them too a pick beside a neighbour was refused 0.4 mm short (demo --rgbd --objects 18
 --types 5 --seed 22)."""
+DEFAULT_SPEED = {"descend": 0.7}
+"""Speed scales of the plugin where a request gives none: the straight descent onto the cube to
+pick at 0.7 of full speed. At full speed the sapien cell's arm, still settling from its joint-space
+approach, knocked over the three cubes under the top one of a 5-cube stack it was picking from a
+pose seen 0.7 mm and 1° off (demo --rgbd --objects 18 --types 5 --seed 9, step 3, replayed on the
+saved state); with the descent at 0.7 or 0.5, or the approach at 0.7, it did not."""
 TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
 RELEASE_DROP = 0.002
 """The held cube is let go this far above its goal: it drops onto the cube below rather than
@@ -252,7 +258,7 @@ class PandaPickAndPlace:
         self.grasp_force = grasp_force
         self.gripper_time = gripper_time
         self.limit_margin = limit_margin
-        self.speed = SpeedScales.model_validate(speed or {})
+        self.speed = SpeedScales.model_validate(speed or DEFAULT_SPEED)
         self.grasp_lift = max(0.0, FINGERTIP_REACH + SUPPORT_GAP - cube_size / 2)
         """How far above the cube's centre the tool centre point grasps it."""
         self._held = held_cube_cover(cube_size, self.grasp_lift)
