@@ -40,6 +40,7 @@ from pickgraph.proto.messages import AvoidMove, DecideReply, SceneGraph
 
 if TYPE_CHECKING:
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.scene import Scene
     from pickgraph.proto.cell import CellDescription
 
 MAX_DEMO_OBJECTS = 40
@@ -365,6 +366,31 @@ def _judge(report: EpisodeReport, planner: Planner, goal: SceneGraph, truth: Sce
         report.correct += (obj, goal_index) in search.good_moves(state)
 
 
+def draw_task(
+    options: DemoSettings, description: CellDescription, n_types: int, stack_room_m: float | None
+) -> Scene:
+    """The task of ``options`` as a user would set it up in the cell: no stack taller than the arm
+    reaches, stacks as far apart as the hand needs to reach down between two (``stack_room_m``, a
+    motion plugin's; the generator's spacing where it says none). Raises SetUpError."""
+    from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
+
+    spec = TaskSpec(
+        type_slots=n_types,
+        types=(options.types,) * 2,
+        objects=(options.objects,) * 2,
+        region="anywhere",
+        edge=description.cube_edge_m,
+        table_z=description.table_z_m,
+        max_stack=description.max_stack_cubes,
+        stack_spacing=max(TaskSpec.stack_spacing, stack_room_m or 0.0),
+    )
+    draw = sample_task if options.filtered else sample_unfiltered_task
+    try:
+        return draw(spec, np.random.default_rng(options.seed))
+    except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
+        raise SetUpError(f"{exc} (the cell's max_stack_m is {description.max_stack_m} m)") from None
+
+
 def play(
     options: DemoSettings,
     description: CellDescription,
@@ -378,7 +404,6 @@ def play(
     from pickgraph.looking import Camera, CellCameras, infer_placed
     from pickgraph.plugins import registry
     from pickgraph.plugins.perception.hsv import HsvDepthPerception
-    from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
     from pickgraph.proto.frames import RgbdFrame
     from pickgraph.proto.messages import AvoidMove, Pose
     from pickgraph.proto.motion import MotionRequest
@@ -394,22 +419,7 @@ def play(
         motion = registry.load("motion", options.motion, context)
     except registry.PluginError as exc:
         raise SetUpError(str(exc)) from None
-    spec = TaskSpec(
-        type_slots=planner.n_types,
-        types=(options.types,) * 2,
-        objects=(options.objects,) * 2,
-        region="anywhere",
-        edge=description.cube_edge_m,
-        table_z=description.table_z_m,
-        max_stack=description.max_stack_cubes,  # no stack taller than the arm reaches
-        # Stacks as far apart as the hand needs to reach down between two of them.
-        stack_spacing=max(TaskSpec.stack_spacing, getattr(motion, "stack_room_m", TaskSpec.stack_spacing)),
-    )
-    draw = sample_task if options.filtered else sample_unfiltered_task
-    try:
-        task = draw(spec, np.random.default_rng(options.seed))
-    except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
-        raise SetUpError(f"{exc} (the cell's max_stack_m is {description.max_stack_m} m)") from None
+    task = draw_task(options, description, planner.n_types, getattr(motion, "stack_room_m", None))
     graph = graph_of(task)
     try:
         cell = registry.load(

@@ -184,3 +184,24 @@ def test_the_demo_clears_the_way_when_every_move_left_is_refused(capsys, seed, w
     out = capsys.readouterr().out
     assert all(way in out for way in ways)
     assert "12/12 goals filled" in out
+
+
+def test_demo_tasks_keep_the_hands_room_between_stacks():
+    """The demo draws its stacks ``stack_room_m`` apart (the generator's 5 cm where a motion
+    plugin says nothing), and no taller than the cell's reach."""
+    from collections import Counter
+
+    from pickgraph.plugins.motion import PandaPickAndPlace
+    from pickgraph.proto.cell import CellDescription
+
+    cell = CellDescription.default()
+    room = PandaPickAndPlace(cell=cell).stack_room_m
+    for seed in range(20):
+        options = demo.DemoSettings(objects=18, types=5, seed=seed)
+        for stack_room, spacing in ((room, room), (None, 0.05)):
+            task = demo.draw_task(options, cell, 5, stack_room)
+            stacks = Counter((*np.round(e.position[:2], 6), e.kind) for e in task.entities)
+            sites = {(x, y) for x, y, _ in stacks}
+            gaps = [np.hypot(a[0] - b[0], a[1] - b[1]) for a in sites for b in sites if a < b]
+            assert min(gaps) >= spacing - 1e-9
+            assert max(stacks.values()) <= cell.max_stack_cubes
