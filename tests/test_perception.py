@@ -467,6 +467,27 @@ def test_a_cube_cut_in_one_view_and_whole_in_another_counts_once():
     assert_read_back(scene, fused.graph().entities, yaw_tol_deg=5.0)
 
 
+def test_a_sliver_of_a_cube_guessed_off_is_still_that_cube():
+    """A wrist view that sees 12 pixels of a cube guesses its centre 10.9 mm off (the hidden part
+    unknown): within 0.8 edges of the cube another view saw whole, of its type, it is that cube;
+    a cube of another type that near is still a disagreement."""
+    from pickgraph.plugins.perception.fusion import ViewsDisagree, fuse
+    from pickgraph.plugins.perception.hsv import Reading, SeenCube
+
+    whole = SeenCube(1, np.array([0.42, -0.15, 0.21]), 0.1, 900)
+    sliver = SeenCube(1, np.array([0.4299, -0.1549, 0.21]), 0.3, 12)
+    views = [
+        ("fixed", Reading([whole], [], 0.2, (1.0, 1.0, 1.0))),
+        ("wrist", Reading([sliver], [], 0.2, (1.0, 1.0, 1.0))),
+    ]
+    fused = fuse(views, CUBE_EDGE_M)
+    assert len(fused.cubes) == 1 and fused.cubes[0].views == ["fixed", "wrist"]
+    assert np.linalg.norm(fused.cubes[0].position - whole.position) < 0.0002
+    other = SeenCube(2, np.array([0.4249, -0.1549, 0.21]), 0.3, 12)
+    with pytest.raises(ViewsDisagree):
+        fuse([views[0], ("wrist", Reading([other], [], 0.2, (1.0, 1.0, 1.0)))], CUBE_EDGE_M)
+
+
 def test_views_that_disagree_are_refused():
     from pickgraph.plugins.perception.fusion import ViewsDisagree, perceive_views
 

@@ -2,9 +2,9 @@
 
 Each view (a fixed camera, a wrist camera at some arm pose) is read on its own
 (``HsvDepthPerception.read``); the cubes of all views are then merged: two cubes of one type
-whose centres lie within half an edge are one cube seen twice (two distinct cubes cannot be nearer
-than an edge), placed at the pixel-weighted mean of the views' centres and turned by the yaw of
-the view that saw it best. Each fused cube keeps the names of the views that saw it. A cube that
+whose centres lie within ``SAME_CUBE_EDGES`` of an edge are one cube seen twice (two distinct cubes
+cannot be nearer than an edge), placed at the pixel-weighted mean of the views' centres and turned
+by the yaw of the view that saw it best. Each fused cube keeps the names of the views that saw it. A cube that
 one view saw cut by its border counts if another view saw it whole; otherwise it stays out and is
 reported, so that a caller can look again.
 
@@ -21,6 +21,12 @@ import numpy as np
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading, SeenCube
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import SceneGraph
+
+SAME_CUBE_EDGES = 0.8
+"""Cubes of one type from two views this near (in edges) are one cube. Half an edge left a sliver
+of a cube that a wrist view saw mostly hidden (12 pixels, its centre guessed 10.9 mm off) as a
+second cube beside the real one (demo --rgbd --objects 18 --types 5 --seed 29); two distinct
+cubes are at least an edge apart."""
 
 
 class ViewsDisagree(ValueError):
@@ -85,7 +91,7 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
     # Views with more pixels per cube first: their poses seed the fused ones.
     for name, reading in sorted(readings, key=lambda r: -sum(c.pixels for c in r[1].cubes)):
         for cube in reading.cubes:
-            match = _at(fused, cube, edge)
+            match = _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) or _at(fused, cube, 0.5 * edge)
             if match is None:
                 fused.append(
                     FusedCube(cube.type, cube.position.copy(), cube.yaw, [name], cube.pixels, cube.pixels)
@@ -102,7 +108,7 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
         (name, cube)
         for name, reading in readings
         for cube in reading.cut
-        if (match := _at(fused, cube, edge)) is None or match.type != cube.type
+        if _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) is None
     ]
     fused.sort(
         key=lambda c: (round(float(c.position[0]), 3), round(float(c.position[1]), 3), float(c.position[2]))
@@ -110,10 +116,14 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
     return FusedScene(fused, cut)
 
 
-def _at(fused: list[FusedCube], cube: SeenCube, edge: float) -> FusedCube | None:
-    """The fused cube within half an edge of ``cube``, if any."""
+def _at(
+    fused: list[FusedCube], cube: SeenCube, radius: float, of_type: int | None = None
+) -> FusedCube | None:
+    """The fused cube (of type ``of_type``, if given) within ``radius`` of ``cube``, if any."""
     for candidate in fused:
-        if np.linalg.norm(candidate.position - cube.position) < 0.5 * edge:
+        if of_type is not None and candidate.type != of_type:
+            continue
+        if np.linalg.norm(candidate.position - cube.position) < radius:
             return candidate
     return None
 
