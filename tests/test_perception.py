@@ -488,6 +488,27 @@ def test_a_sliver_of_a_cube_guessed_off_is_still_that_cube():
         fuse([views[0], ("wrist", Reading([other], [], 0.2, (1.0, 1.0, 1.0)))], CUBE_EDGE_M)
 
 
+def test_a_cut_piece_where_a_whole_cube_is_seen_is_no_doubt():
+    """A wrist view's sliver of a tall stack, cut by its border and read a layer off (another
+    type), where the fixed view saw a whole cube: no doubt; elsewhere it stays a doubt."""
+    from pickgraph.plugins.perception.fusion import fuse
+    from pickgraph.plugins.perception.hsv import Reading, SeenCube
+
+    whole = SeenCube(4, np.array([0.392, -0.031, 0.31]), 0.1, 900)
+    misread = SeenCube(0, np.array([0.3925, -0.0312, 0.31]), 0.3, 40, cut=True)
+    elsewhere = SeenCube(0, np.array([0.45, -0.031, 0.21]), 0.3, 40, cut=True)
+    gains = (1.0, 1.0, 1.0)
+    fused = fuse(
+        [
+            ("fixed", Reading([whole], [], 0.2, gains)),
+            ("wrist", Reading([], [misread, elsewhere], 0.2, gains)),
+        ],
+        CUBE_EDGE_M,
+    )
+    assert [c.type for c in fused.cubes] == [4]
+    assert fused.cut == [("wrist", elsewhere)]
+
+
 def test_views_that_disagree_are_refused():
     from pickgraph.plugins.perception.fusion import ViewsDisagree, perceive_views
 

@@ -6,7 +6,9 @@ whose centres lie within ``SAME_CUBE_EDGES`` of an edge are one cube seen twice 
 cannot be nearer than an edge), placed at the pixel-weighted mean of the views' centres and turned
 by the yaw of the view that saw it best. Each fused cube keeps the names of the views that saw it. A cube that
 one view saw cut by its border counts if another view saw it whole; otherwise it stays out and is
-reported, so that a caller can look again.
+reported, so that a caller can look again. A cut piece where another view saw a whole cube of
+another type is that cube misread (the layer of a sliver of a tall stack is a guess; two cubes
+cannot share a place): it is no doubt.
 
 Views that cannot be of one instant are refused with ``ViewsDisagree`` (code ``views_disagree``):
 cubes of two types at one place, or tables at heights more than a quarter edge apart.
@@ -109,6 +111,7 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
         for name, reading in readings
         for cube in reading.cut
         if _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) is None
+        and _at(fused, cube, 0.5 * edge) is None
     ]
     fused.sort(
         key=lambda c: (round(float(c.position[0]), 3), round(float(c.position[1]), 3), float(c.position[2]))
