@@ -70,13 +70,12 @@ def free_spot(
     if not len(xs) or not len(ys):
         return None
     grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-    others = np.delete(scene.positions[:, :2], obj, axis=0)
+    # Where the cube stands counts as taken: a set-aside must move it (a table cube is set aside to
+    # be picked anew from elsewhere; its own spot, always the nearest, left it where it was).
+    others = scene.positions[:, :2]
     if len(refused):
         others = np.concatenate([others, np.asarray(refused, dtype=float).reshape(-1, 3)[:, :2]])
-    if len(others):
-        gap = np.sqrt(((grid[:, None, :] - others[None, :, :]) ** 2).sum(axis=-1)).min(axis=1)
-    else:
-        gap = np.full(len(grid), np.inf)
+    gap = np.sqrt(((grid[:, None, :] - others[None, :, :]) ** 2).sum(axis=-1)).min(axis=1)
     here = scene.positions[obj, :2]
     roomy = gap >= area.preferred_clearance_m
     if roomy.any():

@@ -111,6 +111,25 @@ def test_a_set_aside_goes_to_a_free_table_spot_and_says_why():
     assert np.linalg.norm(others - [x, y], axis=1).min() >= area.clearance_m
 
 
+def test_a_cube_on_the_table_is_set_aside_somewhere_else():
+    """A cube set aside from the table (to be picked anew) goes to another spot, not its own,
+    which is always the nearest free one (the hardware protocol's episode 4 set one cube 38 times
+    onto the spot it stood on)."""
+    from pickgraph.policy.scene import Scene
+
+    table = 0.2 + 0.01  # cube centres on the table
+    positions = np.array(
+        [[0.5, -0.12, table], [0.35, 0.15, table], [0.62, 0.15, table], [0.62, 0.15, table + 0.02]]
+    )
+    scene = Scene.from_arrays(
+        ["o0", "o1", "g0", "g1"], 2, np.array([0, 1, 0, 1]), positions, np.tile([1.0, 0, 0, 0], (4, 1)), 0.02
+    )
+    area = TableArea()
+    for obj in range(scene.n_objects):  # each stands 12 cm or more from the others: roomy where it is
+        x, y, _ = free_spot(scene, obj, area)
+        assert np.linalg.norm(scene.positions[obj, :2] - [x, y]) >= area.clearance_m
+
+
 def test_a_full_table_has_no_free_spot():
     scene = stacks([[0, 1]], [[0, 1]])
     tiny = TableArea(clearance_m=0.5, preferred_clearance_m=0.6)
