@@ -147,7 +147,8 @@ def look_again(
     readings: list[tuple[str, Reading]] = [(name, perception.read(frame)) for name, frame in frames]
     result = LookResult(fuse(readings, edge))
     result.doubts = doubts_of(result.scene, expected, cell)
-    taken, looked_at = 0, []
+    taken = 0
+    looked_at: list[np.ndarray] = []  # the places looked at so far
     while not result.complete and taken < max_looks:
         fresh = [
             (target, distance)
