@@ -172,7 +172,13 @@ class HeldBack:
         assert reply.object is not None and reply.target is not None
         here = np.asarray(reply.object.position)
         where = {e.id: e.position for e in cubes.entities}
-        waiting = [where[m.object] for m in refused if m.blocker is not None and m.object in where]
+        # Its own refused moves (a set-aside spot it could not be put on) are not what it clears the
+        # way for: as it moves they would end the hold at once.
+        waiting = [
+            where[m.object]
+            for m in refused
+            if m.blocker is not None and m.object in where and m.object != reply.object.id
+        ]
         for goal in shown.entities:
             if np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 and waiting:
                 self.entries.append((reply.target.position, GOAL_ID_PREFIX + goal.id, goal.type, waiting))

@@ -273,7 +273,10 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     goals = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
     reply = reply_of(decision, model_id="m", instance="i", scores=False)
     refusal = AvoidMove(object="o1", goal="goal/g1", blocker="o0", reason="no_clearance")
-    held.hold(reply, goals, [refusal], graph_of(scene), scene.edge)
+    # A first set-aside spot of o0's own was refused too: it is not what o0 clears the way for, and
+    # o0 moving must not end the hold (demo --rgbd 18x5 seed 29 put it back into g0 at once, 16 times).
+    own = AvoidMove(object="o0", target=(0.6, 0.15, 0.21), blocker="o1", reason="no_clearance")
+    held.hold(reply, goals, [refusal, own], graph_of(scene), scene.edge)
     after = graph_of(scene.moved(0, *decision.target))
     # o0 goes nowhere, and nothing of its type refills g0, until the refused cube o1 has moved.
     assert {(a.object, a.goal, a.stage) for a in held.avoid(after, scene.edge)} == {
