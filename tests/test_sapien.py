@@ -272,3 +272,23 @@ def test_the_wrist_camera_looks_from_a_pose_the_arm_is_not_at(rendering_cell):
 
 def _camera_position(cell, link_pose):  # type: ignore[no-untyped-def]
     return cell.cell.camera("wrist").camera_info(link_pose).pose.position
+
+
+def test_the_fixed_camera_sees_past_the_arm(rendering_cell):
+    """A fixed camera's picture is taken with the arm parked out of its view, and the arm put back:
+    where the hand is, the picture shows what lies beyond it."""
+    from pickgraph.plugins.motion.kinematics import Q_MAX, Q_MIN
+    from pickgraph.plugins.sim.sapien_cell import PARK_Q
+
+    assert np.all((Q_MIN <= PARK_Q) & (PARK_Q <= Q_MAX))
+    rendering_cell.reset(SceneGraph(entities=[]))
+    joints, hand = rendering_cell.joint_positions, rendering_cell.link_pose("panda_hand")
+    frame = rendering_cell.picture("fixed")
+    assert rendering_cell.joint_positions == joints and rendering_cell.link_pose("panda_hand") == hand
+    u, v, z = _pixel(frame, hand.position)
+    seen = frame.depth_m()[v, u]  # not the hand: the table far beyond it, or nothing (no depth)
+    assert not seen < z + 0.1, (seen, z)
+
+
+def _camera_position(cell, link_pose):  # type: ignore[no-untyped-def]
+    return cell.cell.camera("wrist").camera_info(link_pose).pose.position

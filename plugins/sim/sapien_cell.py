@@ -15,7 +15,8 @@ the cell description (colour, and depth from the camera-frame position); the goa
 hidden from every picture of the current scene (a semi-transparent marker still writes depth). A
 wrist camera's picture from another link pose (``link_pose``, looking again) is taken with the arm
 put in that pose (inverse kinematics, no physics step, so no cube moves) and put back after: the
-arm and the hand show in it as they would. On
+arm and the hand show in it as they would; a fixed camera's, with the arm parked out of its view
+(``PARK_Q``). On
 a machine without a Vulkan device (SAPIEN's software renderer needs Mesa >= 24.3) the cell falls
 back to the ray caster of ``pickgraph.plugins.sim.camera``, logs it and says so in ``renderer``.
 The first picture of a process costs 10-20 s (SAPIEN computes a lookup table once per process);
@@ -482,11 +483,17 @@ class SapienCell:
                 link_pose = self.link_pose(spec.mount_link)
             graph = self.goal_configuration() if goal else self.observe()
             return RayCastCamera.of(self.cell, camera, link_pose).render(graph)
+        if link_pose is None and not spec.is_wrist:
+            return self._posed(np.array(PARK_Q), spec, goal)
         if link_pose is None:
             return self._rendered(spec, goal)
         assert spec.mount_link is not None
+        return self._posed(self._arm_reaching(spec.mount_link, link_pose), spec, goal)
+
+    def _posed(self, arm: np.ndarray, spec: CameraSpec, goal: bool) -> RgbdFrame:
+        """The picture with the arm's joints at ``arm`` (no physics step: no cube moves), then back."""
         here = self._robot.get_qpos()
-        self._robot.set_qpos(np.concatenate([self._arm_reaching(spec.mount_link, link_pose), here[7:]]))
+        self._robot.set_qpos(np.concatenate([np.asarray(arm, dtype=float), here[7:]]))
         try:
             return self._rendered(spec, goal)
         finally:
@@ -521,6 +528,14 @@ class SapienCell:
         self._cubes = []
         self._markers = []
         self._cameras = {}
+
+
+PARK_Q = (2.6, -0.5, 0.0, -2.5, 0.0, 1.571, 0.785)
+"""The arm turned away behind its base, out of the fixed cameras' view: rendered pictures of a fixed
+camera are taken with the arm there, as a cell moves it out of the way before a picture (the move
+itself is not simulated). With the arm where its last move left it, above the last goal, the
+rendered closed loop completed 20 of 30 12-cube tasks; the failures replayed (seeds 7, 9, 10, 11)
+missed a cube behind the hand, and completed with the arm parked."""
 
 
 def _pose_matrix(pose: Pose | None) -> np.ndarray:
