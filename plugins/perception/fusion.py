@@ -4,9 +4,9 @@ Each view (a fixed camera, a wrist camera at some arm pose) is read on its own
 (``HsvDepthPerception.read``); the cubes of all views are then merged: two cubes of one type
 whose centres lie within ``SAME_CUBE_EDGES`` of an edge are one cube seen twice (two distinct cubes
 cannot be nearer than an edge), placed at the pixel-weighted mean of the views' centres and turned
-by the yaw of the view that saw it best. Each fused cube keeps the names of the views that saw it. A cube that
-one view saw cut by its border counts if another view saw it whole; otherwise it stays out and is
-reported, so that a caller can look again. A cut piece where another view saw a whole cube of
+by the yaw of the view that saw it best. Each fused cube keeps the names of the views that saw it.
+A cube that one view saw cut by its border counts if another view saw it whole; otherwise it stays
+out and is reported, so that a caller can look again. A cut piece where another view saw a whole cube of
 another type is that cube misread (the layer of a sliver of a tall stack is a guess; two cubes
 cannot share a place): it is no doubt.
 
@@ -93,7 +93,7 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
     # Views with more pixels per cube first: their poses seed the fused ones.
     for name, reading in sorted(readings, key=lambda r: -sum(c.pixels for c in r[1].cubes)):
         for cube in reading.cubes:
-            match = _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) or _at(fused, cube, 0.5 * edge)
+            match = _match(fused, cube, edge)
             if match is None:
                 fused.append(
                     FusedCube(cube.type, cube.position.copy(), cube.yaw, [name], cube.pixels, cube.pixels)
@@ -110,13 +110,18 @@ def fuse(readings: list[tuple[str, Reading]], edge: float) -> FusedScene:
         (name, cube)
         for name, reading in readings
         for cube in reading.cut
-        if _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) is None
-        and _at(fused, cube, 0.5 * edge) is None
+        if _match(fused, cube, edge) is None
     ]
     fused.sort(
         key=lambda c: (round(float(c.position[0]), 3), round(float(c.position[1]), 3), float(c.position[2]))
     )
     return FusedScene(fused, cut)
+
+
+def _match(fused: list[FusedCube], cube: SeenCube, edge: float) -> FusedCube | None:
+    """The fused cube a sighting is: one of its type within ``SAME_CUBE_EDGES``, else any within
+    half an edge (another type there: the views disagree, or a cut piece was misread)."""
+    return _at(fused, cube, SAME_CUBE_EDGES * edge, cube.type) or _at(fused, cube, 0.5 * edge)
 
 
 def _at(

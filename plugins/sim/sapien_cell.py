@@ -33,6 +33,7 @@ import logging
 import math
 import tempfile
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -484,13 +485,13 @@ class SapienCell:
             graph = self.goal_configuration() if goal else self.observe()
             return RayCastCamera.of(self.cell, camera, link_pose).render(graph)
         if link_pose is None and not spec.is_wrist:
-            return self._posed(np.array(PARK_Q), spec, goal)
+            return self._posed(PARK_Q, spec, goal)
         if link_pose is None:
             return self._rendered(spec, goal)
         assert spec.mount_link is not None
         return self._posed(self._arm_reaching(spec.mount_link, link_pose), spec, goal)
 
-    def _posed(self, arm: np.ndarray, spec: CameraSpec, goal: bool) -> RgbdFrame:
+    def _posed(self, arm: Sequence[float] | np.ndarray, spec: CameraSpec, goal: bool) -> RgbdFrame:
         """The picture with the arm's joints at ``arm`` (no physics step: no cube moves), then back."""
         here = self._robot.get_qpos()
         self._robot.set_qpos(np.concatenate([np.asarray(arm, dtype=float), here[7:]]))
