@@ -31,6 +31,11 @@ from pickgraph.proto.world import (
 )
 
 Region = Literal["train", "anywhere", "disc"]
+Expert = Literal["random", "mobility"]
+"""How the demonstrator chooses among the good moves: ``random`` (the paper's expert), or
+``mobility``: a good move that leaves the most valid moves (ties at random). Played alone, without
+the good-move filter, preferring mobility finished 0.63 of Table I's 18-object tasks where random
+valid moves finished 0.26 (300 tasks), so it is a preference worth imitating."""
 
 
 @dataclass(frozen=True)
@@ -246,8 +251,30 @@ def sample_unfiltered_task(
     return _lay_out(goal_columns, object_columns, spec, rng)
 
 
-def demonstrate(scene: Scene, rng: np.random.Generator) -> list[Step]:
-    """The expert's demonstration: at each step, a random valid move that keeps the task completable."""
+def draw_completable_task(
+    spec: TaskSpec, rng: np.random.Generator, n_objects: int | None = None, tries: int = 1_000_000
+) -> Scene:
+    """A task drawn as ``sample_unfiltered_task`` draws one, kept only when placements alone can
+    finish it (rejection sampling; the object count is drawn once, so it stays uniform).
+
+    This is the distribution of any generator that draws object and goal stacks independently and
+    filters them, and it is harder than ``sample_task``'s: fewer of its tasks leave room for a wrong
+    order. On 100 tasks of 18 objects and 4 types, the shipped default's strict accuracy was 0.900
+    against 0.950 on ``sample_task``'s, and its raw completion 0.29 against 0.51. 18 % of such draws
+    were completable at 18 objects and 4 types, 7 % at 40 objects, 1.2 % at 18 objects of 8 types.
+    """
+    n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
+    for _ in range(tries):
+        scene = sample_unfiltered_task(spec, rng, n)
+        state = TaskState.of(scene)
+        if Feasibility(state.layout).completable(state):
+            return scene
+    raise ValueError(f"no completable task of {n} objects in {tries} draws from {spec}")
+
+
+def demonstrate(scene: Scene, rng: np.random.Generator, expert: Expert = "random") -> list[Step]:
+    """The expert's demonstration: at each step, a valid move that keeps the task completable,
+    chosen among those as ``expert`` says (``Expert``)."""
     state = TaskState.of(scene)
     search = Feasibility(state.layout)
     if not search.completable(state):
@@ -255,6 +282,9 @@ def demonstrate(scene: Scene, rng: np.random.Generator) -> list[Step]:
     steps: list[Step] = []
     while not state.done:
         good = search.good_moves(state)
+        if expert == "mobility":
+            left = [len(state.apply(o, g).moves()) for o, g in good]
+            good = [move for move, n in zip(good, left, strict=True) if n == max(left)]
         obj, goal = good[int(rng.integers(len(good)))]
         steps.append(Step(scene, state, obj, goal))
         scene, state = scene.move(obj, goal), state.apply(obj, goal)

@@ -8,6 +8,12 @@ Past the paper, ``targets="good"`` marks what keeps the task finishable instead:
 at every object and goal of a good move (valid, and placements alone can still finish), and
 ``P_y_goal`` at o* and the goals of o*'s good moves only. The paper's targets call a valid move
 into a deadlock right, so the network is never taught to avoid one.
+
+GNN_goal is a classifier conditioned on the chosen object, and every error left in the 8-type model
+was GNN_goal choosing an open goal of another type (49 of 5400 steps at 18 objects). The paper
+trains it on the expert's object only; ``goal_choices="every"`` also shows it each other reachable
+object marked chosen, with that object's open goals of its type, which multiplies its training
+graphs from the same demonstrations.
 """
 
 from __future__ import annotations
@@ -20,12 +26,19 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from pickgraph.policy.features import encode, mark_chosen, reachable_column
-from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
+from pickgraph.policy.generator import (
+    Expert,
+    Step,
+    TaskSpec,
+    demonstrate,
+    draw_completable_task,
+    sample_task,
+)
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
-from pickgraph.policy.scene import Feasibility
+from pickgraph.policy.scene import Feasibility, Scene, TaskState
 
 
 class DataConfig(BaseModel):
@@ -40,6 +53,17 @@ class DataConfig(BaseModel):
         4, ge=1, description="object stacks and goal stacks are each drawn from 1..max_stacks"
     )
     random_yaw: bool = Field(True, description="rotate cubes about z at random (off: unrotated cubes only)")
+    expert: Expert = Field(
+        "random",
+        description="the demonstrator's choice among good moves: random (the paper), or mobility (a good "
+        "move that leaves the most valid moves)",
+    )
+    tasks: Literal["built", "drawn", "both"] = Field(
+        "built",
+        description="built: built backwards from a filling order (generator.sample_task); drawn: "
+        "independent object and goal stacks kept when completable (draw_completable_task); both: "
+        "every other task drawn (training and validation)",
+    )
     validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
     validation_objects: int | None = Field(
         None,
@@ -47,6 +71,11 @@ class DataConfig(BaseModel):
         description="validate on extra demonstrations of exactly this many objects, drawn from the "
         "whole workspace (a generalisation check), instead of a held-out share of the training ones",
     )
+
+    def draw(self, spec: TaskSpec, rng: np.random.Generator, k: int) -> Scene:
+        """The ``k``-th task of a set, by ``tasks``."""
+        drawn = self.tasks == "drawn" or (self.tasks == "both" and k % 2 == 1)
+        return draw_completable_task(spec, rng) if drawn else sample_task(spec, rng)
 
     def task_spec(self, type_slots: int) -> TaskSpec:
         return TaskSpec(
@@ -75,16 +104,52 @@ class TrainConfig(BaseModel):
     learning_rate: float = Field(1e-3, gt=0, description="Adam learning rate")
     threads: int = Field(1, ge=1, description="torch and BLAS threads")
     init: str | None = Field(None, description="start from this model's weights (same architecture)")
-    targets: Literal["paper", "good"] = Field(
+    targets: Literal["paper", "good", "expert"] = Field(
         "paper",
         description="paper: the expert's move and every open goal of its type (IV-D); good: every "
-        "good move, and only the goals that keep the task finishable (past the paper)",
+        "good move, and only the goals that keep the task finishable; expert: the expert's move alone, "
+        "for both GNNs (past the paper)",
+    )
+    networks: Literal["both", "goal"] = Field(
+        "both", description="which GNNs are trained (goal: GNN_goal alone; GNN_obj keeps its weights)"
+    )
+    goal_choices: Literal["expert", "every"] = Field(
+        "expert",
+        description="GNN_goal's training graphs per state: the expert's object marked chosen (the "
+        "paper), or one graph for every reachable object marked in turn",
     )
     later_ties: bool = Field(
         False,
         description="keep the latest of equally good epochs: where validation saturates at once (one "
         "type, few objects) the first best epoch is an untrained network",
     )
+
+    @model_validator(mode="after")
+    def _coherent(self) -> TrainConfig:
+        if self.goal_choices == "every" and self.targets != "paper":
+            raise ValueError("goal_choices 'every' needs targets 'paper' (each object's goals of its type)")
+        if self.networks == "goal" and self.init is None:
+            raise ValueError("networks 'goal' trains GNN_goal alone: GNN_obj's weights must come from --init")
+        return self
+
+
+@dataclass
+class Graphs:
+    """One GNN's training graphs: padded features [S, M, F], targets and node mask [S, M]."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    mask: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.x.shape[0]
+
+    def take(self, index: torch.Tensor) -> Graphs:
+        return Graphs(self.x[index], self.y[index], self.mask[index])
+
+    @staticmethod
+    def cat(parts: list[Graphs]) -> Graphs:
+        return Graphs(*(torch.cat([getattr(p, name) for p in parts]) for name in ("x", "y", "mask")))
 
 
 @dataclass
@@ -104,11 +169,25 @@ class Batchable:
     def take(self, index: torch.Tensor) -> Batchable:
         return Batchable(*(t[index] for t in vars(self).values()))
 
+    def obj_graphs(self) -> Graphs:
+        return Graphs(self.x_obj, self.y_obj, self.mask)
 
-def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Batchable:
-    """The training tensors of demonstration steps, with the paper's targets or the ``good`` ones
-    (the module's docstring)."""
-    size = max(len(s.scene) for s in steps)
+    def goal_graphs(self) -> Graphs:
+        return Graphs(self.x_goal, self.y_goal, self.mask)
+
+
+def _same_type_goals(state: TaskState, obj: int) -> list[int]:
+    """The paper's GNN_goal targets for ``obj``: the open goals of its type."""
+    obj_type = state.layout.object_types[obj]
+    return [g for g in state.open_goals() if state.layout.goal_types[g] == obj_type]
+
+
+def encode_steps(
+    steps: list[Step], n_types: int, targets: str = "paper", size: int | None = None
+) -> Batchable:
+    """The training tensors of demonstration steps, padded to ``size`` nodes (the largest scene's
+    when None), with the ``paper``, ``good`` or ``expert`` targets (the module's docstring)."""
+    size = size or max(len(s.scene) for s in steps)
     search: Feasibility | None = None  # one per demonstration: its steps share a layout
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
@@ -132,10 +211,30 @@ def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Bat
             y_goal[k, [step.object, *(n_o + g for o, g in good if o == step.object)]] = 1.0
             continue
         y_obj[k, [step.object, n_o + step.goal]] = 1.0
-        obj_type = step.state.layout.object_types[step.object]
-        same_type = [g for g in step.state.open_goals() if step.state.layout.goal_types[g] == obj_type]
-        y_goal[k, [step.object, *(n_o + g for g in same_type)]] = 1.0
+        goals = [step.goal] if targets == "expert" else _same_type_goals(step.state, step.object)
+        y_goal[k, [step.object, *(n_o + g for g in goals)]] = 1.0
     return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
+
+
+def other_choices(steps: list[Step], n_types: int, size: int) -> Graphs:
+    """GNN_goal's graphs for every reachable object but the expert's, each marked chosen in turn,
+    with the paper's targets (that object and its open goals of its type), padded to ``size``."""
+    rows: list[tuple[np.ndarray, int, int, list[int]]] = []
+    for step in steps:
+        features = encode(step.scene, step.state, n_types)
+        reachable, _ = step.state.reachability()
+        n_o = step.scene.n_objects
+        for obj in (o for o, r in enumerate(reachable) if r and o != step.object):
+            marked = mark_chosen(features, n_o, obj, n_types)
+            rows.append((marked, n_o, obj, _same_type_goals(step.state, obj)))
+    x = np.zeros((len(rows), size, 2 * n_types + 9), np.float32)
+    y = np.zeros((len(rows), size), np.float32)
+    mask = np.zeros_like(y)
+    for k, (features, n_o, obj, goals) in enumerate(rows):
+        x[k, : len(features)] = features
+        mask[k, : len(features)] = 1.0
+        y[k, [obj, *(n_o + g for g in goals)]] = 1.0
+    return Graphs(torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(mask))
 
 
 def node_bce(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -170,9 +269,36 @@ def decision_accuracy(policy: TwoGNNPolicy, data: Batchable, n_types: int) -> fl
     return float(valid.float().mean())
 
 
+Part = tuple[str, torch.nn.Module, Graphs]
+
+
+def _epoch(groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_size: int) -> dict[str, float]:
+    """One pass over each group of (name, network, graphs) whose graphs share their rows: a batch
+    sums the group's losses for one optimiser step (the networks' parameters are disjoint, so that
+    is the same as a step per network). Returns each network's mean loss."""
+    means: dict[str, float] = {}
+    for group in groups:
+        rows = len(group[0][2])
+        order = torch.randperm(rows)
+        sums = dict.fromkeys((name for name, _, _ in group), 0.0)
+        for start in range(0, rows, batch_size):
+            index = order[start : start + batch_size]
+            total = torch.zeros(())
+            for name, network, graphs in group:
+                batch = graphs.take(index)
+                loss = node_bce(network(batch.x, batch.mask), batch.y, batch.mask)
+                total = total + loss
+                sums[name] += loss.item() * len(index)
+            optimiser.zero_grad()
+            total.backward()
+            optimiser.step()
+        means.update({name: value / rows for name, value in sums.items()})
+    return means
+
+
 def make_demonstrations(config: DataConfig, type_slots: int, rng: np.random.Generator) -> list[list[Step]]:
     spec = config.task_spec(type_slots)
-    return [demonstrate(sample_task(spec, rng), rng) for _ in range(config.demos)]
+    return [demonstrate(config.draw(spec, rng, k), rng, config.expert) for k in range(config.demos)]
 
 
 @dataclass
@@ -209,8 +335,10 @@ def train(
         n = config.data.validation_objects
         spec = replace(config.data.task_spec(n_types), objects=(n, n), region="anywhere")
         train_steps = [s for d in demos for s in d]
-        val_steps = [s for _ in range(n_val) for s in demonstrate(sample_task(spec, rng), rng)]
-    train_data = encode_steps(train_steps, n_types, config.targets)
+        data = config.data
+        val_steps = [s for k in range(n_val) for s in demonstrate(data.draw(spec, rng, k), rng, data.expert)]
+    size = max(len(s.scene) for s in train_steps)
+    train_data = encode_steps(train_steps, n_types, config.targets, size)
     val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
 
     policy = TwoGNNPolicy(config.policy)
@@ -224,6 +352,17 @@ def train(
             raise ValueError(f"--init model has architecture {start.policy.config}, not {config.policy}")
         policy.load_state_dict(start.policy.state_dict())
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    goal_graphs = train_data.goal_graphs()
+    if config.goal_choices == "every":
+        goal_graphs = Graphs.cat([goal_graphs, other_choices(train_steps, n_types, size)])
+    obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
+    goal_part = ("goal", policy.gnn_goal, goal_graphs)
+    if config.networks == "goal":
+        groups = [[goal_part]]
+    elif config.goal_choices == "every":
+        groups = [[obj_part], [goal_part]]
+    else:  # the paper's: one batch of states trains both
+        groups = [[obj_part, goal_part]]
     best_acc, best_epoch, best_state = -1.0, 0, None
     if initial is not None or config.init is not None:  # fine-tuning must not end worse than it began
         policy.eval()
@@ -234,17 +373,7 @@ def train(
     for epoch in range(1, config.epochs + 1):
         t0 = time.perf_counter()
         policy.train()
-        order = torch.randperm(len(train_data))
-        sums = [0.0, 0.0]
-        for start in range(0, len(order), config.batch_size):
-            batch = train_data.take(order[start : start + config.batch_size])
-            loss_obj = node_bce(policy.gnn_obj(batch.x_obj, batch.mask), batch.y_obj, batch.mask)
-            loss_goal = node_bce(policy.gnn_goal(batch.x_goal, batch.mask), batch.y_goal, batch.mask)
-            optimiser.zero_grad()
-            (loss_obj + loss_goal).backward()  # disjoint parameters: the same as two separate steps
-            optimiser.step()
-            sums[0] += loss_obj.item() * len(batch)
-            sums[1] += loss_goal.item() * len(batch)
+        losses = _epoch(groups, optimiser, config.batch_size)
         policy.eval()
         acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
         if acc > best_acc or (config.later_ties and acc == best_acc):
@@ -252,8 +381,8 @@ def train(
             best_state = {k: v.clone() for k, v in policy.state_dict().items()}
         report = EpochReport(
             epoch,
-            sums[0] / len(train_data),
-            sums[1] / len(train_data),
+            losses.get("obj", math.nan),
+            losses.get("goal", math.nan),
             acc,
             best_acc,
             time.perf_counter() - t0,
@@ -273,6 +402,7 @@ def train(
         "best_epoch": best_epoch,
         "validation_accuracy": best_acc,
         "train_states": len(train_data),
+        "goal_graphs": len(goal_graphs),
         "validation_states": len(val_data) if val_data is not None else 0,
         "seconds": round(time.perf_counter() - started, 1),
         "history": history,

@@ -5,7 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from pickgraph.policy.generator import TaskSpec, demonstrate, sample_task, sample_unfiltered_task
+from pickgraph.policy.generator import (
+    TaskSpec,
+    demonstrate,
+    draw_completable_task,
+    sample_task,
+    sample_unfiltered_task,
+)
 from pickgraph.policy.scene import Feasibility, TaskState
 from pickgraph.proto.world import CUBE_EDGE_M, TEST_DISC_CENTRE_M, TEST_DISC_RADIUS_M
 
@@ -60,6 +66,22 @@ def test_tasks_are_completable_and_the_expert_completes_them_with_valid_moves():
         assert TaskState.of(last.scene.move(last.object, last.goal)).done
 
 
+def test_the_mobility_expert_takes_a_good_move_that_leaves_the_most_valid_moves():
+    rng = np.random.default_rng(3)
+    spec = TaskSpec(types=(4, 4), objects=(12, 12), region="anywhere")
+    chose_apart = False  # some state where a random good move could leave fewer moves
+    for _ in range(20):
+        scene = sample_task(spec, rng)
+        search = Feasibility(TaskState.of(scene).layout)
+        for step in demonstrate(scene, rng, expert="mobility"):
+            good = search.good_moves(step.state)
+            left = {move: len(step.state.apply(*move).moves()) for move in good}
+            assert (step.object, step.goal) in good
+            assert left[(step.object, step.goal)] == max(left.values())
+            chose_apart |= len(set(left.values())) > 1
+    assert chose_apart
+
+
 def test_the_generator_is_seeded():
     spec = TaskSpec()
     a = sample_task(spec, np.random.default_rng(7))
@@ -88,3 +110,21 @@ def test_a_stack_cap_keeps_every_stack_within_it_and_splits_uniformly():
         assert TaskSpec(max_stack=cap).stack_split(18, (1, 4), a) == composition(18, int(b.integers(1, 5)), b)
     with pytest.raises(ValueError, match="do not fit"):
         TaskSpec(max_stack=2).stack_split(18, (1, 4), rng)
+
+
+def test_drawn_tasks_are_independent_draws_kept_when_completable():
+    spec = TaskSpec(type_slots=4, types=(4, 4), objects=(12, 12), region="anywhere")
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        scene = draw_completable_task(spec, rng)
+        state = TaskState.of(scene)
+        assert len(scene.objects) == 12 and Feasibility(state.layout).completable(state)
+    # the draws it throws away: most independent draws of this size cannot be completed
+    kept = 0
+    for _ in range(200):
+        state = TaskState.of(sample_unfiltered_task(spec, rng))
+        kept += Feasibility(state.layout).completable(state)
+    assert kept < 150
+    rarely_completable = TaskSpec(type_slots=8, types=(8, 8), objects=(18, 18))  # ~1 % of draws
+    with pytest.raises(ValueError, match="no completable task"):
+        draw_completable_task(rarely_completable, np.random.default_rng(0), tries=1)

@@ -156,3 +156,74 @@ def test_good_targets_mark_the_good_moves_only():
     assert goals_of(mine.y_goal) == {g for o, g in good if o == step.object}
     assert goals_of(mine.y_goal) < goals_of(paper.y_goal)
     assert {int(i) for i in mine.y_obj[0].nonzero() if i < n_o} == {o for o, _ in good}
+
+
+def _demonstrated(n_types: int = 4, objects: int = 10, seed: int = 0):
+    from pickgraph.policy.generator import TaskSpec, demonstrate, sample_task
+
+    spec = TaskSpec(
+        type_slots=n_types, types=(n_types, n_types), objects=(objects, objects), region="anywhere"
+    )
+    rng = np.random.default_rng(seed)
+    return [s for _ in range(5) for s in demonstrate(sample_task(spec, rng), rng)]
+
+
+def test_expert_targets_mark_the_experts_goal_alone():
+    steps = _demonstrated()
+    data = encode_steps(steps, 4, "expert")
+    for k, step in enumerate(steps):
+        n_o = step.scene.n_objects
+        assert set(data.y_goal[k].nonzero().flatten().tolist()) == {step.object, n_o + step.goal}
+        assert set(data.y_obj[k].nonzero().flatten().tolist()) == {step.object, n_o + step.goal}
+
+
+def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_its_type():
+    from pickgraph.policy.features import reachable_column
+    from pickgraph.policy.training import other_choices
+
+    steps = _demonstrated()
+    size = max(len(s.scene) for s in steps)
+    graphs = other_choices(steps, 4, size)
+    column = reachable_column(4)
+    expected = []
+    for step in steps:
+        reachable, _ = step.state.reachability()
+        for obj in (o for o, r in enumerate(reachable) if r and o != step.object):
+            same = {
+                g
+                for g in step.state.open_goals()
+                if step.state.layout.goal_types[g] == step.state.layout.object_types[obj]
+            }
+            expected.append((step.scene.n_objects, obj, same))
+    assert len(graphs) == len(expected) > len(steps) // 2
+    for k, (n_o, obj, goals) in enumerate(expected):
+        marked = graphs.x[k, :n_o, column].nonzero().flatten().tolist()
+        assert marked == [obj]  # the only reachable object in GNN_goal's input
+        assert set(graphs.y[k].nonzero().flatten().tolist()) == {obj, *(n_o + g for g in goals)}
+        assert goals  # a reachable object has an open goal of its type
+
+
+def test_training_gnn_goal_alone_leaves_gnn_obj_as_it_was(tmp_path):
+    config = TrainConfig(
+        policy=PolicyConfig(n_types=2, layers=2, hidden=16),
+        data=DataConfig(demos=20, max_types=2, max_objects=5, max_stacks=2),
+        epochs=2,
+        min_epochs=0,
+    )
+    start, _ = train(config)
+    init = checkpoint.save(tmp_path / "start", start, {"train": config.model_dump()})
+    goal_only = config.model_copy(
+        update={"init": str(init), "networks": "goal", "goal_choices": "every", "seed": 1}
+    )
+    tuned, summary = train(goal_only)
+    assert summary["goal_graphs"] > summary["train_states"]
+    for name, value in start.gnn_obj.state_dict().items():
+        assert torch.equal(value, tuned.gnn_obj.state_dict()[name]), name
+    assert all(np.isnan(h["loss_obj"]) and np.isfinite(h["loss_goal"]) for h in summary["history"])
+
+
+def test_incoherent_training_options_are_refused():
+    with pytest.raises(ValueError, match="goal_choices"):
+        TrainConfig(targets="good", goal_choices="every")
+    with pytest.raises(ValueError, match="init"):
+        TrainConfig(networks="goal")

@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--val-objects", DataConfig, "validation_objects", dest="val_objects")
     add_flag(parser, "--init", TrainConfig, "init", type=Path)
     add_flag(parser, "--targets", TrainConfig, "targets")
+    add_flag(parser, "--expert", DataConfig, "expert")
+    add_flag(parser, "--tasks", DataConfig, "tasks")
+    add_flag(parser, "--networks", TrainConfig, "networks")
+    add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--seed", TrainConfig, "seed")
     add_flag(parser, "--threads", TrainConfig, "threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -72,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
             max_stacks=args.max_stacks,
             random_yaw=args.random_yaw,
             validation_objects=args.val_objects,
+            expert=args.expert,
+            tasks=args.tasks,
         ),
         seed=args.seed,
         epochs=args.epochs,
@@ -82,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         init=str(args.init) if args.init else None,
         targets=args.targets,
+        networks=args.networks,
+        goal_choices=args.goal_choices,
     )
     configure_threads(config.threads)
     stages = [config]

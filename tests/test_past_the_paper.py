@@ -1,0 +1,33 @@
+"""The shipped models on tasks drawn as an independent generator draws them (object and goal stacks
+drawn independently, kept when completable), not only on the tasks their training was built from.
+
+The floors sit below what 100 such tasks measured (docs/results.md, "Independently drawn tasks")
+by more than 20 tasks' sampling spread, and far above an untrained network (about 0.3 with replay).
+"""
+
+import numpy as np
+import pytest
+
+from pickgraph.policy.checkpoint import DEFAULT_MODEL
+from pickgraph.policy.evaluation import evaluate_point
+from pickgraph.policy.experiments_scenarios import any_scenario
+from pickgraph.policy.planner import Planner
+
+
+@pytest.mark.parametrize(
+    ("model", "name", "replay", "end_of_episode"),
+    [
+        ("default", "drawn18", 0.97, 0.9),
+        ("default", "drawn40", 0.97, 0.75),
+        ("types8", "drawn18x8", 0.95, 0.6),
+    ],
+)
+def test_the_shipped_models_on_independently_drawn_tasks(model, name, replay, end_of_episode):
+    planner = Planner.load(DEFAULT_MODEL.with_name(model))
+    point = any_scenario(name, planner.n_types).points[0]
+    rng = np.random.default_rng(2026)
+    tasks = [point.draw(rng) for _ in range(20)]
+    result = evaluate_point(planner, point.label, point.x, tasks, rng)
+    assert result.accuracy_replay.mean >= replay, result
+    assert result.accuracy_end_of_episode.mean >= end_of_episode, result
+    assert result.completion_guarded == 1.0, result
