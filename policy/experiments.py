@@ -308,6 +308,9 @@ def beyond(s: Sizes) -> Experiment:
         (default, "disc18", 0, "18 objects, all stacks in the held-out disc"),
         (default, "tall18", 0, "18 objects, one object stack, 1-2 goal stacks"),
         (default, "wide18", 0, "18 objects, 6-9 object and 6-9 goal stacks"),
+        (default, "drawn18", 0, "Table I task drawn independently, kept when completable"),
+        (default, "drawn40", 0, "40 objects drawn independently (target: >= 0.99 / >= 0.9)"),
+        (types8, "drawn18x8", 0, "8 types, 18 objects, drawn independently (target: >= 0.99 / >= 0.95)"),
     ]
     rows = tuple(
         Row(f"{m.name}: {label}", EvalSpec(m, name, point, s.runs), group=m.name)
