@@ -24,7 +24,7 @@ from pickgraph.proto.transport import FRAMES_ENCODING
 from tests.conftest import REPO, endpoint, example_scene, free_port, unique_fleet
 
 TYPES8 = REPO / "pickgraph" / "models" / "types8"
-DEFAULT_ID = "pg-2f0a2300515a"
+DEFAULT_ID = "pg-fc580c301754"
 
 
 @pytest.fixture(scope="module")
