@@ -1,8 +1,8 @@
 """The shipped models on tasks drawn as an independent generator draws them (object and goal stacks
 drawn independently, kept when completable), not only on the tasks their training was built from.
 
-The floors sit below what 100 such tasks measured (docs/results.md, "Independently drawn tasks")
-by more than 20 tasks' sampling spread, and far above an untrained network (about 0.3 with replay).
+The floors sit about three standard errors of 20 tasks below what 300 such tasks measured
+(docs/results.md, "Independently drawn tasks").
 """
 
 import numpy as np
@@ -17,9 +17,9 @@ from pickgraph.policy.planner import Planner
 @pytest.mark.parametrize(
     ("model", "name", "replay", "end_of_episode"),
     [
-        ("default", "drawn18", 0.97, 0.9),
-        ("default", "drawn40", 0.97, 0.75),
-        ("types8", "drawn18x8", 0.95, 0.6),
+        ("default", "drawn18", 0.98, 0.9),
+        ("default", "drawn40", 0.98, 0.85),
+        ("types8", "drawn18x8", 0.97, 0.8),
     ],
 )
 def test_the_shipped_models_on_independently_drawn_tasks(model, name, replay, end_of_episode):
