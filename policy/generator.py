@@ -34,8 +34,8 @@ Region = Literal["train", "anywhere", "disc"]
 Expert = Literal["random", "mobility"]
 """How the demonstrator chooses among the good moves: ``random`` (the paper's expert), or
 ``mobility``: a good move that leaves the most valid moves (ties at random). Played alone, without
-the good-move filter, preferring mobility finished 0.63 of Table I's 18-object tasks where random
-valid moves finished 0.26 (300 tasks), so it is a preference worth imitating."""
+the good-move filter, preferring mobility finished 0.653 of Table I's 18-object tasks where random
+valid moves finished 0.313 (300 tasks, ``benchmarks/move_heuristics.py``)."""
 
 
 @dataclass(frozen=True)
