@@ -258,10 +258,10 @@ def draw_completable_task(
     finish it (rejection sampling; the object count is drawn once, so it stays uniform).
 
     This is the distribution of any generator that draws object and goal stacks independently and
-    filters them, and it is harder than ``sample_task``'s: fewer of its tasks leave room for a wrong
-    order. On 100 tasks of 18 objects and 4 types, the shipped default's strict accuracy was 0.900
-    against 0.950 on ``sample_task``'s, and its raw completion 0.29 against 0.51. 18 % of such draws
-    were completable at 18 objects and 4 types, 7 % at 40 objects, 1.2 % at 18 objects of 8 types.
+    filters them (few draws are kept: the module's docstring), and it is harder than
+    ``sample_task``'s: fewer of its tasks leave room for a wrong order. On 300 tasks of 18 objects
+    and 4 types, the default model ``pg-2f0a2300515a`` had strict accuracy 0.880 and raw completion
+    0.233 on these, 0.950 and 0.510 on ``sample_task``'s (``pickgraph experiment beyond``).
     """
     n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
     for _ in range(tries):

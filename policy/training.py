@@ -10,10 +10,11 @@ at every object and goal of a good move (valid, and placements alone can still f
 into a deadlock right, so the network is never taught to avoid one.
 
 GNN_goal is a classifier conditioned on the chosen object, and every error left in the 8-type model
-was GNN_goal choosing an open goal of another type (49 of 5400 steps at 18 objects). The paper
-trains it on the expert's object only; ``goal_choices="every"`` also shows it each other reachable
-object marked chosen, with that object's open goals of its type, which multiplies its training
-graphs from the same demonstrations.
+``pg-205a0a8e434e`` was GNN_goal choosing an open goal of another type (41 of 5400 decisions on 300
+tasks of 18 objects, ``benchmarks/decision_errors.py``). The paper trains it on the expert's object
+only; ``goal_choices="every"`` also shows it each other reachable object marked chosen, with that
+object's open goals of its type: 1.6 to 1.7 times the graphs from the same demonstrations. Two such
+rounds of GNN_goal alone (``networks="goal"``) left 4 such errors of 5400.
 """
 
 from __future__ import annotations

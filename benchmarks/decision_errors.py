@@ -1,0 +1,66 @@
+"""Which of the two GNNs errs: the raw cascade's invalid decisions along expert trajectories, by kind.
+
+A decision is invalid when GNN_obj's object cannot be placed (not a highest free object, or no
+open goal of its type), or when GNN_goal's goal is not open, or of another type. This prints the
+count of each kind, so a fine-tune can aim at the network that errs.
+
+    .venv/bin/python benchmarks/decision_errors.py --model pickgraph/models/types8 --scenario table2:5
+    .venv/bin/python benchmarks/decision_errors.py --scenario drawn40
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+
+import numpy as np
+
+
+def main() -> None:
+    from pickgraph.policy.experiments_scenarios import any_scenario
+    from pickgraph.policy.generator import demonstrate
+    from pickgraph.policy.planner import Planner
+
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--model", default=None, help="model path (default: the shipped default)")
+    parser.add_argument("--scenario", default="table1", help="NAME or NAME:POINT (default table1)")
+    parser.add_argument("--runs", type=int, default=300, help="test tasks (default 300)")
+    parser.add_argument("--seed", type=int, default=99)
+    args = parser.parse_args()
+    planner = Planner.load(args.model, guard=False)
+    name, _, point = args.scenario.partition(":")
+    chosen = any_scenario(name, planner.n_types).points[int(point or 0)]
+    rng = np.random.default_rng(args.seed)
+    steps = [s for _ in range(args.runs) for s in demonstrate(chosen.draw(rng), rng)]
+    decisions = []
+    for start in range(0, len(steps), 512):
+        decisions += planner.decide_batch([s.scene for s in steps[start : start + 512]], guard=False)
+    kinds: Counter[str] = Counter()
+    for step, d in zip(steps, decisions, strict=True):
+        state, scene = step.state, step.scene
+        obj, goal = scene.ids.index(d.object.id), scene.ids.index(d.goal.id) - scene.n_objects
+        if state.is_valid(obj, goal):
+            continue
+        types = state.layout
+        open_goals = state.open_goals()
+        placeable = obj in state.pickable() and any(
+            types.goal_types[g] == types.object_types[obj] for g in open_goals
+        )
+        if not placeable:
+            kinds["GNN_obj: an object that cannot be placed"] += 1
+        elif goal not in open_goals:
+            kinds["GNN_goal: a goal that is not open"] += 1
+        else:
+            kinds["GNN_goal: an open goal of another type"] += 1
+    print(
+        f"model {planner.model_id}, {args.scenario} ({chosen.label}): {len(steps)} decisions, "
+        f"{sum(kinds.values())} invalid"
+    )
+    for kind, count in kinds.most_common():
+        print(f"  {count:5d}  {kind}")
+
+
+if __name__ == "__main__":
+    main()
