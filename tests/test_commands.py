@@ -44,3 +44,21 @@ def test_eval_plots_the_fig4_sweep(tmp_path):
     png = tmp_path / "fig4.png"
     assert main(["eval", "--scenario", "fig4", "--runs", "2", "--plot", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_train_records_the_past_the_paper_options_in_the_model_card(tmp_path):
+    out = tmp_path / "m"
+    flags = ["--demos", "6", "--max-objects", "5", "--types", "2", "--layers", "1", "--hidden", "8"]
+    flags += ["--epochs", "1", "--min-epochs", "0", "--quiet"]
+    assert (
+        main(["train", "--out", str(out), *flags, "--expert", "mobility", "--tasks", "both", "--later-ties"])
+        == 0
+    )
+    stage = json.loads(out.with_suffix(".json").read_text())["train"][0]
+    assert stage["data"]["expert"] == "mobility" and stage["data"]["tasks"] == "both"
+    assert stage["later_ties"] is True and stage["networks"] == "both"
+    tuned = tmp_path / "goal"
+    goal_only = ["--init", str(out), "--networks", "goal", "--goal-choices", "every"]
+    assert main(["train", "--out", str(tuned), *flags, *goal_only]) == 0
+    stage = json.loads(tuned.with_suffix(".json").read_text())["train"][0]
+    assert (stage["networks"], stage["goal_choices"], stage["init"]) == ("goal", "every", str(out))
