@@ -17,6 +17,7 @@ import numpy as np
 
 
 def main() -> None:
+    from pickgraph.policy.evaluation import decide_all, move_indices
     from pickgraph.policy.experiments_scenarios import any_scenario
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
@@ -34,23 +35,16 @@ def main() -> None:
     chosen = any_scenario(name, planner.n_types).points[int(point or 0)]
     rng = np.random.default_rng(args.seed)
     steps = [s for _ in range(args.runs) for s in demonstrate(chosen.draw(rng), rng)]
-    decisions = []
-    for start in range(0, len(steps), 512):
-        decisions += planner.decide_batch([s.scene for s in steps[start : start + 512]], guard=False)
+    decisions = decide_all(planner, [s.scene for s in steps], guard=False)
     kinds: Counter[str] = Counter()
     for step, d in zip(steps, decisions, strict=True):
-        state, scene = step.state, step.scene
-        obj, goal = scene.ids.index(d.object.id), scene.ids.index(d.goal.id) - scene.n_objects
-        if state.is_valid(obj, goal):
+        obj, goal = move_indices(step.scene, d.object.id, d.goal.id)
+        if step.state.is_valid(obj, goal):
             continue
-        types = state.layout
-        open_goals = state.open_goals()
-        placeable = obj in state.pickable() and any(
-            types.goal_types[g] == types.object_types[obj] for g in open_goals
-        )
-        if not placeable:
+        placeable, _ = step.state.reachability()  # a highest free object with an open goal of its type
+        if not placeable[obj]:
             kinds["GNN_obj: an object that cannot be placed"] += 1
-        elif goal not in open_goals:
+        elif goal not in step.state.open_goals():
             kinds["GNN_goal: a goal that is not open"] += 1
         else:
             kinds["GNN_goal: an open goal of another type"] += 1

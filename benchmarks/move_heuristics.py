@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pickgraph.policy.scene import TaskState
+from pickgraph.policy.scene import Scene, TaskState
 
 Move = tuple[int, int]
 Rule = Callable[[TaskState, np.random.Generator], Move]
@@ -79,7 +79,7 @@ RULES: dict[str, Rule] = {
 }
 
 
-def completion(rule: Rule, tasks: list, seed: int) -> float:  # type: ignore[type-arg]
+def completion(rule: Rule, tasks: list[Scene], seed: int) -> float:
     rng = np.random.default_rng(seed)
     done = 0
     for task in tasks:

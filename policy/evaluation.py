@@ -84,11 +84,13 @@ class PointResult:
         return PointResult(label, x, 0, nothing, nothing, nothing, float("nan"), float("nan"), 0.0, why)
 
 
-def _indices(scene: Scene, object_id: str, goal_id: str) -> tuple[int, int]:
+def move_indices(scene: Scene, object_id: str, goal_id: str) -> tuple[int, int]:
+    """A decision's object and goal ids as the scene's object and goal indices."""
     return scene.ids.index(object_id), scene.ids.index(goal_id) - scene.n_objects
 
 
-def _decide_all(planner: Planner, scenes: list[Scene], guard: bool, chunk: int = 512) -> list:
+def decide_all(planner: Planner, scenes: list[Scene], guard: bool, chunk: int = 512) -> list:
+    """The planner's decisions for many scenes, ``chunk`` at a time (bounded batch memory)."""
     out = []
     for start in range(0, len(scenes), chunk):
         out += planner.decide_batch(scenes[start : start + chunk], guard=guard)
@@ -99,14 +101,14 @@ def replay_scores(planner: Planner, tasks: Sequence[Scene], rng: np.random.Gener
     """Per episode: accuracy with replay and strict accuracy, along an expert trajectory."""
     demos = [demonstrate(task, rng) for task in tasks]
     flat = [step for demo in demos for step in demo]
-    decisions = iter(_decide_all(planner, [s.scene for s in flat], guard=False))
+    decisions = iter(decide_all(planner, [s.scene for s in flat], guard=False))
     replay, strict = [], []
     for demo in demos:
         search = Feasibility(demo[0].state.layout)
         valid = good = 0
         for step in demo:
             d = next(decisions)
-            obj, goal = _indices(step.scene, d.object.id, d.goal.id)
+            obj, goal = move_indices(step.scene, d.object.id, d.goal.id)
             if step.state.is_valid(obj, goal):
                 valid += 1
                 good += search.completable(step.state.apply(obj, goal))
@@ -140,7 +142,7 @@ def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> Episodes:
     active = list(range(len(scenes)))
     n_decisions = n_corrected = 0
     while active:
-        decisions = _decide_all(planner, [scenes[k] for k in active], guard)
+        decisions = decide_all(planner, [scenes[k] for k in active], guard)
         still = []
         for k, d in zip(active, decisions, strict=True):
             if d.status == "done":
@@ -158,7 +160,7 @@ def play(planner: Planner, tasks: Sequence[Scene], guard: bool) -> Episodes:
                 states[k] = TaskState.of(scenes[k])
                 still.append(k)
                 continue
-            obj, goal = _indices(scenes[k], d.object.id, d.goal.id)
+            obj, goal = move_indices(scenes[k], d.object.id, d.goal.id)
             if states[k].is_valid(obj, goal):
                 correct[k] += 1
                 counted[k] += 1

@@ -284,7 +284,8 @@ def demonstrate(scene: Scene, rng: np.random.Generator, expert: Expert = "random
         good = search.good_moves(state)
         if expert == "mobility":
             left = [len(state.apply(o, g).moves()) for o, g in good]
-            good = [move for move, n in zip(good, left, strict=True) if n == max(left)]
+            most = max(left)
+            good = [move for move, n in zip(good, left, strict=True) if n == most]
         obj, goal = good[int(rng.integers(len(good)))]
         steps.append(Step(scene, state, obj, goal))
         scene, state = scene.move(obj, goal), state.apply(obj, goal)

@@ -183,12 +183,10 @@ def _same_type_goals(state: TaskState, obj: int) -> list[int]:
     return [g for g in state.open_goals() if state.layout.goal_types[g] == obj_type]
 
 
-def encode_steps(
-    steps: list[Step], n_types: int, targets: str = "paper", size: int | None = None
-) -> Batchable:
-    """The training tensors of demonstration steps, padded to ``size`` nodes (the largest scene's
-    when None), with the ``paper``, ``good`` or ``expert`` targets (the module's docstring)."""
-    size = size or max(len(s.scene) for s in steps)
+def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Batchable:
+    """The training tensors of demonstration steps, with the ``paper``, ``good`` or ``expert``
+    targets (the module's docstring)."""
+    size = max(len(s.scene) for s in steps)
     search: Feasibility | None = None  # one per demonstration: its steps share a layout
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
@@ -217,25 +215,23 @@ def encode_steps(
     return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
 
 
-def other_choices(steps: list[Step], n_types: int, size: int) -> Graphs:
+def other_choices(steps: list[Step], data: Batchable, n_types: int) -> Graphs:
     """GNN_goal's graphs for every reachable object but the expert's, each marked chosen in turn,
-    with the paper's targets (that object and its open goals of its type), padded to ``size``."""
-    rows: list[tuple[np.ndarray, int, int, list[int]]] = []
-    for step in steps:
-        features = encode(step.scene, step.state, n_types)
-        reachable, _ = step.state.reachability()
-        n_o = step.scene.n_objects
-        for obj in (o for o, r in enumerate(reachable) if r and o != step.object):
-            marked = mark_chosen(features, n_o, obj, n_types)
-            rows.append((marked, n_o, obj, _same_type_goals(step.state, obj)))
-    x = np.zeros((len(rows), size, 2 * n_types + 9), np.float32)
-    y = np.zeros((len(rows), size), np.float32)
-    mask = np.zeros_like(y)
-    for k, (features, n_o, obj, goals) in enumerate(rows):
-        x[k, : len(features)] = features
-        mask[k, : len(features)] = 1.0
-        y[k, [obj, *(n_o + g for g in goals)]] = 1.0
-    return Graphs(torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(mask))
+    with the paper's targets (that object and its open goals of its type); ``data`` is
+    ``encode_steps(steps)``, whose features are reused."""
+    column = reachable_column(n_types)
+    rows: list[tuple[int, int, list[int]]] = []  # (step, object, its open goals of its type)
+    for k, step in enumerate(steps):
+        reachable = data.x_obj[k, : step.scene.n_objects, column].nonzero().flatten().tolist()
+        rows += [(k, obj, _same_type_goals(step.state, obj)) for obj in reachable if obj != step.object]
+    index = torch.tensor([k for k, _, _ in rows], dtype=torch.long)
+    x, mask = data.x_obj[index].clone(), data.mask[index]
+    y = torch.zeros_like(mask)
+    for row, (k, obj, goals) in enumerate(rows):
+        n_o = steps[k].scene.n_objects
+        x[row, :n_o] = torch.from_numpy(mark_chosen(data.x_obj[k, :n_o].numpy(), n_o, obj, n_types))
+        y[row, [obj, *(n_o + g for g in goals)]] = 1.0
+    return Graphs(x, y, mask)
 
 
 def node_bce(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -338,8 +334,7 @@ def train(
         train_steps = [s for d in demos for s in d]
         data = config.data
         val_steps = [s for k in range(n_val) for s in demonstrate(data.draw(spec, rng, k), rng, data.expert)]
-    size = max(len(s.scene) for s in train_steps)
-    train_data = encode_steps(train_steps, n_types, config.targets, size)
+    train_data = encode_steps(train_steps, n_types, config.targets)
     val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
 
     policy = TwoGNNPolicy(config.policy)
@@ -355,7 +350,7 @@ def train(
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     goal_graphs = train_data.goal_graphs()
     if config.goal_choices == "every":
-        goal_graphs = Graphs.cat([goal_graphs, other_choices(train_steps, n_types, size)])
+        goal_graphs = Graphs.cat([goal_graphs, other_choices(train_steps, train_data, n_types)])
     obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
     goal_part = ("goal", policy.gnn_goal, goal_graphs)
     if config.networks == "goal":

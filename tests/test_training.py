@@ -182,8 +182,7 @@ def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_
     from pickgraph.policy.training import other_choices
 
     steps = _demonstrated()
-    size = max(len(s.scene) for s in steps)
-    graphs = other_choices(steps, 4, size)
+    graphs = other_choices(steps, encode_steps(steps, 4), 4)
     column = reachable_column(4)
     expected = []
     for step in steps:
