@@ -20,7 +20,7 @@ import numpy as np
 from pickgraph.policy.scene import Scene, TaskState
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M, WORKSPACE_X_M, WORKSPACE_Y_M
 
-POSE = slice(-9, -2)
+POSITION = slice(-9, -6)
 
 
 def feature_size(n_types: int) -> int:
@@ -59,7 +59,7 @@ def encode(scene: Scene, state: TaskState, n_types: int) -> np.ndarray:
     q = scene.orientations
     quat = q / np.sqrt(np.add.reduce(q * q, axis=1, keepdims=True))  # np.linalg.norm's arithmetic
     np.negative(quat, out=quat, where=quat[:, :1] < 0)  # w >= 0
-    out[:, 2 * n_types : 2 * n_types + 3] = size_invariant(scene.positions, scene.edge)
+    out[:, POSITION] = size_invariant(scene.positions, scene.edge)
     out[:, 2 * n_types + 3 : 2 * n_types + 7] = quat
     obj_reach, goal_reach = state.reachability()
     out[:, reachable_column(n_types)] = obj_reach + goal_reach

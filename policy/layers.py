@@ -2,6 +2,7 @@
 
 A batch is ``h`` [B, M, F] with a node mask [B, M] (1 for real nodes, 0 for padding); every
 real node is a neighbour of every other real node (the paper's fully connected scene graph).
+``DenseStackConv`` adds, past the paper, messages from the cubes directly under and over a node.
 """
 
 from __future__ import annotations
@@ -69,4 +70,57 @@ class DenseGATConv(nn.Module):
         return self.root(h) + alpha @ v
 
 
-CONVOLUTIONS: dict[str, type[nn.Module]] = {"sage": DenseSAGEConv, "gat": DenseGATConv}
+def vertical_neighbours(positions: torch.Tensor, mask: torch.Tensor, edge: float) -> torch.Tensor:
+    r"""Soft "j lies one edge under i" weights [B, M, M] from node positions [B, M, 3] (metres):
+
+    .. math::
+        K_{ij} = \exp\Big(-\frac{\lVert p_j^{xy} - p_i^{xy} \rVert^2}{2 (0.4 e)^2}
+                 - \frac{(p_j^z - p_i^z + e)^2}{2 (0.2 e)^2}\Big), \qquad K_{ii} = 0
+
+    A kernel, not the stacking rule (``scene`` keeps that): it only weights messages, and a
+    millimetre of perception noise on 2 cm cubes moves a weight by at most four per cent. A cube one
+    edge under is weighted 1, a pyramid's half-edge-offset support 0.46, a cube one edge under
+    and one aside 0.04, a cube two edges under 4e-6.
+    """
+    d = positions.unsqueeze(1) - positions.unsqueeze(2)  # d[b, i, j] = p_j - p_i
+    horizontal = (d[..., 0] ** 2 + d[..., 1] ** 2) / (2 * (0.4 * edge) ** 2)
+    vertical = (d[..., 2] + edge) ** 2 / (2 * (0.2 * edge) ** 2)
+    others = mask.unsqueeze(1) * mask.unsqueeze(2) * (1 - torch.eye(mask.shape[1], device=mask.device))
+    return torch.exp(-(horizontal + vertical)) * others
+
+
+class DenseStackConv(nn.Module):
+    r"""GraphSAGE plus the cube under and the cube over each node (past the paper).
+
+    .. math::
+        h_i' = \Theta_0 h_i + \Theta_1 \frac{1}{n-1} \sum_{j \ne i} h_j
+             + \Theta_2 \sum_j K_{ij} h_j + \Theta_3 \sum_j K_{ji} h_j
+
+    with ``K`` from :func:`vertical_neighbours`. Why: with the mean over a complete graph alone, a
+    node sees its own features and sums over all nodes, never one other node, so it cannot tell
+    what a move frees (the cube under a stack's top) or opens (the goal over an open goal), which
+    is what decides whether a valid move walks into a deadlock. Eight layers carry that along a stack.
+
+    Args:
+        in_features: size of h_i.
+        out_features: size of h_i'.
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under [B, M, M] -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.sage = DenseSAGEConv(in_features, out_features)
+        self.under = nn.Linear(in_features, out_features, bias=False)
+        self.over = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(self, h: torch.Tensor, mask: torch.Tensor, under: torch.Tensor) -> torch.Tensor:
+        return self.sage(h, mask) + under @ self.under(h) + under.transpose(1, 2) @ self.over(h)
+
+
+CONVOLUTIONS: dict[str, type[nn.Module]] = {
+    "sage": DenseSAGEConv,
+    "gat": DenseGATConv,
+    "stack": DenseStackConv,
+}

@@ -9,8 +9,9 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from pickgraph.policy.features import feature_size, reachable_column
-from pickgraph.policy.layers import CONVOLUTIONS
+from pickgraph.policy.features import POSITION, feature_size, reachable_column
+from pickgraph.policy.layers import CONVOLUTIONS, vertical_neighbours
+from pickgraph.proto.world import CUBE_EDGE_M
 
 
 class PolicyConfig(BaseModel):
@@ -19,7 +20,9 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat"] = "sage"
+    conv: Literal["sage", "gat", "stack"] = Field(
+        "sage", description="sage, gat (the paper's two), or stack: sage with the cubes under and over"
+    )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
     reachability_input: bool = Field(
@@ -37,6 +40,7 @@ class NodeClassifier(nn.Module):
         sizes = [feature_size(config.n_types)] + [config.hidden] * config.layers
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
+        self.stacked = config.conv == "stack"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -55,8 +59,10 @@ class NodeClassifier(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Logits [B, M] for features [B, M, 2N+9] and node mask [B, M]."""
         h = x
+        # Features hold positions scaled to cubes of CUBE_EDGE_M (features.size_invariant).
+        under = (vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M),) if self.stacked else ()
         for conv in self.convs:
-            h = torch.relu(conv(h, mask))
+            h = torch.relu(conv(h, mask, *under))
         return self.readout(h).squeeze(-1)
 
 
@@ -68,3 +74,22 @@ class TwoGNNPolicy(nn.Module):
         self.config = config
         self.gnn_obj = NodeClassifier(config)
         self.gnn_goal = NodeClassifier(config)
+
+
+def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:
+    """``start``'s weights for a policy of ``config``: as they are for the same architecture; for a
+    ``stack`` policy from a ``sage`` one of the same size, each layer's SAGE part as it was and its
+    under and over weights zero, so that training starts from the SAGE policy's very decisions."""
+    weights = start.state_dict()
+    if start.config == config:
+        return weights
+    if config.conv == "stack" and start.config == config.model_copy(update={"conv": "sage"}):
+        return {
+            name: torch.zeros_like(fresh)
+            if ".under." in name or ".over." in name
+            else weights[name.replace(".sage.", ".")]
+            for name, fresh in TwoGNNPolicy(config).state_dict().items()
+        }
+    raise ValueError(
+        f"--init model has architecture {start.config}, not {config} (nor a sage one for a stack policy)"
+    )

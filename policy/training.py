@@ -38,7 +38,7 @@ from pickgraph.policy.generator import (
     draw_completable_task,
     sample_task,
 )
-from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.scene import Feasibility, Scene, TaskState
 
 
@@ -118,6 +118,12 @@ class TrainConfig(BaseModel):
         "expert",
         description="GNN_goal's training graphs per state: the expert's object marked chosen (the "
         "paper), or one graph for every reachable object marked in turn",
+    )
+    select: Literal["valid", "good"] = Field(
+        "valid",
+        description="which validation score keeps an epoch: valid (the cascade's move is valid: the "
+        "paper's accuracy with replay) or good (valid, and placements alone can still finish: strict "
+        "accuracy; for a policy meant to avoid deadlocks)",
     )
     later_ties: bool = Field(
         False,
@@ -245,8 +251,23 @@ def masked_argmax(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def decision_accuracy(policy: TwoGNNPolicy, data: Batchable, n_types: int) -> float:
-    """Share of states where the cascade's (o*, g*) is a valid move (both reachable, same type)."""
+def good_pairs(steps: list[Step], size: int) -> torch.Tensor:
+    """[S, size, size] bool: ``[k, o, n_o + g]`` when (o, g) is a good move of step k's state."""
+    out = torch.zeros((len(steps), size, size), dtype=torch.bool)
+    search: Feasibility | None = None
+    for k, step in enumerate(steps):
+        if search is None or step.state.layout is not steps[k - 1].state.layout:
+            search = Feasibility(step.state.layout)
+        for o, g in search.good_moves(step.state):
+            out[k, o, step.scene.n_objects + g] = True
+    return out
+
+
+def decision_accuracy(
+    policy: TwoGNNPolicy, data: Batchable, n_types: int, good: torch.Tensor | None = None
+) -> float:
+    """Share of states where the cascade's (o*, g*) is a valid move (both reachable, same type), or
+    with ``good`` (``good_pairs`` of the same states) a good one."""
     if len(data) == 0:
         return float("nan")
     obj_logits = policy.gnn_obj(data.x_obj, data.mask)
@@ -259,6 +280,8 @@ def decision_accuracy(policy: TwoGNNPolicy, data: Batchable, n_types: int) -> fl
     x_goal[rows, o_star, col] = 1.0
     goal_logits = policy.gnn_goal(x_goal, data.mask)
     g_star = masked_argmax(goal_logits, data.mask * (1 - data.is_object))
+    if good is not None:
+        return float(good[rows, o_star, g_star].float().mean())
     reach = data.x_obj[:, :, col]
     obj_type = data.x_obj[rows, o_star, :n_types].argmax(1)
     goal_type = data.x_obj[rows, g_star, n_types : 2 * n_types].argmax(1)
@@ -336,6 +359,13 @@ def train(
         val_steps = [s for k in range(n_val) for s in demonstrate(data.draw(spec, rng, k), rng, data.expert)]
     train_data = encode_steps(train_steps, n_types, config.targets)
     val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
+    scored = val_data if val_data is not None else train_data
+    scored_steps = val_steps if val_data is not None else train_steps
+    good = good_pairs(scored_steps, scored.x_obj.shape[1]) if config.select == "good" else None
+
+    def score(policy: TwoGNNPolicy) -> float:
+        policy.eval()
+        return decision_accuracy(policy, scored, n_types, good)
 
     policy = TwoGNNPolicy(config.policy)
     if initial is not None:
@@ -344,9 +374,7 @@ def train(
         from pickgraph.policy import checkpoint
 
         start = checkpoint.load(config.init)
-        if start.policy.config != config.policy:
-            raise ValueError(f"--init model has architecture {start.policy.config}, not {config.policy}")
-        policy.load_state_dict(start.policy.state_dict())
+        policy.load_state_dict(initial_weights(start.policy, config.policy))
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     goal_graphs = train_data.goal_graphs()
     if config.goal_choices == "every":
@@ -361,8 +389,7 @@ def train(
         groups = [[obj_part, goal_part]]
     best_acc, best_epoch, best_state = -1.0, 0, None
     if initial is not None or config.init is not None:  # fine-tuning must not end worse than it began
-        policy.eval()
-        best_acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
+        best_acc = score(policy)
         best_state = {k: v.clone() for k, v in policy.state_dict().items()}
     history: list[dict[str, float]] = []
     started = time.perf_counter()
@@ -370,8 +397,7 @@ def train(
         t0 = time.perf_counter()
         policy.train()
         losses = _epoch(groups, optimiser, config.batch_size)
-        policy.eval()
-        acc = decision_accuracy(policy, val_data if val_data is not None else train_data, n_types)
+        acc = score(policy)
         if acc > best_acc or (config.later_ties and acc == best_acc):
             best_acc, best_epoch = acc, epoch
             best_state = {k: v.clone() for k, v in policy.state_dict().items()}

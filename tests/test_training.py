@@ -98,11 +98,13 @@ def test_missing_and_foreign_files_are_refused(tmp_path):
         checkpoint.load(tmp_path / "x")
 
 
-@pytest.mark.parametrize("conv", ["sage", "gat"])
-def test_both_convolutions_are_permutation_equivariant_and_ignore_padding(conv):
+@pytest.mark.parametrize("conv", ["sage", "gat", "stack"])
+def test_every_convolution_is_permutation_equivariant_and_ignores_padding(conv):
     torch.manual_seed(0)
     net = TwoGNNPolicy(PolicyConfig(n_types=2, conv=conv, layers=2, hidden=16)).gnn_obj.eval()
     x = torch.randn(1, 5, 13)
+    stacked = [[0.4, 0, 0.01], [0.4, 0, 0.03], [0.4, 0, 0.05], [0.5, 0, 0.01], [0.5, 0, 0.03]]
+    x[0, :, -9:-6] = torch.tensor(stacked)  # two stacks: the stack convolution's neighbours
     mask = torch.ones(1, 5)
     perm = torch.tensor([3, 0, 4, 1, 2])
     out = net(x, mask)

@@ -55,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--networks", TrainConfig, "networks")
     add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--later-ties", TrainConfig, "later_ties")
+    add_flag(parser, "--select", TrainConfig, "select")
     add_flag(parser, "--seed", TrainConfig, "seed")
     add_flag(parser, "--threads", TrainConfig, "threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -92,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         networks=args.networks,
         goal_choices=args.goal_choices,
         later_ties=args.later_ties,
+        select=args.select,
     )
     configure_threads(config.threads)
     stages = [config]

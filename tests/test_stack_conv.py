@@ -1,0 +1,110 @@
+"""The ``stack`` convolution (past the paper): messages from the cubes under and over a node, a
+warm start from a SAGE policy, and choosing epochs by good moves."""
+
+import numpy as np
+import pytest
+import torch
+
+from pickgraph.policy import checkpoint
+from pickgraph.policy.features import POSITION, encode
+from pickgraph.policy.generator import demonstrate
+from pickgraph.policy.layers import DenseStackConv, vertical_neighbours
+from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
+from pickgraph.policy.planner import Planner
+from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
+from pickgraph.policy.scene import Feasibility, Scene, TaskState
+from pickgraph.policy.training import TrainConfig, decision_accuracy, encode_steps, good_pairs
+from pickgraph.proto.world import CUBE_EDGE_M
+from tests.helpers import stacks
+
+
+def _kernel(scene: Scene) -> np.ndarray:
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 5))[None]
+    return vertical_neighbours(x[..., POSITION], torch.ones(1, len(scene)), CUBE_EDGE_M)[0].numpy()
+
+
+def test_the_kernel_finds_the_cubes_the_stacking_rule_finds():
+    rng = np.random.default_rng(0)
+    scenes = [sample_task(TEST, rng, 18) for _ in range(20)]
+    site = stack_sites(2, TEST, rng)
+    scenes.append(Scene(scenes[0].objects, tuple(pyramid_goals(0, site[0]))))
+    for scene in scenes:
+        near = _kernel(scene) > 0.3
+        on_objects, on_goals = scene.rests_on()
+        n_o = scene.n_objects
+        assert (near[:n_o, :n_o] == on_objects).all() and (near[n_o:, n_o:] == on_goals).all()
+        assert not near[:n_o, n_o:].any() and not near[n_o:, :n_o].any()
+
+
+def test_stack_messages_come_from_the_cubes_under_and_over_only():
+    torch.manual_seed(0)
+    conv = DenseStackConv(4, 3)
+    for weight in conv.sage.parameters():  # leave the under and over terms alone
+        torch.nn.init.zeros_(weight)
+    scene = stacks([[0, 0, 0], [0]], [])  # o0 < o1 < o2, and o3 alone
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 1))[None]
+    under = vertical_neighbours(x[..., POSITION], torch.ones(1, 4), CUBE_EDGE_M)
+    h = torch.randn(1, 4, 4)
+    out = conv(h, torch.ones(1, 4), under)
+    # o2 hears o1 under it, o0 two edges under faintly, and nothing over it
+    assert under[0, 2, 1] > 0.99 and under[0, 2, 0] < 0.005 and under[0, :, 2].sum() < 0.005
+    expected_top = under[0, 2, 1] * conv.under(h[0, 1]) + under[0, 2, 0] * conv.under(h[0, 0])
+    assert torch.allclose(out[0, 2], expected_top, atol=1e-5)
+    changed = h.clone()
+    changed[0, 3] += 1.0  # the lone cube: no stacked cube hears it
+    assert torch.allclose(conv(changed, torch.ones(1, 4), under)[0, :3], out[0, :3], atol=1e-6)
+    changed[0, 1] += 1.0  # the middle cube: the top and the bottom hear it
+    after = conv(changed, torch.ones(1, 4), under)[0]
+    assert not torch.allclose(after[0], out[0, 0]) and not torch.allclose(after[2], out[0, 2])
+
+
+def test_a_stack_policy_starts_from_a_sage_policys_decisions(tmp_path):
+    torch.manual_seed(0)
+    sage = TwoGNNPolicy(PolicyConfig(n_types=3, layers=2, hidden=16)).eval()
+    config = PolicyConfig(n_types=3, conv="stack", layers=2, hidden=16)
+    policy = TwoGNNPolicy(config)
+    policy.load_state_dict(initial_weights(sage, config))
+    scene = stacks([[0, 1], [2]], [[1, 0], [2]])
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 3))[None]
+    mask = torch.ones(1, len(scene))
+    assert torch.allclose(policy.gnn_goal(x, mask), sage.gnn_goal(x, mask), atol=1e-5)
+    with pytest.raises(ValueError, match="architecture"):
+        initial_weights(sage, config.model_copy(update={"hidden": 8}))
+    planner = Planner.load(checkpoint.save(tmp_path / "stack", policy, {}))
+    d = planner.decide(stacks([[0, 1]], [[1], [0]]))
+    assert d.status == "ok" and (d.object.id, d.goal.id) == ("o1", "g0")
+
+
+class _Replaying(torch.nn.Module):
+    """A stand-in policy whose logits are a fixed tensor per network (the targets it replays)."""
+
+    def __init__(self, obj: torch.Tensor, goal: torch.Tensor):
+        super().__init__()
+        self.gnn_obj = lambda x, mask: obj
+        self.gnn_goal = lambda x, mask: goal
+
+
+def test_select_good_scores_a_move_into_a_deadlock_as_wrong():
+    rng = np.random.default_rng(3)
+    steps = [s for _ in range(30) for s in demonstrate(sample_task(TEST, rng, 10), rng)]
+    data = encode_steps(steps, 5, "expert")  # the expert's object and goal alone
+    good = good_pairs(steps, data.x_obj.shape[1])
+    for k, step in enumerate(steps):
+        pairs = {(o, g - step.scene.n_objects) for o, g in good[k].nonzero().tolist()}
+        assert pairs == set(Feasibility(step.state.layout).good_moves(step.state))
+    expert = _Replaying(data.y_obj, data.y_goal)
+    assert decision_accuracy(expert, data, 5, good) == 1.0  # the expert takes good moves only
+    # The same objects, each sent to its first valid goal: valid always, good not always.
+    first = torch.full_like(data.y_goal, -1.0)
+    for k, step in enumerate(steps):
+        goals = [g for o, g in step.state.moves() if o == step.object]
+        first[k, step.scene.n_objects + goals[0]] = 1.0
+    naive = _Replaying(data.y_obj, first)
+    assert decision_accuracy(naive, data, 5) == 1.0
+    assert decision_accuracy(naive, data, 5, good) < 1.0
+
+
+def test_select_good_needs_no_other_option():
+    assert TrainConfig(select="good").select == "good"
+    with pytest.raises(ValueError):
+        TrainConfig(select="best")  # type: ignore[arg-type]
