@@ -108,3 +108,26 @@ def test_select_good_needs_no_other_option():
     assert TrainConfig(select="good").select == "good"
     with pytest.raises(ValueError):
         TrainConfig(select="best")  # type: ignore[arg-type]
+
+
+def test_the_numpy_inference_of_a_stack_network_equals_torch():
+    from pickgraph.policy.inference import inference, torch_forward
+
+    torch.manual_seed(0)
+    net = TwoGNNPolicy(PolicyConfig(n_types=4, conv="stack", layers=3, hidden=16)).gnn_obj.eval()
+    for layer in net.convs:  # make the under and over terms matter as much as the rest
+        torch.nn.init.normal_(layer.under.weight)
+        torch.nn.init.normal_(layer.over.weight)
+    rng = np.random.default_rng(0)
+    scenes = [sample_task(TEST, rng, n) for n in (18, 18, 7)]
+    size = max(len(s) for s in scenes)
+    x = np.zeros((4, size, 17), np.float32)
+    mask = np.zeros((4, size), np.float32)
+    for k, scene in enumerate(scenes):
+        x[k, : len(scene)] = encode(scene, TaskState.of(scene), 4)
+        mask[k, : len(scene)] = 1.0
+    x[3, 0], mask[3, 0] = x[2, 0], 1.0  # a graph of one node: no neighbour
+    expected = torch_forward(net)(x, mask)
+    assert inference(net).__qualname__.startswith("numpy_stack")
+    assert np.allclose(inference(net)(x, mask) * mask, expected * mask, atol=1e-4)
+    assert np.allclose(inference(net)(x[:1], mask[:1]), expected[:1], atol=1e-4)
