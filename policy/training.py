@@ -65,6 +65,11 @@ class DataConfig(BaseModel):
         "independent object and goal stacks kept when completable (draw_completable_task); both: "
         "every other task drawn (training and validation)",
     )
+    visits: str | None = Field(
+        None,
+        description="also train on the states this model's raw decisions reach on the training tasks "
+        "while they stay finishable, each with a good move (one DAgger round; past the paper)",
+    )
     validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
     validation_objects: int | None = Field(
         None,
@@ -72,6 +77,12 @@ class DataConfig(BaseModel):
         description="validate on extra demonstrations of exactly this many objects, drawn from the "
         "whole workspace (a generalisation check), instead of a held-out share of the training ones",
     )
+
+    @model_validator(mode="after")
+    def _separate_validation(self) -> DataConfig:
+        if self.visits is not None and self.validation_objects is None:
+            raise ValueError("visits need validation_objects: a held-out share would be visited too")
+        return self
 
     def draw(self, spec: TaskSpec, rng: np.random.Generator, k: int) -> Scene:
         """The ``k``-th task of a set, by ``tasks``."""
@@ -317,8 +328,41 @@ def _epoch(groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_siz
 
 
 def make_demonstrations(config: DataConfig, type_slots: int, rng: np.random.Generator) -> list[list[Step]]:
+    """The expert's demonstrations, and with ``config.visits`` the model's visits of the same tasks."""
     spec = config.task_spec(type_slots)
-    return [demonstrate(config.draw(spec, rng, k), rng, config.expert) for k in range(config.demos)]
+    demos = [demonstrate(config.draw(spec, rng, k), rng, config.expert) for k in range(config.demos)]
+    if config.visits is None:
+        return demos
+    return demos + visited_steps(config.visits, [d[0].scene for d in demos], rng)
+
+
+def visited_steps(model: str, tasks: list[Scene], rng: np.random.Generator) -> list[list[Step]]:
+    """DAgger's data (Ross et al., 2011): the states that ``model``'s raw decisions reach on
+    ``tasks``, for as long as placements alone can still finish the task, each labelled with a good
+    move: the model's own where it is good, else one at random. The expert's demonstrations never
+    show the states a policy's own earlier choices lead to; these are exactly those."""
+    from pickgraph.policy.evaluation import decide_all, move_indices
+    from pickgraph.policy.planner import Planner
+
+    planner = Planner.load(model, guard=False)
+    scenes, states = list(tasks), [TaskState.of(t) for t in tasks]
+    searches = [Feasibility(s.layout) for s in states]
+    visits: list[list[Step]] = [[] for _ in tasks]
+    active = list(range(len(tasks)))
+    while active:
+        still = []
+        for k, d in zip(active, decide_all(planner, [scenes[k] for k in active], False), strict=True):
+            good = searches[k].good_moves(states[k])
+            if not good:  # done, or a valid move walked into a deadlock: the visit ends
+                continue
+            move = move_indices(scenes[k], d.object.id, d.goal.id) if d.status == "ok" else None
+            label = move if move in good else good[int(rng.integers(len(good)))]
+            visits[k].append(Step(scenes[k], states[k], *label))
+            if move is not None and states[k].is_valid(*move):
+                scenes[k], states[k] = scenes[k].move(*move), states[k].apply(*move)
+                still.append(k)
+        active = still
+    return [v for v in visits if v]
 
 
 @dataclass
@@ -347,7 +391,7 @@ def train(
     rng = np.random.default_rng(config.seed)
     n_types = config.policy.n_types
     demos = make_demonstrations(config.data, n_types, rng)
-    n_val = math.ceil(len(demos) * config.data.validation_fraction)
+    n_val = math.ceil(config.data.demos * config.data.validation_fraction)
     if config.data.validation_objects is None:
         train_steps = [s for d in demos[n_val:] for s in d]
         val_steps = [s for d in demos[:n_val] for s in d]

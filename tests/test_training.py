@@ -228,3 +228,33 @@ def test_incoherent_training_options_are_refused():
         TrainConfig(targets="good", goal_choices="every")
     with pytest.raises(ValueError, match="init"):
         TrainConfig(networks="goal")
+
+
+def test_visits_follow_the_models_own_moves_and_label_good_ones(tiny_run, tmp_path):
+    """DAgger's data: the states the model's raw moves reach, each labelled with a good move (the
+    model's own where it is good), ending where the task can no longer be finished."""
+    from pickgraph.policy.evaluation import move_indices
+    from pickgraph.policy.generator import TaskSpec, sample_task
+    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.training import visited_steps
+
+    _, policy, _ = tiny_run
+    path = checkpoint.save(tmp_path / "m", policy, {})
+    rng = np.random.default_rng(5)
+    tasks = [sample_task(TaskSpec(type_slots=2, types=(2, 2), objects=(8, 8)), rng) for _ in range(40)]
+    visits = visited_steps(str(path), tasks, rng)
+    planner = Planner.load(path, guard=False)
+    own = relabelled = 0
+    for visit in visits:
+        search = Feasibility(visit[0].state.layout)
+        for step, after in zip(visit, [*visit[1:], None], strict=True):
+            assert (step.object, step.goal) in search.good_moves(step.state)
+            d = planner.decide(step.scene)
+            move = move_indices(step.scene, d.object.id, d.goal.id)
+            own += move == (step.object, step.goal)
+            relabelled += move != (step.object, step.goal)
+            if after is not None:  # the next state is the model's move applied, good or not
+                assert after.state == step.state.apply(*move)
+    assert own > 0 and relabelled > 0, (own, relabelled)  # both kinds of label occur
+    with pytest.raises(ValueError, match="validation_objects"):
+        DataConfig(visits=str(path))

@@ -52,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--targets", TrainConfig, "targets")
     add_flag(parser, "--expert", DataConfig, "expert")
     add_flag(parser, "--tasks", DataConfig, "tasks")
+    add_flag(parser, "--visits", DataConfig, "visits")
     add_flag(parser, "--networks", TrainConfig, "networks")
     add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--later-ties", TrainConfig, "later_ties")
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
             validation_objects=args.val_objects,
             expert=args.expert,
             tasks=args.tasks,
+            visits=args.visits,
         ),
         seed=args.seed,
         epochs=args.epochs,
