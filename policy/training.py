@@ -356,7 +356,7 @@ def visited_steps(model: str, tasks: list[Scene], rng: np.random.Generator) -> l
             if not good:  # done, or a valid move walked into a deadlock: the visit ends
                 continue
             move = move_indices(scenes[k], d.object.id, d.goal.id) if d.status == "ok" else None
-            label = move if move in good else good[int(rng.integers(len(good)))]
+            label = move if move is not None and move in good else good[int(rng.integers(len(good)))]
             visits[k].append(Step(scenes[k], states[k], *label))
             if move is not None and states[k].is_valid(*move):
                 scenes[k], states[k] = scenes[k].move(*move), states[k].apply(*move)
