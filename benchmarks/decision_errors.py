@@ -1,8 +1,10 @@
 """Which of the two GNNs errs: the raw cascade's invalid decisions along expert trajectories, by kind.
 
 A decision is invalid when GNN_obj's object cannot be placed (not a highest free object, or no
-open goal of its type), or when GNN_goal's goal is not open, or of another type. This prints the
-count of each kind, so a fine-tune can aim at the network that errs.
+open goal of its type), or when GNN_goal's goal is not open, or of another type. A valid decision
+is bad when the task can no longer be finished after it: GNN_obj's object had no good move, or it
+had one and GNN_goal chose another goal. This prints the count of each kind, so a fine-tune can aim
+at the network that errs.
 
     .venv/bin/python benchmarks/decision_errors.py --model pickgraph/models/types8 --scenario table2:5
     .venv/bin/python benchmarks/decision_errors.py --scenario drawn40
@@ -21,6 +23,7 @@ def main() -> None:
     from pickgraph.policy.experiments_scenarios import any_scenario
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.scene import Feasibility
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -40,6 +43,13 @@ def main() -> None:
     for step, d in zip(steps, decisions, strict=True):
         obj, goal = move_indices(step.scene, d.object.id, d.goal.id)
         if step.state.is_valid(obj, goal):
+            good = Feasibility(step.state.layout).good_moves(step.state)
+            if (obj, goal) in good:
+                continue
+            if any(o == obj for o, _ in good):
+                kinds["GNN_goal: valid, into a deadlock (the object had a good goal)"] += 1
+            else:
+                kinds["GNN_obj: valid, into a deadlock (the object had no good move)"] += 1
             continue
         placeable, _ = step.state.reachability()  # a highest free object with an open goal of its type
         if not placeable[obj]:
@@ -50,7 +60,7 @@ def main() -> None:
             kinds["GNN_goal: an open goal of another type"] += 1
     print(
         f"model {planner.model_id}, {args.scenario} ({chosen.label}): {len(steps)} decisions, "
-        f"{sum(kinds.values())} invalid"
+        f"{sum(kinds.values())} invalid or bad"
     )
     for kind, count in kinds.most_common():
         print(f"  {count:5d}  {kind}")

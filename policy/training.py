@@ -128,7 +128,8 @@ class TrainConfig(BaseModel):
     goal_choices: Literal["expert", "every"] = Field(
         "expert",
         description="GNN_goal's training graphs per state: the expert's object marked chosen (the "
-        "paper), or one graph for every reachable object marked in turn",
+        "paper), or one graph for every reachable object marked in turn (with good targets: every "
+        "object that has a good move)",
     )
     select: Literal["valid", "good"] = Field(
         "valid",
@@ -144,8 +145,8 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _coherent(self) -> TrainConfig:
-        if self.goal_choices == "every" and self.targets != "paper":
-            raise ValueError("goal_choices 'every' needs targets 'paper' (each object's goals of its type)")
+        if self.goal_choices == "every" and self.targets == "expert":
+            raise ValueError("goal_choices 'every' needs targets 'paper' or 'good' (each object's goals)")
         if self.networks == "goal" and self.init is None:
             raise ValueError("networks 'goal' trains GNN_goal alone: GNN_obj's weights must come from --init")
         return self
@@ -232,15 +233,25 @@ def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Bat
     return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
 
 
-def other_choices(steps: list[Step], data: Batchable, n_types: int) -> Graphs:
+def other_choices(steps: list[Step], data: Batchable, n_types: int, targets: str = "paper") -> Graphs:
     """GNN_goal's graphs for every reachable object but the expert's, each marked chosen in turn,
-    with the paper's targets (that object and its open goals of its type); ``data`` is
+    with the paper's targets (that object and its open goals of its type) or the good ones (that
+    object and its good goals; objects without a good move are left out); ``data`` is
     ``encode_steps(steps)``, whose features are reused."""
     column = reachable_column(n_types)
-    rows: list[tuple[int, int, list[int]]] = []  # (step, object, its open goals of its type)
+    rows: list[tuple[int, int, list[int]]] = []  # (step, object, the goals its targets mark)
+    search: Feasibility | None = None
     for k, step in enumerate(steps):
         reachable = data.x_obj[k, : step.scene.n_objects, column].nonzero().flatten().tolist()
-        rows += [(k, obj, _same_type_goals(step.state, obj)) for obj in reachable if obj != step.object]
+        others = [obj for obj in reachable if obj != step.object]
+        if targets == "paper":
+            rows += [(k, obj, _same_type_goals(step.state, obj)) for obj in others]
+            continue
+        if search is None or step.state.layout is not steps[k - 1].state.layout:
+            search = Feasibility(step.state.layout)
+        good = search.good_moves(step.state)
+        marked = [(k, obj, [g for o, g in good if o == obj]) for obj in others]
+        rows += [row for row in marked if row[2]]
     index = torch.tensor([k for k, _, _ in rows], dtype=torch.long)
     x, mask = data.x_obj[index].clone(), data.mask[index]
     y = torch.zeros_like(mask)
@@ -422,7 +433,8 @@ def train(
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     goal_graphs = train_data.goal_graphs()
     if config.goal_choices == "every":
-        goal_graphs = Graphs.cat([goal_graphs, other_choices(train_steps, train_data, n_types)])
+        others = other_choices(train_steps, train_data, n_types, config.targets)
+        goal_graphs = Graphs.cat([goal_graphs, others])
     obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
     goal_part = ("goal", policy.gnn_goal, goal_graphs)
     if config.networks == "goal":

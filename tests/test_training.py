@@ -204,6 +204,26 @@ def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_
         assert goals  # a reachable object has an open goal of its type
 
 
+def test_other_choices_with_good_targets_mark_each_objects_good_goals():
+    from pickgraph.policy.features import reachable_column
+    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.training import other_choices
+
+    steps = _demonstrated()
+    graphs = other_choices(steps, encode_steps(steps, 4, "good"), 4, "good")
+    column = reachable_column(4)
+    expected = []
+    for step in steps:
+        good = Feasibility(step.state.layout).good_moves(step.state)
+        for obj in sorted({o for o, _ in good} - {step.object}):
+            expected.append((step.scene.n_objects, obj, {g for o, g in good if o == obj}))
+    paper = sum(r and o != s.object for s in steps for o, r in enumerate(s.state.reachability()[0]))
+    assert len(graphs) == len(expected) and 0 < len(expected) < paper  # some objects had no good move
+    for k, (n_o, obj, goals) in enumerate(expected):
+        assert graphs.x[k, :n_o, column].nonzero().flatten().tolist() == [obj]
+        assert set(graphs.y[k].nonzero().flatten().tolist()) == {obj, *(n_o + g for g in goals)}
+
+
 def test_training_gnn_goal_alone_leaves_gnn_obj_as_it_was(tmp_path):
     config = TrainConfig(
         policy=PolicyConfig(n_types=2, layers=2, hidden=16),
@@ -225,7 +245,7 @@ def test_training_gnn_goal_alone_leaves_gnn_obj_as_it_was(tmp_path):
 
 def test_incoherent_training_options_are_refused():
     with pytest.raises(ValueError, match="goal_choices"):
-        TrainConfig(targets="good", goal_choices="every")
+        TrainConfig(targets="expert", goal_choices="every")
     with pytest.raises(ValueError, match="init"):
         TrainConfig(networks="goal")
 
