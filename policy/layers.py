@@ -119,8 +119,46 @@ class DenseStackConv(nn.Module):
         return self.sage(h, mask) + under @ self.under(h) + under.transpose(1, 2) @ self.over(h)
 
 
+def counterparts(object_types: torch.Tensor, goal_types: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    r"""Row-normalised "j is a counterpart of i" weights [B, M, M] from the one-hot types [B, M, N]
+    of the object and goal nodes (zero rows on the other kind): an object's counterparts are the
+    goals of its type, a goal's the objects of its type.
+
+    .. math:: C_{ij} = \frac{[t_i = t_j,\ \text{one an object, one a goal}]}{\sum_k [t_i = t_k, \dots]}
+    """
+    same = object_types @ goal_types.transpose(1, 2)
+    same = (same + same.transpose(1, 2)) * mask.unsqueeze(1) * mask.unsqueeze(2)
+    return same / same.sum(dim=2, keepdim=True).clamp(min=1.0)
+
+
+class DenseRelationalConv(nn.Module):
+    r"""The stack convolution plus the mean over each node's counterparts (past the paper).
+
+    .. math::
+        h_i' = \mathrm{stack}(h)_i + \Theta_4 \sum_j C_{ij} h_j
+
+    with ``C`` from :func:`counterparts`. Why: whether a move walks into a deadlock is a matter of
+    matching, what the goals of a type still need against where the cubes of that type lie (how deep
+    in which stack); the global mean mixes every type into one sum.
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under and counterparts [B, M, M] -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.stack = DenseStackConv(in_features, out_features)
+        self.counterparts = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(
+        self, h: torch.Tensor, mask: torch.Tensor, under: torch.Tensor, pairs: torch.Tensor
+    ) -> torch.Tensor:
+        return self.stack(h, mask, under) + pairs @ self.counterparts(h)
+
+
 CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "sage": DenseSAGEConv,
     "gat": DenseGATConv,
     "stack": DenseStackConv,
+    "relational": DenseRelationalConv,
 }

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from pickgraph.policy.features import POSITION, feature_size, reachable_column
-from pickgraph.policy.layers import CONVOLUTIONS, vertical_neighbours
+from pickgraph.policy.layers import CONVOLUTIONS, counterparts, vertical_neighbours
 from pickgraph.proto.world import CUBE_EDGE_M
 
 
@@ -20,8 +20,10 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack"] = Field(
-        "sage", description="sage, gat (the paper's two), or stack: sage with the cubes under and over"
+    conv: Literal["sage", "gat", "stack", "relational"] = Field(
+        "sage",
+        description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
+        "relational: stack with the mean over the nodes of the same type and the other kind",
     )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
@@ -40,7 +42,9 @@ class NodeClassifier(nn.Module):
         sizes = [feature_size(config.n_types)] + [config.hidden] * config.layers
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
-        self.stacked = config.conv == "stack"
+        self.n_types = config.n_types
+        self.stacked = config.conv in ("stack", "relational")
+        self.typed = config.conv == "relational"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -56,13 +60,21 @@ class NodeClassifier(nn.Module):
                     weight.mul_(keep)
                 weight.register_hook(lambda grad, keep=keep: grad * keep)
 
+    def relations(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The [B, M, M] weights the layers take beside ``h``: none for sage and gat."""
+        out = []
+        if self.stacked:  # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
+            out.append(vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M))
+        if self.typed:
+            n = self.n_types
+            out.append(counterparts(x[..., :n], x[..., n : 2 * n], mask))
+        return tuple(out)
+
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Logits [B, M] for features [B, M, 2N+9] and node mask [B, M]."""
         h = x
-        # Features hold positions scaled to cubes of CUBE_EDGE_M (features.size_invariant).
-        under = (vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M),) if self.stacked else ()
         for conv in self.convs:
-            h = torch.relu(conv(h, mask, *under))
+            h = torch.relu(conv(h, mask, *self.relations(x, mask)))
         return self.readout(h).squeeze(-1)
 
 
@@ -76,20 +88,31 @@ class TwoGNNPolicy(nn.Module):
         self.gnn_goal = NodeClassifier(config)
 
 
+WIDER = {"sage": ("stack", "relational"), "stack": ("relational",)}
+"""Architectures a model's weights can start: each adds weight matrices to the one before it."""
+ADDED = (".under.", ".over.", ".counterparts.")
+
+
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:
     """``start``'s weights for a policy of ``config``: as they are for the same architecture; for a
-    ``stack`` policy from a ``sage`` one of the same size, each layer's SAGE part as it was and its
-    under and over weights zero, so that training starts from the SAGE policy's very decisions."""
+    wider one of the same size (``WIDER``), each weight ``start`` has as it was and each added one
+    zero, so that training starts from ``start``'s very decisions."""
     weights = start.state_dict()
     if start.config == config:
         return weights
-    if config.conv == "stack" and start.config == config.model_copy(update={"conv": "sage"}):
-        return {
-            name: torch.zeros_like(fresh)
-            if ".under." in name or ".over." in name
-            else weights[name.replace(".sage.", ".")]
-            for name, fresh in TwoGNNPolicy(config).state_dict().items()
-        }
-    raise ValueError(
-        f"--init model has architecture {start.config}, not {config} (nor a sage one for a stack policy)"
-    )
+    same_size = start.config == config.model_copy(update={"conv": start.config.conv})
+    if not same_size or config.conv not in WIDER.get(start.config.conv, ()):
+        raise ValueError(
+            f"--init model has architecture {start.config}, not {config} (nor one it widens: {WIDER})"
+        )
+
+    def core(name: str) -> str:  # the name without the wrapping layers' parts
+        return name.replace(".stack.", ".").replace(".sage.", ".")
+
+    known = {core(name): value for name, value in weights.items()}
+    return {
+        name: torch.zeros_like(fresh)
+        if any(a in name for a in ADDED) and core(name) not in known
+        else known[core(name)]
+        for name, fresh in TwoGNNPolicy(config).state_dict().items()
+    }

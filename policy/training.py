@@ -70,7 +70,9 @@ class DataConfig(BaseModel):
         description="also train on the states this model's raw decisions reach on the training tasks "
         "while they stay finishable, each with a good move (one DAgger round; past the paper)",
     )
-    validation_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+    validation_fraction: float = Field(
+        0.1, ge=0.0, lt=1.0, description="validation demonstrations, as a share of --demos"
+    )
     validation_objects: int | None = Field(
         None,
         ge=1,
@@ -115,7 +117,9 @@ class TrainConfig(BaseModel):
     batch_size: int = Field(64, ge=1, description="states per optimiser step")
     learning_rate: float = Field(1e-3, gt=0, description="Adam learning rate")
     threads: int = Field(1, ge=1, description="torch and BLAS threads")
-    init: str | None = Field(None, description="start from this model's weights (same architecture)")
+    init: str | None = Field(
+        None, description="start from this model's weights (the same architecture, or one it widens)"
+    )
     targets: Literal["paper", "good", "expert"] = Field(
         "paper",
         description="paper: the expert's move and every open goal of its type (IV-D); good: every "
@@ -131,11 +135,12 @@ class TrainConfig(BaseModel):
         "paper), or one graph for every reachable object marked in turn (with good targets: every "
         "object that has a good move)",
     )
-    select: Literal["valid", "good"] = Field(
+    select: Literal["valid", "good", "done"] = Field(
         "valid",
         description="which validation score keeps an epoch: valid (the cascade's move is valid: the "
-        "paper's accuracy with replay) or good (valid, and placements alone can still finish: strict "
-        "accuracy; for a policy meant to avoid deadlocks)",
+        "paper's accuracy with replay), good (valid, and placements alone can still finish: strict "
+        "accuracy), or done (the share of validation tasks the raw policy completes, ties broken by "
+        "good; for a policy meant to avoid deadlocks)",
     )
     later_ties: bool = Field(
         False,
@@ -285,6 +290,16 @@ def good_pairs(steps: list[Step], size: int) -> torch.Tensor:
     return out
 
 
+def raw_completion(policy: TwoGNNPolicy, tasks: list[Scene]) -> float:
+    """The share of ``tasks`` the policy's raw decisions complete (``evaluation.play``)."""
+    from pickgraph.policy.evaluation import play
+    from pickgraph.policy.planner import Planner
+
+    planner = Planner(policy, {"model_id": "in-training", "config": policy.config.model_dump()}, guard=False)
+    completed = play(planner, tasks, guard=False).completed
+    return sum(completed) / len(completed)
+
+
 def decision_accuracy(
     policy: TwoGNNPolicy, data: Batchable, n_types: int, good: torch.Tensor | None = None
 ) -> float:
@@ -405,22 +420,26 @@ def train(
     n_val = math.ceil(config.data.demos * config.data.validation_fraction)
     if config.data.validation_objects is None:
         train_steps = [s for d in demos[n_val:] for s in d]
-        val_steps = [s for d in demos[:n_val] for s in d]
+        val_demos = demos[:n_val]
     else:
         n = config.data.validation_objects
         spec = replace(config.data.task_spec(n_types), objects=(n, n), region="anywhere")
         train_steps = [s for d in demos for s in d]
         data = config.data
-        val_steps = [s for k in range(n_val) for s in demonstrate(data.draw(spec, rng, k), rng, data.expert)]
+        val_demos = [demonstrate(data.draw(spec, rng, k), rng, data.expert) for k in range(n_val)]
+    val_steps = [s for d in val_demos for s in d]
     train_data = encode_steps(train_steps, n_types, config.targets)
     val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
     scored = val_data if val_data is not None else train_data
     scored_steps = val_steps if val_data is not None else train_steps
-    good = good_pairs(scored_steps, scored.x_obj.shape[1]) if config.select == "good" else None
+    good = good_pairs(scored_steps, scored.x_obj.shape[1]) if config.select != "valid" else None
 
     def score(policy: TwoGNNPolicy) -> float:
         policy.eval()
-        return decision_accuracy(policy, scored, n_types, good)
+        accuracy = decision_accuracy(policy, scored, n_types, good)
+        if config.select != "done":
+            return accuracy
+        return raw_completion(policy, [d[0].scene for d in val_demos]) + accuracy / 1000
 
     policy = TwoGNNPolicy(config.policy)
     if initial is not None:

@@ -1,5 +1,6 @@
-"""The ``stack`` convolution (past the paper): messages from the cubes under and over a node, a
-warm start from a SAGE policy, and choosing epochs by good moves."""
+"""The ``stack`` and ``relational`` convolutions (past the paper): messages from the cubes under and
+over a node and from its counterparts, warm starts from narrower policies, and choosing epochs by
+good moves or completed tasks."""
 
 import numpy as np
 import pytest
@@ -8,12 +9,20 @@ import torch
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import POSITION, encode
 from pickgraph.policy.generator import demonstrate
-from pickgraph.policy.layers import DenseStackConv, vertical_neighbours
+from pickgraph.policy.layers import DenseStackConv, counterparts, vertical_neighbours
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
 from pickgraph.policy.scene import Feasibility, Scene, TaskState
-from pickgraph.policy.training import TrainConfig, decision_accuracy, encode_steps, good_pairs
+from pickgraph.policy.training import (
+    DataConfig,
+    TrainConfig,
+    decision_accuracy,
+    encode_steps,
+    good_pairs,
+    raw_completion,
+    train,
+)
 from pickgraph.proto.world import CUBE_EDGE_M
 from tests.helpers import stacks
 
@@ -58,18 +67,36 @@ def test_stack_messages_come_from_the_cubes_under_and_over_only():
     assert not torch.allclose(after[0], out[0, 0]) and not torch.allclose(after[2], out[0, 2])
 
 
-def test_a_stack_policy_starts_from_a_sage_policys_decisions(tmp_path):
+def test_counterparts_are_the_nodes_of_the_same_type_and_the_other_kind():
+    scene = stacks([[0, 1], [1]], [[1, 0], [1]])  # objects o0:0 o1:1 o2:1, goals g0:1 g1:0 g2:1
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 2))[None]
+    pairs = counterparts(x[..., :2], x[..., 2:4], torch.ones(1, 6))[0]
+    o0, o1, o2, g0, g1, g2 = range(6)
+    assert torch.equal(pairs[o0], torch.eye(6)[g1])  # its one goal of type 0
+    assert torch.allclose(pairs[o1], (torch.eye(6)[g0] + torch.eye(6)[g2]) / 2)
+    assert torch.allclose(pairs[g2], (torch.eye(6)[o1] + torch.eye(6)[o2]) / 2)
+
+
+@pytest.mark.parametrize(
+    ("narrow", "wide"), [("sage", "stack"), ("sage", "relational"), ("stack", "relational")]
+)
+def test_a_wider_policy_starts_from_a_narrower_ones_decisions(narrow, wide, tmp_path):
     torch.manual_seed(0)
-    sage = TwoGNNPolicy(PolicyConfig(n_types=3, layers=2, hidden=16)).eval()
-    config = PolicyConfig(n_types=3, conv="stack", layers=2, hidden=16)
+    start = TwoGNNPolicy(PolicyConfig(n_types=3, conv=narrow, layers=2, hidden=16)).eval()
+    for name, weight in start.named_parameters():  # a trained stack policy's under/over are not zero
+        if ".under." in name or ".over." in name:
+            torch.nn.init.normal_(weight)
+    config = PolicyConfig(n_types=3, conv=wide, layers=2, hidden=16)
     policy = TwoGNNPolicy(config)
-    policy.load_state_dict(initial_weights(sage, config))
+    policy.load_state_dict(initial_weights(start, config))
     scene = stacks([[0, 1], [2]], [[1, 0], [2]])
     x = torch.from_numpy(encode(scene, TaskState.of(scene), 3))[None]
     mask = torch.ones(1, len(scene))
-    assert torch.allclose(policy.gnn_goal(x, mask), sage.gnn_goal(x, mask), atol=1e-5)
+    assert torch.allclose(policy.gnn_goal(x, mask), start.gnn_goal(x, mask), atol=1e-5)
     with pytest.raises(ValueError, match="architecture"):
-        initial_weights(sage, config.model_copy(update={"hidden": 8}))
+        initial_weights(start, config.model_copy(update={"hidden": 8}))
+    with pytest.raises(ValueError, match="architecture"):
+        initial_weights(policy.eval(), start.config)  # no narrowing
     planner = Planner.load(checkpoint.save(tmp_path / "stack", policy, {}))
     d = planner.decide(stacks([[0, 1]], [[1], [0]]))
     assert d.status == "ok" and (d.object.id, d.goal.id) == ("o1", "g0")
@@ -104,8 +131,35 @@ def test_select_good_scores_a_move_into_a_deadlock_as_wrong():
     assert decision_accuracy(naive, data, 5, good) < 1.0
 
 
-def test_select_good_needs_no_other_option():
-    assert TrainConfig(select="good").select == "good"
+def test_raw_completion_counts_the_tasks_the_raw_policy_finishes():
+    from pickgraph.policy.evaluation import play
+    from pickgraph.policy.planner import Planner
+
+    rng = np.random.default_rng(4)
+    tasks = [sample_task(TEST, rng, 6) for _ in range(30)]
+    torch.manual_seed(0)
+    policy = TwoGNNPolicy(PolicyConfig(n_types=5, conv="stack", layers=2, hidden=16))
+    done = play(Planner(policy, {"model_id": "x", "config": {}}, guard=False), tasks, guard=False).completed
+    assert raw_completion(policy, tasks) == sum(done) / 30 < 1.0  # an untrained policy fails some
+
+
+def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
+    config = TrainConfig(
+        policy=PolicyConfig(n_types=2, conv="stack", layers=2, hidden=16),
+        data=DataConfig(demos=60, max_types=2, max_objects=6, max_stacks=3, validation_objects=6),
+        targets="good",
+        select="done",
+        epochs=4,
+        min_epochs=4,
+        batch_size=32,
+        learning_rate=3e-3,
+    )
+    _, summary = train(config)
+    scores = [e["validation_accuracy"] for e in summary["history"]]
+    assert summary["validation_accuracy"] == max(scores)
+    assert all(0.0 <= s <= 1.001 for s in scores)
+    # the integer part is the completed share of 6 validation tasks, the rest a tie-break below 0.001
+    assert all(abs(s * 6 - round(s * 6)) < 0.01 for s in scores)
     with pytest.raises(ValueError):
         TrainConfig(select="best")  # type: ignore[arg-type]
 

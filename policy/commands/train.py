@@ -48,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grow-lr", type=float, default=3e-4, help="learning rate of the second stage")
     add_flag(parser, "--no-yaw", DataConfig, "random_yaw", negate=True)
     add_flag(parser, "--val-objects", DataConfig, "validation_objects", dest="val_objects")
+    add_flag(parser, "--val-fraction", DataConfig, "validation_fraction", dest="val_fraction")
     add_flag(parser, "--init", TrainConfig, "init", type=Path)
     add_flag(parser, "--targets", TrainConfig, "targets")
     add_flag(parser, "--expert", DataConfig, "expert")
@@ -79,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
             max_stacks=args.max_stacks,
             random_yaw=args.random_yaw,
             validation_objects=args.val_objects,
+            validation_fraction=args.val_fraction,
             expert=args.expert,
             tasks=args.tasks,
             visits=args.visits,
