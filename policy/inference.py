@@ -3,8 +3,8 @@
 A decision is two forward passes over one small graph (18 objects: 36 nodes, 8 layers of 100
 units); at that size torch's per-call overhead outweighs the arithmetic. numpy runs the SAGE layer
 (see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
-size, so graphs of one size share one matrix product per layer; the stack layer (see
-``layers.DenseStackConv``) is that plus two products with the graph's under-kernel. GAT layers are
+size, so graphs of one size share one matrix product per layer; the stack and relational layers
+(see ``layers``) are that plus a product with each of the graph's relation matrices. GAT layers are
 left to torch.
 """
 
@@ -15,10 +15,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from pickgraph.policy.features import POSITION
-from pickgraph.policy.layers import DenseSAGEConv, DenseStackConv, vertical_neighbours
+from pickgraph.policy.layers import DenseRelationalConv, DenseSAGEConv, DenseStackConv
 from pickgraph.policy.network import NodeClassifier
-from pickgraph.proto.world import CUBE_EDGE_M
 
 Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Features [B, M, F] and node mask [B, M] (float32) to logits [B, M]."""
@@ -85,47 +83,48 @@ def numpy_sage(net: NodeClassifier) -> Forward:
 
 
 def numpy_stack(net: NodeClassifier) -> Forward:
-    r"""``net`` of stack layers as numpy; each layer is
+    r"""``net`` of stack (or relational) layers as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b
-              + K h \Theta_2 + K^\top h \Theta_3\big)
+              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4]\big)
 
-    with ``K`` the graph's ``layers.vertical_neighbours`` (computed once per call). The three
+    with ``K`` (and ``C``) the graph's ``NodeClassifier.relations`` (computed once per call). The
     products with ``h`` are one, with the weights side by side, folded once per graph size.
     """
-    layers = [
-        (
-            conv.sage.root.weight.detach().numpy().copy(),
-            conv.sage.neighbours.weight.detach().numpy().copy(),
-            conv.sage.root.bias.detach().numpy().copy(),
-            conv.under.weight.detach().numpy().copy(),
-            conv.over.weight.detach().numpy().copy(),
-        )
-        for conv in net.convs
-    ]
+
+    def weights(conv: DenseStackConv | DenseRelationalConv) -> tuple[np.ndarray, ...]:
+        stack = conv.stack if isinstance(conv, DenseRelationalConv) else conv
+        messages = [stack.under, stack.over]
+        if isinstance(conv, DenseRelationalConv):
+            messages.append(conv.counterparts)
+        sage = stack.sage
+        tensors = (sage.root.weight, sage.neighbours.weight, sage.root.bias, *(m.weight for m in messages))
+        return tuple(t.detach().numpy().copy() for t in tensors)
+
+    layers = [weights(conv) for conv in net.convs]
     readout_w = net.readout.weight.detach().numpy()[0].copy()
     readout_b = float(net.readout.bias.detach()[0])
     folded: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
 
     def fold(n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per layer, for graphs of n nodes: [own | under | over]^T, Theta_1^T/(n-1), b."""
+        """Per layer, for graphs of n nodes: [own | under | over | ...]^T, Theta_1^T/(n-1), b."""
         if n not in folded:
             inv = 1.0 / max(n - 1, 1)
             folded[n] = [
-                (np.ascontiguousarray(np.concatenate([w0 - inv * w1, wu, wo]).T), w1.T * inv, b)
-                for w0, w1, b, wu, wo in layers
+                (np.ascontiguousarray(np.concatenate([w0 - inv * w1, *messages]).T), w1.T * inv, b)
+                for w0, w1, b, *messages in layers
             ]
         return folded[n]
 
-    def same_size(h: np.ndarray, under: np.ndarray) -> np.ndarray:
-        """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F], ``under`` [b, n, n]."""
-        over = under.transpose(0, 2, 1)
+    def same_size(h: np.ndarray, relations: list[np.ndarray]) -> np.ndarray:
+        """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
+        in the order of the layers' message weights."""
         for weights, neighbours, bias in fold(h.shape[1]):
             hidden = bias.shape[0]
-            parts = h @ weights  # [b, n, 3H]: own, and the messages before the kernel
+            parts = h @ weights  # [b, n, (1 + relations) H]: own, and the messages before weighting
             h = parts[..., :hidden] + (h.sum(axis=1) @ neighbours + bias)[:, None, :]
-            h += under @ parts[..., hidden : 2 * hidden]
-            h += over @ parts[..., 2 * hidden :]
+            for k, relation in enumerate(relations, 1):
+                h += relation @ parts[..., k * hidden : (k + 1) * hidden]
             np.maximum(h, 0.0, out=h)
         return h @ readout_w + readout_b
 
@@ -136,10 +135,11 @@ def numpy_stack(net: NodeClassifier) -> Forward:
         for n in np.unique(sizes):
             rows = np.flatnonzero(sizes == n)
             h = x[rows, :n]
-            positions = torch.from_numpy(np.ascontiguousarray(h[..., POSITION]))
             with torch.no_grad():
-                under = vertical_neighbours(positions, torch.ones(len(rows), n), CUBE_EDGE_M).numpy()
-            out[rows, :n] = same_size(h, under)
+                under, *others = (
+                    r.numpy() for r in net.relations(torch.from_numpy(h), torch.ones(len(rows), n))
+                )
+            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *others])
         return out
 
     return forward
@@ -158,6 +158,6 @@ def inference(net: NodeClassifier) -> Forward:
     net.eval()
     if all(isinstance(c, DenseSAGEConv) for c in net.convs):
         return numpy_sage(net)
-    if all(isinstance(c, DenseStackConv) for c in net.convs):
+    if all(isinstance(c, DenseStackConv | DenseRelationalConv) for c in net.convs):
         return numpy_stack(net)
     return torch_forward(net)

@@ -164,14 +164,15 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-def test_the_numpy_inference_of_a_stack_network_equals_torch():
+@pytest.mark.parametrize("conv", ["stack", "relational"])
+def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
     torch.manual_seed(0)
-    net = TwoGNNPolicy(PolicyConfig(n_types=4, conv="stack", layers=3, hidden=16)).gnn_obj.eval()
-    for layer in net.convs:  # make the under and over terms matter as much as the rest
-        torch.nn.init.normal_(layer.under.weight)
-        torch.nn.init.normal_(layer.over.weight)
+    net = TwoGNNPolicy(PolicyConfig(n_types=4, conv=conv, layers=3, hidden=16)).gnn_obj.eval()
+    for name, weight in net.named_parameters():  # make the relations matter as much as the rest
+        if any(part in name for part in (".under.", ".over.", ".counterparts.")):
+            torch.nn.init.normal_(weight)
     rng = np.random.default_rng(0)
     scenes = [sample_task(TEST, rng, n) for n in (18, 18, 7)]
     size = max(len(s) for s in scenes)
