@@ -12,6 +12,7 @@ COMMANDS = {
     "train": "pickgraph.policy.commands.train",
     "eval": "pickgraph.policy.commands.evaluate",
     "experiment": "pickgraph.policy.commands.experiment",
+    "average": "pickgraph.policy.commands.average",
     "demo": "pickgraph.demo",
     "serve": "pickgraph.service.commands.serve",
     "router": "pickgraph.service.commands.router",

@@ -116,3 +116,14 @@ def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torc
         else known[core(name)]
         for name, fresh in TwoGNNPolicy(config).state_dict().items()
     }
+
+
+def average(policies: list[TwoGNNPolicy]) -> TwoGNNPolicy:
+    """A policy whose every weight is the mean of ``policies``' (one architecture)."""
+    config = policies[0].config
+    if any(p.config != config for p in policies):
+        raise ValueError(f"models of different architectures: {sorted({str(p.config) for p in policies})}")
+    out = TwoGNNPolicy(config)
+    states = [p.state_dict() for p in policies]
+    out.load_state_dict({name: sum(s[name] for s in states) / len(states) for name in states[0]})
+    return out.eval()

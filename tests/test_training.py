@@ -278,3 +278,24 @@ def test_visits_follow_the_models_own_moves_and_label_good_ones(tiny_run, tmp_pa
     assert own > 0 and relabelled > 0, (own, relabelled)  # both kinds of label occur
     with pytest.raises(ValueError, match="validation_objects"):
         DataConfig(visits=str(path))
+
+
+def test_average_is_the_mean_of_every_weight_and_refuses_mixed_architectures(tmp_path):
+    from pickgraph.cli import main
+    from pickgraph.policy.network import average
+
+    torch.manual_seed(0)
+    config = PolicyConfig(n_types=2, conv="stack", layers=2, hidden=8)
+    a, b = TwoGNNPolicy(config), TwoGNNPolicy(config)
+    mean = average([a, b])
+    for name, weight in mean.state_dict().items():
+        assert torch.allclose(weight, (a.state_dict()[name] + b.state_dict()[name]) / 2)
+    with pytest.raises(ValueError, match="architectures"):
+        average([a, TwoGNNPolicy(config.model_copy(update={"conv": "sage"}))])
+    paths = [checkpoint.save(tmp_path / name, p, {}) for name, p in (("a", a), ("b", b))]
+    assert main(["average", "--out", str(tmp_path / "mean"), *map(str, paths)]) == 0
+    loaded = checkpoint.load(tmp_path / "mean")
+    assert loaded.card["averaged"][0]["model_id"] == checkpoint.load(paths[0]).model_id
+    assert torch.equal(
+        loaded.policy.state_dict()["gnn_obj.readout.bias"], mean.state_dict()["gnn_obj.readout.bias"]
+    )

@@ -1,0 +1,36 @@
+"""Average the weights of models fine-tuned from one start (a "model soup", Wortsman et al., 2022).
+
+Models fine-tuned from the same weights stay in one basin, so their mean is a model too, and often
+a steadier one than any of them: three relational models fine-tuned one epoch each from
+``pg-f6751e0571d0`` completed 0.750, 0.747 and 0.743 of Table I's 300 tasks raw, their mean 0.767
+(docs/results.md, "What was tried for raw completion").
+
+    pickgraph average --out pickgraph/models/relational runs/a runs/b runs/c
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out", type=Path, required=True, help="output path stem (OUT.safetensors, OUT.json)"
+    )
+    parser.add_argument("models", nargs="+", type=Path, help="model paths, all of one architecture")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pickgraph.policy import checkpoint
+    from pickgraph.policy.network import average
+
+    models = [checkpoint.load(path) for path in args.models]
+    try:
+        policy = average([m.policy for m in models])
+    except ValueError as error:
+        raise SystemExit(f"pickgraph average: {error}") from None
+    card = {"averaged": [{"model_id": m.model_id, "train": m.card.get("train")} for m in models]}
+    weights = checkpoint.save(args.out, policy, card)
+    print(f"wrote {weights} ({checkpoint.load(weights).model_id}, the mean of {len(models)} models)")
+    return 0
