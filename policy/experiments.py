@@ -300,7 +300,7 @@ def ablations(s: Sizes) -> Experiment:
 
 def beyond(s: Sizes) -> Experiment:
     """The shipped models against the issue's past-the-paper targets and on harder distributions."""
-    default, types8 = ShippedModel("default"), ShippedModel("types8")
+    default, types8, relational = ShippedModel("default"), ShippedModel("types8"), ShippedModel("relational")
     cases = [
         (default, "table1", 0, "Table I task (target: raw completion >= 0.8, guard 1.0)"),
         (default, "fig4", 9, "40 objects (target: >= 0.99 replay, >= 0.9 end-of-ep., guard 1.0)"),
@@ -311,6 +311,10 @@ def beyond(s: Sizes) -> Experiment:
         (default, "drawn18", 0, "Table I task drawn independently, kept when completable"),
         (default, "drawn40", 0, "40 objects drawn independently (target: >= 0.99 / >= 0.9)"),
         (types8, "drawn18x8", 0, "8 types, 18 objects, drawn independently (target: >= 0.99 / >= 0.95)"),
+        (relational, "table1", 0, "Table I task (target: raw completion >= 0.8, guard 1.0)"),
+        (relational, "drawn18", 0, "Table I task drawn independently, kept when completable"),
+        (relational, "fig4", 9, "40 objects (target: >= 0.99 replay, >= 0.9 end-of-ep., guard 1.0)"),
+        (relational, "wide18", 0, "18 objects, 6-9 object and 6-9 goal stacks"),
     ]
     rows = tuple(
         Row(f"{m.name}: {label}", EvalSpec(m, name, point, s.runs), group=m.name)

@@ -31,3 +31,22 @@ def test_the_shipped_models_on_independently_drawn_tasks(model, name, replay, en
     assert result.accuracy_replay.mean >= replay, result
     assert result.accuracy_end_of_episode.mean >= end_of_episode, result
     assert result.completion_guarded == 1.0, result
+
+
+def test_the_relational_model_walks_into_fewer_deadlocks_than_the_default():
+    """Raw completion (no guard) of the Table I task: the relational model against the default, on
+    the same 60 tasks. On 300 (docs/results.md, "What was tried for raw completion"): 0.497 for the
+    default; for the relational model see there."""
+    point = any_scenario("table1", 5).points[0]
+    rng = np.random.default_rng(7)
+    tasks = [point.draw(rng) for _ in range(60)]
+    results = {
+        name: evaluate_point(
+            Planner.load(DEFAULT_MODEL.with_name(name)), point.label, point.x, tasks, np.random.default_rng(8)
+        )
+        for name in ("default", "relational")
+    }
+    default, relational = results["default"], results["relational"]
+    assert relational.completion_raw >= default.completion_raw + 0.1, results
+    assert relational.strict_accuracy.mean > default.strict_accuracy.mean, results
+    assert relational.accuracy_replay.mean >= 0.98 and relational.completion_guarded == 1.0, results
