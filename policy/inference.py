@@ -22,33 +22,45 @@ Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Features [B, M, F] and node mask [B, M] (float32) to logits [B, M]."""
 
 
+Folded = list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _folding(layers: list[tuple[np.ndarray, ...]]) -> Callable[[int], Folded]:
+    """For layers of (Theta_0, Theta_1, b, *message weights), memoised per graph size n: per layer
+    [Theta_0 - Theta_1/(n-1) | message weights]^T, Theta_1^T/(n-1) and b."""
+    folded: dict[int, Folded] = {}
+
+    def fold(n: int) -> Folded:
+        if n not in folded:
+            inv = 1.0 / max(n - 1, 1)
+            folded[n] = [
+                (
+                    np.ascontiguousarray(np.concatenate([w0 - inv * w1, *messages]).T),
+                    np.ascontiguousarray(w1.T * inv),
+                    b,
+                )
+                for w0, w1, b, *messages in layers
+            ]
+        return folded[n]
+
+    return fold
+
+
+def _readout(net: NodeClassifier) -> tuple[np.ndarray, float]:
+    return net.readout.weight.detach().numpy()[0].copy(), float(net.readout.bias.detach()[0])
+
+
 def numpy_sage(net: NodeClassifier) -> Forward:
     r"""``net`` as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b\big)
     """
     layers = [
-        (
-            conv.root.weight.detach().numpy().copy(),
-            conv.neighbours.weight.detach().numpy().copy(),
-            conv.root.bias.detach().numpy().copy(),
-        )
+        tuple(t.detach().numpy().copy() for t in (conv.root.weight, conv.neighbours.weight, conv.root.bias))
         for conv in net.convs
     ]
-    readout_w = net.readout.weight.detach().numpy()[0].copy()
-    readout_b = float(net.readout.bias.detach()[0])
-
-    folded: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-
-    def fold(n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per layer, for graphs of n nodes: (Theta_0 - Theta_1/(n-1))^T, Theta_1^T/(n-1), b."""
-        if n not in folded:
-            inv = 1.0 / max(n - 1, 1)
-            folded[n] = [
-                (np.ascontiguousarray((w0 - inv * w1).T), np.ascontiguousarray(w1.T * inv), b)
-                for w0, w1, b in layers
-            ]
-        return folded[n]
+    readout_w, readout_b = _readout(net)
+    fold = _folding(layers)
 
     def same_size(h: np.ndarray) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes each, ``h`` [b, n, F]."""
@@ -102,19 +114,8 @@ def numpy_stack(net: NodeClassifier) -> Forward:
         return tuple(t.detach().numpy().copy() for t in tensors)
 
     layers = [weights(conv) for conv in net.convs]
-    readout_w = net.readout.weight.detach().numpy()[0].copy()
-    readout_b = float(net.readout.bias.detach()[0])
-    folded: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-
-    def fold(n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Per layer, for graphs of n nodes: [own | under | over | ...]^T, Theta_1^T/(n-1), b."""
-        if n not in folded:
-            inv = 1.0 / max(n - 1, 1)
-            folded[n] = [
-                (np.ascontiguousarray(np.concatenate([w0 - inv * w1, *messages]).T), w1.T * inv, b)
-                for w0, w1, b, *messages in layers
-            ]
-        return folded[n]
+    readout_w, readout_b = _readout(net)
+    fold = _folding(layers)
 
     def same_size(h: np.ndarray, relations: list[np.ndarray]) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
