@@ -15,7 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from pickgraph.policy.layers import DenseRelationalConv, DenseSAGEConv, DenseStackConv
+from pickgraph.policy.layers import DenseMatchingConv, DenseRelationalConv, DenseSAGEConv, DenseStackConv
 from pickgraph.policy.network import NodeClassifier
 
 Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -95,20 +95,23 @@ def numpy_sage(net: NodeClassifier) -> Forward:
 
 
 def numpy_stack(net: NodeClassifier) -> Forward:
-    r"""``net`` of stack (or relational) layers as numpy; each layer is
+    r"""``net`` of stack (relational, matching) layers as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b
-              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4]\big)
+              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ P h \Theta_5]]\big)
 
-    with ``K`` (and ``C``) the graph's ``NodeClassifier.relations`` (computed once per call). The
+    with ``K`` (``C``, ``P``) the graph's ``NodeClassifier.relations`` (computed once per call). The
     products with ``h`` are one, with the weights side by side, folded once per graph size.
     """
 
-    def weights(conv: DenseStackConv | DenseRelationalConv) -> tuple[np.ndarray, ...]:
-        stack = conv.stack if isinstance(conv, DenseRelationalConv) else conv
-        messages = [stack.under, stack.over]
-        if isinstance(conv, DenseRelationalConv):
-            messages.append(conv.counterparts)
+    def weights(conv: DenseStackConv | DenseRelationalConv | DenseMatchingConv) -> tuple[np.ndarray, ...]:
+        """Theta_0, Theta_1, b, then the message weights in the order of ``net.relations``."""
+        extra = [conv.peers] if isinstance(conv, DenseMatchingConv) else []
+        typed = conv.relational if isinstance(conv, DenseMatchingConv) else conv
+        if isinstance(typed, DenseRelationalConv):
+            extra.insert(0, typed.counterparts)
+        stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed
+        messages = [stack.under, stack.over, *extra]
         sage = stack.sage
         tensors = (sage.root.weight, sage.neighbours.weight, sage.root.bias, *(m.weight for m in messages))
         return tuple(t.detach().numpy().copy() for t in tensors)
@@ -159,6 +162,6 @@ def inference(net: NodeClassifier) -> Forward:
     net.eval()
     if all(isinstance(c, DenseSAGEConv) for c in net.convs):
         return numpy_sage(net)
-    if all(isinstance(c, DenseStackConv | DenseRelationalConv) for c in net.convs):
+    if all(isinstance(c, DenseStackConv | DenseRelationalConv | DenseMatchingConv) for c in net.convs):
         return numpy_stack(net)
     return torch_forward(net)

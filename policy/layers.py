@@ -156,9 +156,52 @@ class DenseRelationalConv(nn.Module):
         return self.stack(h, mask, under) + pairs @ self.counterparts(h)
 
 
+def peers(object_types: torch.Tensor, goal_types: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    r"""Row-normalised "j is a peer of i" weights [B, M, M]: the other nodes of i's type and kind
+    (an object's other objects of its type, a goal's other goals of its type).
+
+    .. math:: P_{ij} = \frac{[t_i = t_j,\ \text{one kind},\ j \ne i]}{\sum_k [t_i = t_k, \dots]}
+    """
+    same = object_types @ object_types.transpose(1, 2) + goal_types @ goal_types.transpose(1, 2)
+    n = mask.shape[1]
+    same = same * mask.unsqueeze(1) * mask.unsqueeze(2) * (1 - torch.eye(n, device=mask.device))
+    return same / same.sum(dim=2, keepdim=True).clamp(min=1.0)
+
+
+class DenseMatchingConv(nn.Module):
+    r"""The relational convolution plus the mean over each node's peers (past the paper).
+
+    .. math::
+        h_i' = \mathrm{relational}(h)_i + \Theta_5 \sum_j P_{ij} h_j
+
+    with ``P`` from :func:`peers`. Why: GNN_goal chooses among the open goals of one type, and
+    GNN_obj among the cubes of one type; each needs to weigh a candidate against the others like it.
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under, counterparts and peers [B, M, M]
+        -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.relational = DenseRelationalConv(in_features, out_features)
+        self.peers = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(
+        self,
+        h: torch.Tensor,
+        mask: torch.Tensor,
+        under: torch.Tensor,
+        pairs: torch.Tensor,
+        like: torch.Tensor,
+    ) -> torch.Tensor:
+        return self.relational(h, mask, under, pairs) + like @ self.peers(h)
+
+
 CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "sage": DenseSAGEConv,
     "gat": DenseGATConv,
     "stack": DenseStackConv,
     "relational": DenseRelationalConv,
+    "matching": DenseMatchingConv,
 }

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from pickgraph.policy.features import POSITION, feature_size, reachable_column
-from pickgraph.policy.layers import CONVOLUTIONS, counterparts, vertical_neighbours
+from pickgraph.policy.layers import CONVOLUTIONS, counterparts, peers, vertical_neighbours
 from pickgraph.proto.world import CUBE_EDGE_M
 
 
@@ -20,10 +20,11 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack", "relational"] = Field(
+    conv: Literal["sage", "gat", "stack", "relational", "matching"] = Field(
         "sage",
         description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
-        "relational: stack with the mean over the nodes of the same type and the other kind",
+        "relational: stack with the mean over the nodes of the same type and the other kind; "
+        "matching: relational with the mean over the other nodes of the same type and kind",
     )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
@@ -43,8 +44,9 @@ class NodeClassifier(nn.Module):
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
-        self.stacked = config.conv in ("stack", "relational")
-        self.typed = config.conv == "relational"
+        self.stacked = config.conv in ("stack", "relational", "matching")
+        self.typed = config.conv in ("relational", "matching")
+        self.peered = config.conv == "matching"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -68,6 +70,8 @@ class NodeClassifier(nn.Module):
         if self.typed:
             n = self.n_types
             out.append(counterparts(x[..., :n], x[..., n : 2 * n], mask))
+        if self.peered:
+            out.append(peers(x[..., :n], x[..., n : 2 * n], mask))
         return tuple(out)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -88,9 +92,13 @@ class TwoGNNPolicy(nn.Module):
         self.gnn_goal = NodeClassifier(config)
 
 
-WIDER = {"sage": ("stack", "relational"), "stack": ("relational",)}
+WIDER = {
+    "sage": ("stack", "relational", "matching"),
+    "stack": ("relational", "matching"),
+    "relational": ("matching",),
+}
 """Architectures a model's weights can start: each adds weight matrices to the one before it."""
-ADDED = (".under.", ".over.", ".counterparts.")
+ADDED = (".under.", ".over.", ".counterparts.", ".peers.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:
@@ -107,7 +115,7 @@ def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torc
         )
 
     def core(name: str) -> str:  # the name without the wrapping layers' parts
-        return name.replace(".stack.", ".").replace(".sage.", ".")
+        return name.replace(".relational.", ".").replace(".stack.", ".").replace(".sage.", ".")
 
     known = {core(name): value for name, value in weights.items()}
     return {

@@ -9,7 +9,7 @@ import torch
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import POSITION, encode
 from pickgraph.policy.generator import demonstrate
-from pickgraph.policy.layers import DenseStackConv, counterparts, vertical_neighbours
+from pickgraph.policy.layers import DenseStackConv, counterparts, peers, vertical_neighbours
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
@@ -75,6 +75,9 @@ def test_counterparts_are_the_nodes_of_the_same_type_and_the_other_kind():
     assert torch.equal(pairs[o0], torch.eye(6)[g1])  # its one goal of type 0
     assert torch.allclose(pairs[o1], (torch.eye(6)[g0] + torch.eye(6)[g2]) / 2)
     assert torch.allclose(pairs[g2], (torch.eye(6)[o1] + torch.eye(6)[o2]) / 2)
+    like = peers(x[..., :2], x[..., 2:4], torch.ones(1, 6))[0]
+    assert torch.equal(like[o0], torch.zeros(6))  # the only object of type 0
+    assert torch.equal(like[o1], torch.eye(6)[o2]) and torch.equal(like[g0], torch.eye(6)[g2])
 
 
 @pytest.mark.parametrize(
@@ -164,14 +167,14 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", ["stack", "relational"])
+@pytest.mark.parametrize("conv", ["stack", "relational", "matching"])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
     torch.manual_seed(0)
     net = TwoGNNPolicy(PolicyConfig(n_types=4, conv=conv, layers=3, hidden=16)).gnn_obj.eval()
     for name, weight in net.named_parameters():  # make the relations matter as much as the rest
-        if any(part in name for part in (".under.", ".over.", ".counterparts.")):
+        if any(part in name for part in (".under.", ".over.", ".counterparts.", ".peers.")):
             torch.nn.init.normal_(weight)
     rng = np.random.default_rng(0)
     scenes = [sample_task(TEST, rng, n) for n in (18, 18, 7)]
