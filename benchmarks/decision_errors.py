@@ -23,7 +23,7 @@ def main() -> None:
     from pickgraph.policy.experiments_scenarios import any_scenario
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
-    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.training import good_moves_of
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -40,10 +40,9 @@ def main() -> None:
     steps = [s for _ in range(args.runs) for s in demonstrate(chosen.draw(rng), rng)]
     decisions = decide_all(planner, [s.scene for s in steps], guard=False)
     kinds: Counter[str] = Counter()
-    for step, d in zip(steps, decisions, strict=True):
+    for step, d, good in zip(steps, decisions, good_moves_of(steps), strict=True):
         obj, goal = move_indices(step.scene, d.object.id, d.goal.id)
         if step.state.is_valid(obj, goal):
-            good = Feasibility(step.state.layout).good_moves(step.state)
             if (obj, goal) in good:
                 continue
             if any(o == obj for o, _ in good):

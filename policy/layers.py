@@ -2,7 +2,9 @@
 
 A batch is ``h`` [B, M, F] with a node mask [B, M] (1 for real nodes, 0 for padding); every
 real node is a neighbour of every other real node (the paper's fully connected scene graph).
-``DenseStackConv`` adds, past the paper, messages from the cubes directly under and over a node.
+Past the paper, ``DenseStackConv``, ``DenseRelationalConv`` and ``DenseMatchingConv`` add messages
+along relations computed once per graph ([B, M, M]: the cube under and over a node, its
+counterparts, its peers).
 """
 
 from __future__ import annotations

@@ -76,9 +76,9 @@ class NodeClassifier(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Logits [B, M] for features [B, M, 2N+9] and node mask [B, M]."""
-        h = x
+        h, relations = x, self.relations(x, mask)
         for conv in self.convs:
-            h = torch.relu(conv(h, mask, *self.relations(x, mask)))
+            h = torch.relu(conv(h, mask, *relations))
         return self.readout(h).squeeze(-1)
 
 

@@ -206,11 +206,29 @@ def _same_type_goals(state: TaskState, obj: int) -> list[int]:
     return [g for g in state.open_goals() if state.layout.goal_types[g] == obj_type]
 
 
-def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Batchable:
+Moves = list[tuple[int, int]]
+
+
+def good_moves_of(steps: list[Step]) -> list[Moves]:
+    """Each step's good moves, with one search per run of steps that share a layout (a
+    demonstration), so that its memo serves all of them."""
+    out: list[Moves] = []
+    search: Feasibility | None = None
+    for k, step in enumerate(steps):
+        if search is None or step.state.layout is not steps[k - 1].state.layout:
+            search = Feasibility(step.state.layout)
+        out.append(search.good_moves(step.state))
+    return out
+
+
+def encode_steps(
+    steps: list[Step], n_types: int, targets: str = "paper", good: list[Moves] | None = None
+) -> Batchable:
     """The training tensors of demonstration steps, with the ``paper``, ``good`` or ``expert``
-    targets (the module's docstring)."""
+    targets (the module's docstring); ``good`` is ``good_moves_of(steps)`` where already known."""
     size = max(len(s.scene) for s in steps)
-    search: Feasibility | None = None  # one per demonstration: its steps share a layout
+    if targets == "good" and good is None:
+        good = good_moves_of(steps)
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
     x_goal = np.zeros_like(x_obj)
@@ -225,12 +243,10 @@ def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Bat
         x_goal[k, :m] = mark_chosen(features, n_o, step.object, n_types)
         mask[k, :m] = 1.0
         is_object[k, :n_o] = 1.0
-        if targets == "good":
-            if search is None or k == 0 or step.state.layout is not steps[k - 1].state.layout:
-                search = Feasibility(step.state.layout)
-            good = search.good_moves(step.state)
-            y_obj[k, [o for o, _ in good] + [n_o + g for _, g in good]] = 1.0
-            y_goal[k, [step.object, *(n_o + g for o, g in good if o == step.object)]] = 1.0
+        if good is not None:
+            moves = good[k]
+            y_obj[k, [o for o, _ in moves] + [n_o + g for _, g in moves]] = 1.0
+            y_goal[k, [step.object, *(n_o + g for o, g in moves if o == step.object)]] = 1.0
             continue
         y_obj[k, [step.object, n_o + step.goal]] = 1.0
         goals = [step.goal] if targets == "expert" else _same_type_goals(step.state, step.object)
@@ -238,24 +254,24 @@ def encode_steps(steps: list[Step], n_types: int, targets: str = "paper") -> Bat
     return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
 
 
-def other_choices(steps: list[Step], data: Batchable, n_types: int, targets: str = "paper") -> Graphs:
+def other_choices(
+    steps: list[Step], data: Batchable, n_types: int, targets: str = "paper", good: list[Moves] | None = None
+) -> Graphs:
     """GNN_goal's graphs for every reachable object but the expert's, each marked chosen in turn,
     with the paper's targets (that object and its open goals of its type) or the good ones (that
     object and its good goals; objects without a good move are left out); ``data`` is
-    ``encode_steps(steps)``, whose features are reused."""
+    ``encode_steps(steps)``, whose features are reused, and ``good`` ``good_moves_of(steps)``."""
     column = reachable_column(n_types)
     rows: list[tuple[int, int, list[int]]] = []  # (step, object, the goals its targets mark)
-    search: Feasibility | None = None
+    if targets != "paper" and good is None:
+        good = good_moves_of(steps)
     for k, step in enumerate(steps):
         reachable = data.x_obj[k, : step.scene.n_objects, column].nonzero().flatten().tolist()
         others = [obj for obj in reachable if obj != step.object]
-        if targets == "paper":
+        if good is None:
             rows += [(k, obj, _same_type_goals(step.state, obj)) for obj in others]
             continue
-        if search is None or step.state.layout is not steps[k - 1].state.layout:
-            search = Feasibility(step.state.layout)
-        good = search.good_moves(step.state)
-        marked = [(k, obj, [g for o, g in good if o == obj]) for obj in others]
+        marked = [(k, obj, [g for o, g in good[k] if o == obj]) for obj in others]
         rows += [row for row in marked if row[2]]
     index = torch.tensor([k for k, _, _ in rows], dtype=torch.long)
     x, mask = data.x_obj[index].clone(), data.mask[index]
@@ -278,14 +294,12 @@ def masked_argmax(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def good_pairs(steps: list[Step], size: int) -> torch.Tensor:
-    """[S, size, size] bool: ``[k, o, n_o + g]`` when (o, g) is a good move of step k's state."""
+def good_pairs(steps: list[Step], size: int, good: list[Moves] | None = None) -> torch.Tensor:
+    """[S, size, size] bool: ``[k, o, n_o + g]`` when (o, g) is a good move of step k's state;
+    ``good`` is ``good_moves_of(steps)`` where already known."""
     out = torch.zeros((len(steps), size, size), dtype=torch.bool)
-    search: Feasibility | None = None
-    for k, step in enumerate(steps):
-        if search is None or step.state.layout is not steps[k - 1].state.layout:
-            search = Feasibility(step.state.layout)
-        for o, g in search.good_moves(step.state):
+    for k, (step, moves) in enumerate(zip(steps, good or good_moves_of(steps), strict=True)):
+        for o, g in moves:
             out[k, o, step.scene.n_objects + g] = True
     return out
 
@@ -428,11 +442,15 @@ def train(
         data = config.data
         val_demos = [demonstrate(data.draw(spec, rng, k), rng, data.expert) for k in range(n_val)]
     val_steps = [s for d in val_demos for s in d]
-    train_data = encode_steps(train_steps, n_types, config.targets)
-    val_data = encode_steps(val_steps, n_types, config.targets) if val_steps else None
+    # The searches for good moves run once per state: targets, other choices and scores share them.
+    train_good = good_moves_of(train_steps) if config.targets == "good" else None
+    val_wants_good = config.targets == "good" or config.select != "valid"
+    val_good = good_moves_of(val_steps) if val_steps and val_wants_good else None
+    train_data = encode_steps(train_steps, n_types, config.targets, train_good)
+    val_data = encode_steps(val_steps, n_types, config.targets, val_good) if val_steps else None
     scored = val_data if val_data is not None else train_data
-    scored_steps = val_steps if val_data is not None else train_steps
-    good = good_pairs(scored_steps, scored.x_obj.shape[1]) if config.select != "valid" else None
+    scored_steps, scored_good = (val_steps, val_good) if val_data is not None else (train_steps, train_good)
+    good = good_pairs(scored_steps, scored.x_obj.shape[1], scored_good) if config.select != "valid" else None
 
     def score(policy: TwoGNNPolicy) -> float:
         policy.eval()
@@ -452,7 +470,7 @@ def train(
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     goal_graphs = train_data.goal_graphs()
     if config.goal_choices == "every":
-        others = other_choices(train_steps, train_data, n_types, config.targets)
+        others = other_choices(train_steps, train_data, n_types, config.targets, train_good)
         goal_graphs = Graphs.cat([goal_graphs, others])
     obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
     goal_part = ("goal", policy.gnn_goal, goal_graphs)
