@@ -3,9 +3,9 @@
 A decision is two forward passes over one small graph (18 objects: 36 nodes, 8 layers of 100
 units); at that size torch's per-call overhead outweighs the arithmetic. numpy runs the SAGE layer
 (see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
-size, so graphs of one size share one matrix product per layer; the stack and relational layers
-(see ``layers``) are that plus a product with each of the graph's relation matrices. GAT layers are
-left to torch.
+size, so graphs of one size share one matrix product per layer; the stack, relational and matching
+layers (see ``layers``) are that plus a product with each of the graph's relation matrices. GAT layers
+are left to torch.
 """
 
 from __future__ import annotations
