@@ -4,19 +4,30 @@ A decision is two forward passes over one small graph (18 objects: 36 nodes, 8 l
 units); at that size torch's per-call overhead outweighs the arithmetic. numpy runs the SAGE layer
 (see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
 size, so graphs of one size share one matrix product per layer; the stack, relational and matching
-layers (see ``layers``) are that plus a product with each of the graph's relation matrices. GAT layers
+layers (see ``layers``) are that plus a product with each of the graph's relation matrices, the
+extremal layer plus a maximum per type. GAT layers
 are left to torch.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TypeAlias
 
 import numpy as np
 import torch
 
-from pickgraph.policy.layers import DenseMatchingConv, DenseRelationalConv, DenseSAGEConv, DenseStackConv
+from pickgraph.policy.layers import (
+    DenseExtremalConv,
+    DenseMatchingConv,
+    DenseRelationalConv,
+    DenseSAGEConv,
+    DenseStackConv,
+)
 from pickgraph.policy.network import NodeClassifier
+
+Stacked: TypeAlias = DenseStackConv | DenseRelationalConv | DenseMatchingConv | DenseExtremalConv
+"""The layers ``numpy_stack`` runs."""
 
 Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """Features [B, M, F] and node mask [B, M] (float32) to logits [B, M]."""
@@ -95,19 +106,22 @@ def numpy_sage(net: NodeClassifier) -> Forward:
 
 
 def numpy_stack(net: NodeClassifier) -> Forward:
-    r"""``net`` of stack (relational, matching) layers as numpy; each layer is
+    r"""``net`` of stack (relational, matching, extremal) layers as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b
-              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ P h \Theta_5]]\big)
+              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ P h \Theta_5]]
+              \; [+ \max_C(h)\, \Theta_5]\big)
 
     with ``K`` (``C``, ``P``) the graph's ``NodeClassifier.relations`` (computed once per call). The
-    products with ``h`` are one, with the weights side by side, folded once per graph size.
+    products with ``h`` are one, with the weights side by side, folded once per graph size; the
+    extremal layer's maximum over counterparts is taken per type (a handful of small maxima, not the
+    [n, n, F] masked one of ``layers.counterpart_max``).
     """
 
-    def weights(conv: DenseStackConv | DenseRelationalConv | DenseMatchingConv) -> tuple[np.ndarray, ...]:
+    def weights(conv: Stacked) -> tuple[np.ndarray, ...]:
         """Theta_0, Theta_1, b, then the message weights in the order of ``net.relations``."""
         extra = [conv.peers] if isinstance(conv, DenseMatchingConv) else []
-        typed = conv.relational if isinstance(conv, DenseMatchingConv) else conv
+        typed: Stacked = conv.relational if isinstance(conv, DenseMatchingConv | DenseExtremalConv) else conv
         if isinstance(typed, DenseRelationalConv):
             extra.insert(0, typed.counterparts)
         stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed
@@ -117,18 +131,27 @@ def numpy_stack(net: NodeClassifier) -> Forward:
         return tuple(t.detach().numpy().copy() for t in tensors)
 
     layers = [weights(conv) for conv in net.convs]
+    extremes = [
+        conv.extremes.weight.detach().numpy().T.copy() if isinstance(conv, DenseExtremalConv) else None
+        for conv in net.convs
+    ]
     readout_w, readout_b = _readout(net)
     fold = _folding(layers)
+    n_types = net.n_types
 
-    def same_size(h: np.ndarray, relations: list[np.ndarray]) -> np.ndarray:
+    def same_size(h: np.ndarray, relations: list[np.ndarray], groups: list[np.ndarray]) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
-        in the order of the layers' message weights."""
-        for weights, neighbours, bias in fold(h.shape[1]):
+        in the order of the layers' message weights; ``groups`` one [b, n] 0/1 array per type and
+        kind, objects first (the extremal layers' maxima)."""
+        for (weights, neighbours, bias), extreme in zip(fold(h.shape[1]), extremes, strict=True):
             hidden = bias.shape[0]
+            top = None if extreme is None else _counterpart_max(h, groups, n_types) @ extreme
             parts = h @ weights  # [b, n, (1 + relations) H]: own, and the messages before weighting
             h = parts[..., :hidden] + (h.sum(axis=1) @ neighbours + bias)[:, None, :]
             for k, relation in enumerate(relations, 1):
                 h += relation @ parts[..., k * hidden : (k + 1) * hidden]
+            if top is not None:
+                h += top
             np.maximum(h, 0.0, out=h)
         return h @ readout_w + readout_b
 
@@ -143,10 +166,25 @@ def numpy_stack(net: NodeClassifier) -> Forward:
                 under, *others = (
                     r.numpy() for r in net.relations(torch.from_numpy(h), torch.ones(len(rows), n))
                 )
-            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *others])
+            groups = [h[..., t] > 0.5 for t in range(2 * n_types)]
+            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *others], groups)
         return out
 
     return forward
+
+
+def _counterpart_max(h: np.ndarray, groups: list[np.ndarray], n_types: int) -> np.ndarray:
+    """``layers.counterpart_max`` by type: each object gets the maximum over its type's goals, each
+    goal over its type's objects; ``groups[t]`` marks the objects of type t, ``groups[N + t]`` the
+    goals."""
+    out = np.zeros_like(h)
+    for t in range(n_types):
+        objects, goals = groups[t], groups[n_types + t]
+        for b in range(h.shape[0]):
+            if objects[b].any() and goals[b].any():
+                out[b, objects[b]] = h[b, goals[b]].max(axis=0)
+                out[b, goals[b]] = h[b, objects[b]].max(axis=0)
+    return out
 
 
 def torch_forward(net: NodeClassifier) -> Forward:
@@ -162,6 +200,6 @@ def inference(net: NodeClassifier) -> Forward:
     net.eval()
     if all(isinstance(c, DenseSAGEConv) for c in net.convs):
         return numpy_sage(net)
-    if all(isinstance(c, DenseStackConv | DenseRelationalConv | DenseMatchingConv) for c in net.convs):
+    if all(isinstance(c, Stacked) for c in net.convs):
         return numpy_stack(net)
     return torch_forward(net)

@@ -2,9 +2,9 @@
 
 A batch is ``h`` [B, M, F] with a node mask [B, M] (1 for real nodes, 0 for padding); every
 real node is a neighbour of every other real node (the paper's fully connected scene graph).
-Past the paper, ``DenseStackConv``, ``DenseRelationalConv`` and ``DenseMatchingConv`` add messages
-along relations computed once per graph ([B, M, M]: the cube under and over a node, its
-counterparts, its peers).
+Past the paper, ``DenseStackConv``, ``DenseRelationalConv``, ``DenseMatchingConv`` and
+``DenseExtremalConv`` add messages along relations computed once per graph ([B, M, M]: the cube
+under and over a node, its counterparts, its peers), the last one their maximum, not their mean.
 """
 
 from __future__ import annotations
@@ -200,10 +200,48 @@ class DenseMatchingConv(nn.Module):
         return self.relational(h, mask, under, pairs) + like @ self.peers(h)
 
 
+def counterpart_max(h: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
+    r"""The channel-wise maximum over each node's counterparts [B, M, F], 0 where a node has none:
+
+    .. math:: (\max_{j: C_{ij} > 0} h_j)_f
+
+    from ``h`` [B, M, F] and the counterpart weights ``pairs`` [B, M, M] of :func:`counterparts`.
+    """
+    masked = h.unsqueeze(1).masked_fill(~(pairs > 0).unsqueeze(-1), float("-inf"))
+    best = masked.amax(dim=2)
+    return torch.where(torch.isinf(best), torch.zeros_like(best), best)
+
+
+class DenseExtremalConv(nn.Module):
+    r"""The relational convolution plus the maximum over each node's counterparts (past the paper).
+
+    .. math::
+        h_i' = \mathrm{relational}(h)_i + \Theta_5 \max_{j: C_{ij} > 0} h_j
+
+    with the maximum channel-wise (:func:`counterpart_max`). Why: a move is good when *some* open
+    goal of the cube's type keeps the task finishable, an existence; the mean over a type's goals
+    dilutes the one open goal among four to six closed ones, the maximum keeps it.
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under and counterparts [B, M, M] -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.relational = DenseRelationalConv(in_features, out_features)
+        self.extremes = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(
+        self, h: torch.Tensor, mask: torch.Tensor, under: torch.Tensor, pairs: torch.Tensor
+    ) -> torch.Tensor:
+        return self.relational(h, mask, under, pairs) + self.extremes(counterpart_max(h, pairs))
+
+
 CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "sage": DenseSAGEConv,
     "gat": DenseGATConv,
     "stack": DenseStackConv,
     "relational": DenseRelationalConv,
     "matching": DenseMatchingConv,
+    "extremal": DenseExtremalConv,
 }

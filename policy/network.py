@@ -20,11 +20,12 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack", "relational", "matching"] = Field(
+    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal"] = Field(
         "sage",
         description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
         "relational: stack with the mean over the nodes of the same type and the other kind; "
-        "matching: relational with the mean over the other nodes of the same type and kind",
+        "matching: relational with the mean over the other nodes of the same type and kind; "
+        "extremal: relational with the maximum over the nodes of the same type and the other kind",
     )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
@@ -44,8 +45,8 @@ class NodeClassifier(nn.Module):
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
-        self.stacked = config.conv in ("stack", "relational", "matching")
-        self.typed = config.conv in ("relational", "matching")
+        self.stacked = config.conv in ("stack", "relational", "matching", "extremal")
+        self.typed = config.conv in ("relational", "matching", "extremal")
         self.peered = config.conv == "matching"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
@@ -93,12 +94,12 @@ class TwoGNNPolicy(nn.Module):
 
 
 WIDER = {
-    "sage": ("stack", "relational", "matching"),
-    "stack": ("relational", "matching"),
-    "relational": ("matching",),
+    "sage": ("stack", "relational", "matching", "extremal"),
+    "stack": ("relational", "matching", "extremal"),
+    "relational": ("matching", "extremal"),
 }
 """Architectures a model's weights can start: each adds weight matrices to the one before it."""
-ADDED = (".under.", ".over.", ".counterparts.", ".peers.")
+ADDED = (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:

@@ -9,7 +9,13 @@ import torch
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import POSITION, encode
 from pickgraph.policy.generator import demonstrate
-from pickgraph.policy.layers import DenseStackConv, counterparts, peers, vertical_neighbours
+from pickgraph.policy.layers import (
+    DenseStackConv,
+    counterpart_max,
+    counterparts,
+    peers,
+    vertical_neighbours,
+)
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
@@ -80,14 +86,31 @@ def test_counterparts_are_the_nodes_of_the_same_type_and_the_other_kind():
     assert torch.equal(like[o1], torch.eye(6)[o2]) and torch.equal(like[g0], torch.eye(6)[g2])
 
 
+def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
+    scene = stacks([[0, 1], [1]], [[1, 0], [1]])  # objects o0:0 o1:1 o2:1, goals g0:1 g1:0 g2:1
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 2))[None]
+    pairs = counterparts(x[..., :2], x[..., 2:4], torch.ones(1, 6))
+    h = torch.tensor([[[1.0, -5.0], [2.0, 0.0], [3.0, 1.0], [4.0, -1.0], [5.0, 2.0], [6.0, -3.0]]])
+    top = counterpart_max(h, pairs)[0]
+    o0, o1, _, _, g1, g2 = range(6)
+    assert torch.equal(top[o0], h[0, g1])  # its one goal
+    assert torch.equal(top[o1], torch.tensor([6.0, -1.0]))  # channel-wise over g0 and g2
+    assert torch.equal(top[g2], torch.tensor([3.0, 1.0]))  # over o1 and o2
+    lone = stacks([[0]], [[1]])  # no goal of the object's type: nothing, not -inf
+    x = torch.from_numpy(encode(lone, TaskState.of(lone), 2))[None]
+    pairs = counterparts(x[..., :2], x[..., 2:4], torch.ones(1, 2))
+    assert torch.equal(counterpart_max(-torch.ones(1, 2, 3), pairs), torch.zeros(1, 2, 3))
+
+
 @pytest.mark.parametrize(
-    ("narrow", "wide"), [("sage", "stack"), ("sage", "relational"), ("stack", "relational")]
+    ("narrow", "wide"),
+    [("sage", "stack"), ("sage", "relational"), ("stack", "relational"), ("relational", "extremal")],
 )
 def test_a_wider_policy_starts_from_a_narrower_ones_decisions(narrow, wide, tmp_path):
     torch.manual_seed(0)
     start = TwoGNNPolicy(PolicyConfig(n_types=3, conv=narrow, layers=2, hidden=16)).eval()
     for name, weight in start.named_parameters():  # a trained stack policy's under/over are not zero
-        if ".under." in name or ".over." in name:
+        if any(part in name for part in (".under.", ".over.", ".counterparts.")):
             torch.nn.init.normal_(weight)
     config = PolicyConfig(n_types=3, conv=wide, layers=2, hidden=16)
     policy = TwoGNNPolicy(config)
@@ -167,14 +190,14 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", ["stack", "relational", "matching"])
+@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal"])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
     torch.manual_seed(0)
     net = TwoGNNPolicy(PolicyConfig(n_types=4, conv=conv, layers=3, hidden=16)).gnn_obj.eval()
     for name, weight in net.named_parameters():  # make the relations matter as much as the rest
-        if any(part in name for part in (".under.", ".over.", ".counterparts.", ".peers.")):
+        if any(part in name for part in (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.")):
             torch.nn.init.normal_(weight)
     rng = np.random.default_rng(0)
     scenes = [sample_task(TEST, rng, n) for n in (18, 18, 7)]
