@@ -480,9 +480,9 @@ def train(
         groups = [[obj_part], [goal_part]]
     else:  # the paper's: one batch of states trains both
         groups = [[obj_part, goal_part]]
-    best_acc, best_epoch, best_state = -1.0, 0, None
+    best_acc, best_epoch, best_state, start_acc = -1.0, 0, None, None
     if initial is not None or config.init is not None:  # fine-tuning must not end worse than it began
-        best_acc = score(policy)
+        best_acc = start_acc = score(policy)
         best_state = {k: v.clone() for k, v in policy.state_dict().items()}
     history: list[dict[str, float]] = []
     started = time.perf_counter()
@@ -516,6 +516,7 @@ def train(
         "epochs_run": len(history),
         "best_epoch": best_epoch,
         "validation_accuracy": best_acc,
+        "start_validation_accuracy": start_acc,
         "train_states": len(train_data),
         "goal_graphs": len(goal_graphs),
         "validation_states": len(val_data) if val_data is not None else 0,

@@ -131,6 +131,11 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"stage {number}: best validation accuracy {summary['validation_accuracy']:.4f} at epoch "
             f"{summary['best_epoch']} ({summary['epochs_run']} epochs, {summary['seconds']} s)"
+            + (
+                f"; the start scored {summary['start_validation_accuracy']:.4f}"
+                if summary["start_validation_accuracy"] is not None
+                else ""
+            )
         )
     assert policy is not None
     weights = checkpoint.save(args.out, policy, {"train": plan, "training": summary})
