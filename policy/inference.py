@@ -139,13 +139,15 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     fold = _folding(layers)
     n_types = net.n_types
 
-    def same_size(h: np.ndarray, relations: list[np.ndarray], groups: list[np.ndarray]) -> np.ndarray:
+    def same_size(
+        h: np.ndarray, relations: list[np.ndarray], groups: tuple[np.ndarray, np.ndarray]
+    ) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
-        in the order of the layers' message weights; ``groups`` one [b, n] 0/1 array per type and
-        kind, objects first (the extremal layers' maxima)."""
+        in the order of the layers' message weights; ``groups`` the nodes' kinds and partners
+        (``_counterpart_max``)."""
         for (weights, neighbours, bias), extreme in zip(fold(h.shape[1]), extremes, strict=True):
             hidden = bias.shape[0]
-            top = None if extreme is None else _counterpart_max(h, groups, n_types) @ extreme
+            top = None if extreme is None else _counterpart_max(h, *groups) @ extreme
             parts = h @ weights  # [b, n, (1 + relations) H]: own, and the messages before weighting
             h = parts[..., :hidden] + (h.sum(axis=1) @ neighbours + bias)[:, None, :]
             for k, relation in enumerate(relations, 1):
@@ -166,25 +168,22 @@ def numpy_stack(net: NodeClassifier) -> Forward:
                 under, *others = (
                     r.numpy() for r in net.relations(torch.from_numpy(h), torch.ones(len(rows), n))
                 )
-            groups = [h[..., t] > 0.5 for t in range(2 * n_types)]
+            kinds = h[..., : 2 * n_types] > 0.5
+            partners = np.concatenate([kinds[..., n_types:], kinds[..., :n_types]], axis=-1)
+            groups = (kinds, partners.astype(h.dtype))
             out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *others], groups)
         return out
 
     return forward
 
 
-def _counterpart_max(h: np.ndarray, groups: list[np.ndarray], n_types: int) -> np.ndarray:
-    """``layers.counterpart_max`` by type: each object gets the maximum over its type's goals, each
-    goal over its type's objects; ``groups[t]`` marks the objects of type t, ``groups[N + t]`` the
-    goals."""
-    out = np.zeros_like(h)
-    for t in range(n_types):
-        objects, goals = groups[t], groups[n_types + t]
-        for b in range(h.shape[0]):
-            if objects[b].any() and goals[b].any():
-                out[b, objects[b]] = h[b, goals[b]].max(axis=0)
-                out[b, goals[b]] = h[b, objects[b]].max(axis=0)
-    return out
+def _counterpart_max(h: np.ndarray, kinds: np.ndarray, partners: np.ndarray) -> np.ndarray:
+    """``layers.counterpart_max`` by type and kind: the maximum over each of the 2N groups of nodes
+    (``kinds`` [b, n, 2N], the one-hot object then goal types), then to each node its counterparts'
+    group's (``partners`` [b, n, 2N], the same one-hots with the kinds swapped); 0 for none."""
+    grouped = np.where(kinds.transpose(0, 2, 1)[..., None], h[:, None], -np.inf).max(axis=2)
+    grouped[np.isinf(grouped)] = 0.0
+    return partners @ grouped
 
 
 def torch_forward(net: NodeClassifier) -> Forward:
