@@ -137,14 +137,12 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     ]
     readout_w, readout_b = _readout(net)
     fold = _folding(layers)
-    n_types = net.n_types
+    extremal = any(e is not None for e in extremes)
 
-    def same_size(
-        h: np.ndarray, relations: list[np.ndarray], groups: tuple[np.ndarray, np.ndarray]
-    ) -> np.ndarray:
+    def same_size(h: np.ndarray, relations: list[np.ndarray], groups: tuple[np.ndarray, ...]) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
-        in the order of the layers' message weights; ``groups`` the nodes' kinds and partners
-        (``_counterpart_max``)."""
+        in the order of the layers' message weights; ``groups`` the extremal layers' kinds and
+        partners (``layers.type_groups``)."""
         for (weights, neighbours, bias), extreme in zip(fold(h.shape[1]), extremes, strict=True):
             hidden = bias.shape[0]
             top = None if extreme is None else _counterpart_max(h, *groups) @ extreme
@@ -168,19 +166,16 @@ def numpy_stack(net: NodeClassifier) -> Forward:
                 under, *others = (
                     r.numpy() for r in net.relations(torch.from_numpy(h), torch.ones(len(rows), n))
                 )
-            kinds = h[..., : 2 * n_types] > 0.5
-            partners = np.concatenate([kinds[..., n_types:], kinds[..., :n_types]], axis=-1)
-            groups = (kinds, partners.astype(h.dtype))
-            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *others], groups)
+            groups = tuple(others[-2:]) if extremal else ()
+            matrices = others[:-2] if extremal else others
+            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *matrices], groups)
         return out
 
     return forward
 
 
 def _counterpart_max(h: np.ndarray, kinds: np.ndarray, partners: np.ndarray) -> np.ndarray:
-    """``layers.counterpart_max`` by type and kind: the maximum over each of the 2N groups of nodes
-    (``kinds`` [b, n, 2N], the one-hot object then goal types), then to each node its counterparts'
-    group's (``partners`` [b, n, 2N], the same one-hots with the kinds swapped); 0 for none."""
+    """``layers.counterpart_max`` in numpy (``kinds``, ``partners``: ``layers.type_groups``)."""
     grouped = np.where(kinds.transpose(0, 2, 1)[..., None], h[:, None], -np.inf).max(axis=2)
     grouped[np.isinf(grouped)] = 0.0
     return partners @ grouped

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from pickgraph.policy.features import POSITION, feature_size, reachable_column
-from pickgraph.policy.layers import CONVOLUTIONS, counterparts, peers, vertical_neighbours
+from pickgraph.policy.layers import CONVOLUTIONS, counterparts, peers, type_groups, vertical_neighbours
 from pickgraph.proto.world import CUBE_EDGE_M
 
 
@@ -48,6 +48,7 @@ class NodeClassifier(nn.Module):
         self.stacked = config.conv in ("stack", "relational", "matching", "extremal")
         self.typed = config.conv in ("relational", "matching", "extremal")
         self.peered = config.conv == "matching"
+        self.extremal = config.conv == "extremal"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -64,7 +65,8 @@ class NodeClassifier(nn.Module):
                 weight.register_hook(lambda grad, keep=keep: grad * keep)
 
     def relations(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The [B, M, M] weights the layers take beside ``h``: none for sage and gat."""
+        """The [B, M, M] weights the layers take beside ``h`` (none for sage and gat), then for the
+        extremal layer the type groups [B, M, 2N]."""
         out = []
         if self.stacked:  # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
             out.append(vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M))
@@ -73,6 +75,11 @@ class NodeClassifier(nn.Module):
             out.append(counterparts(x[..., :n], x[..., n : 2 * n], mask))
         if self.peered:
             out.append(peers(x[..., :n], x[..., n : 2 * n], mask))
+        if self.extremal:
+            kinds, partners = type_groups(
+                x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
+            )
+            out += [kinds, partners]
         return tuple(out)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

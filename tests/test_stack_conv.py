@@ -14,6 +14,7 @@ from pickgraph.policy.layers import (
     counterpart_max,
     counterparts,
     peers,
+    type_groups,
     vertical_neighbours,
 )
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
@@ -89,17 +90,17 @@ def test_counterparts_are_the_nodes_of_the_same_type_and_the_other_kind():
 def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
     scene = stacks([[0, 1], [1]], [[1, 0], [1]])  # objects o0:0 o1:1 o2:1, goals g0:1 g1:0 g2:1
     x = torch.from_numpy(encode(scene, TaskState.of(scene), 2))[None]
-    pairs = counterparts(x[..., :2], x[..., 2:4], torch.ones(1, 6))
+    groups = type_groups(x[..., :2], x[..., 2:4])
     h = torch.tensor([[[1.0, -5.0], [2.0, 0.0], [3.0, 1.0], [4.0, -1.0], [5.0, 2.0], [6.0, -3.0]]])
-    top = counterpart_max(h, pairs)[0]
+    top = counterpart_max(h, *groups)[0]
     o0, o1, _, _, g1, g2 = range(6)
     assert torch.equal(top[o0], h[0, g1])  # its one goal
     assert torch.equal(top[o1], torch.tensor([6.0, -1.0]))  # channel-wise over g0 and g2
     assert torch.equal(top[g2], torch.tensor([3.0, 1.0]))  # over o1 and o2
     lone = stacks([[0]], [[1]])  # no goal of the object's type: nothing, not -inf
     x = torch.from_numpy(encode(lone, TaskState.of(lone), 2))[None]
-    pairs = counterparts(x[..., :2], x[..., 2:4], torch.ones(1, 2))
-    assert torch.equal(counterpart_max(-torch.ones(1, 2, 3), pairs), torch.zeros(1, 2, 3))
+    groups = type_groups(x[..., :2], x[..., 2:4])
+    assert torch.equal(counterpart_max(-torch.ones(1, 2, 3), *groups), torch.zeros(1, 2, 3))
 
 
 @pytest.mark.parametrize(
