@@ -314,6 +314,7 @@ def raw_completion(policy: TwoGNNPolicy, tasks: list[Scene]) -> float:
     return sum(completed) / len(completed)
 
 
+@torch.no_grad()
 def decision_accuracy(
     policy: TwoGNNPolicy, data: Batchable, n_types: int, good: torch.Tensor | None = None
 ) -> float:
