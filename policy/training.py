@@ -142,6 +142,13 @@ class TrainConfig(BaseModel):
         "accuracy), or done (the share of validation tasks the raw policy completes, ties broken by "
         "good; for a policy meant to avoid deadlocks)",
     )
+    trap_weight: float = Field(
+        1.0,
+        gt=0,
+        description="weight of a trap's nodes in the loss, a valid move into a deadlock (an object "
+        "whose valid moves are all bad; for GNN_goal a valid goal of the chosen object that is bad), "
+        "against 1 for every other node: 1 is the paper's loss; needs targets 'good'",
+    )
     later_ties: bool = Field(
         False,
         description="keep the latest of equally good epochs: where validation saturates at once (one "
@@ -152,6 +159,8 @@ class TrainConfig(BaseModel):
     def _coherent(self) -> TrainConfig:
         if self.goal_choices == "every" and self.targets == "expert":
             raise ValueError("goal_choices 'every' needs targets 'paper' or 'good' (each object's goals)")
+        if self.trap_weight != 1.0 and self.targets != "good":
+            raise ValueError("trap_weight needs targets 'good': the paper's targets mark traps as right")
         if self.networks == "goal" and self.init is None:
             raise ValueError("networks 'goal' trains GNN_goal alone: GNN_obj's weights must come from --init")
         return self
@@ -159,26 +168,28 @@ class TrainConfig(BaseModel):
 
 @dataclass
 class Graphs:
-    """One GNN's training graphs: padded features [S, M, F], targets and node mask [S, M]."""
+    """One GNN's training graphs: padded features [S, M, F], targets, node mask and the nodes'
+    weights in the loss [S, M]."""
 
     x: torch.Tensor
     y: torch.Tensor
     mask: torch.Tensor
+    weight: torch.Tensor
 
     def __len__(self) -> int:
         return self.x.shape[0]
 
     def take(self, index: torch.Tensor) -> Graphs:
-        return Graphs(self.x[index], self.y[index], self.mask[index])
+        return Graphs(*(t[index] for t in vars(self).values()))
 
     @staticmethod
     def cat(parts: list[Graphs]) -> Graphs:
-        return Graphs(*(torch.cat([getattr(p, name) for p in parts]) for name in ("x", "y", "mask")))
+        return Graphs(*(torch.cat([getattr(p, name) for p in parts]) for name in vars(parts[0])))
 
 
 @dataclass
 class Batchable:
-    """Padded tensors of many states: features [S, M, F], targets and node mask [S, M]."""
+    """Padded tensors of many states: features [S, M, F], targets, node mask and loss weights [S, M]."""
 
     x_obj: torch.Tensor
     x_goal: torch.Tensor
@@ -186,6 +197,8 @@ class Batchable:
     y_goal: torch.Tensor
     mask: torch.Tensor
     is_object: torch.Tensor
+    w_obj: torch.Tensor
+    w_goal: torch.Tensor
 
     def __len__(self) -> int:
         return self.x_obj.shape[0]
@@ -194,10 +207,10 @@ class Batchable:
         return Batchable(*(t[index] for t in vars(self).values()))
 
     def obj_graphs(self) -> Graphs:
-        return Graphs(self.x_obj, self.y_obj, self.mask)
+        return Graphs(self.x_obj, self.y_obj, self.mask, self.w_obj)
 
     def goal_graphs(self) -> Graphs:
-        return Graphs(self.x_goal, self.y_goal, self.mask)
+        return Graphs(self.x_goal, self.y_goal, self.mask, self.w_goal)
 
 
 def _same_type_goals(state: TaskState, obj: int) -> list[int]:
@@ -221,11 +234,25 @@ def good_moves_of(steps: list[Step]) -> list[Moves]:
     return out
 
 
+def traps(state: TaskState, good: Moves, obj: int | None = None) -> tuple[set[int], set[int]]:
+    """The objects and goals of ``state``'s valid moves into a deadlock: those in a valid move and in
+    no good one; with ``obj``, no objects, and the goals of ``obj``'s valid moves that are not good."""
+    valid = [(o, g) for o, g in state.moves() if obj is None or o == obj]
+    right = [(o, g) for o, g in good if obj is None or o == obj]
+    goals = {g for _, g in valid} - {g for _, g in right}
+    return (set() if obj is not None else {o for o, _ in valid} - {o for o, _ in right}), goals
+
+
 def encode_steps(
-    steps: list[Step], n_types: int, targets: str = "paper", good: list[Moves] | None = None
+    steps: list[Step],
+    n_types: int,
+    targets: str = "paper",
+    good: list[Moves] | None = None,
+    trap_weight: float = 1.0,
 ) -> Batchable:
     """The training tensors of demonstration steps, with the ``paper``, ``good`` or ``expert``
-    targets (the module's docstring); ``good`` is ``good_moves_of(steps)`` where already known."""
+    targets (the module's docstring); ``good`` is ``good_moves_of(steps)`` where already known.
+    With good targets, the nodes of ``traps`` weigh ``trap_weight`` in the loss, every other 1."""
     size = max(len(s.scene) for s in steps)
     if targets == "good" and good is None:
         good = good_moves_of(steps)
@@ -236,6 +263,8 @@ def encode_steps(
     y_goal = np.zeros_like(y_obj)
     mask = np.zeros_like(y_obj)
     is_object = np.zeros_like(y_obj)
+    w_obj = np.ones_like(y_obj)
+    w_goal = np.ones_like(y_obj)
     for k, step in enumerate(steps):
         n_o, m = step.scene.n_objects, len(step.scene)
         features = encode(step.scene, step.state, n_types)
@@ -247,20 +276,31 @@ def encode_steps(
             moves = good[k]
             y_obj[k, [o for o, _ in moves] + [n_o + g for _, g in moves]] = 1.0
             y_goal[k, [step.object, *(n_o + g for o, g in moves if o == step.object)]] = 1.0
+            if trap_weight != 1.0:
+                trapped_objects, trapped_goals = traps(step.state, moves)
+                w_obj[k, [*trapped_objects, *(n_o + g for g in trapped_goals)]] = trap_weight
+                w_goal[k, [n_o + g for g in traps(step.state, moves, step.object)[1]]] = trap_weight
             continue
         y_obj[k, [step.object, n_o + step.goal]] = 1.0
         goals = [step.goal] if targets == "expert" else _same_type_goals(step.state, step.object)
         y_goal[k, [step.object, *(n_o + g for g in goals)]] = 1.0
-    return Batchable(*(torch.from_numpy(a) for a in (x_obj, x_goal, y_obj, y_goal, mask, is_object)))
+    arrays = (x_obj, x_goal, y_obj, y_goal, mask, is_object, w_obj, w_goal)
+    return Batchable(*(torch.from_numpy(a) for a in arrays))
 
 
 def other_choices(
-    steps: list[Step], data: Batchable, n_types: int, targets: str = "paper", good: list[Moves] | None = None
+    steps: list[Step],
+    data: Batchable,
+    n_types: int,
+    targets: str = "paper",
+    good: list[Moves] | None = None,
+    trap_weight: float = 1.0,
 ) -> Graphs:
     """GNN_goal's graphs for every reachable object but the expert's, each marked chosen in turn,
     with the paper's targets (that object and its open goals of its type) or the good ones (that
-    object and its good goals; objects without a good move are left out); ``data`` is
-    ``encode_steps(steps)``, whose features are reused, and ``good`` ``good_moves_of(steps)``."""
+    object and its good goals, its ``traps`` weighing ``trap_weight``; objects without a good move
+    are left out); ``data`` is ``encode_steps(steps)``, whose features are reused, and ``good``
+    ``good_moves_of(steps)``."""
     column = reachable_column(n_types)
     rows: list[tuple[int, int, list[int]]] = []  # (step, object, the goals its targets mark)
     if targets != "paper" and good is None:
@@ -276,16 +316,24 @@ def other_choices(
     index = torch.tensor([k for k, _, _ in rows], dtype=torch.long)
     x, mask = data.x_obj[index].clone(), data.mask[index]
     y = torch.zeros_like(mask)
+    weight = torch.ones_like(mask)
     for row, (k, obj, goals) in enumerate(rows):
         n_o = steps[k].scene.n_objects
         x[row, :n_o] = torch.from_numpy(mark_chosen(data.x_obj[k, :n_o].numpy(), n_o, obj, n_types))
         y[row, [obj, *(n_o + g for g in goals)]] = 1.0
-    return Graphs(x, y, mask)
+        if trap_weight != 1.0 and good is not None:
+            weight[row, [n_o + g for g in traps(steps[k].state, good[k], obj)[1]]] = trap_weight
+    return Graphs(x, y, mask, weight)
 
 
-def node_bce(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Eq. 1: the mean over each graph's M real nodes of the BCE, averaged over the batch."""
+def node_bce(
+    logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Eq. 1: the mean over each graph's M real nodes of the BCE, averaged over the batch; with
+    ``weight`` [S, M] each node's BCE weighed (the mean still over M)."""
     loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    if weight is not None:
+        loss = loss * weight
     return ((loss * mask).sum(1) / mask.sum(1)).mean()
 
 
@@ -358,7 +406,7 @@ def _epoch(groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_siz
             total = torch.zeros(())
             for name, network, graphs in group:
                 batch = graphs.take(index)
-                loss = node_bce(network(batch.x, batch.mask), batch.y, batch.mask)
+                loss = node_bce(network(batch.x, batch.mask), batch.y, batch.mask, batch.weight)
                 total = total + loss
                 sums[name] += loss.item() * len(index)
             optimiser.zero_grad()
@@ -447,7 +495,7 @@ def train(
     train_good = good_moves_of(train_steps) if config.targets == "good" else None
     val_wants_good = config.targets == "good" or config.select != "valid"
     val_good = good_moves_of(val_steps) if val_steps and val_wants_good else None
-    train_data = encode_steps(train_steps, n_types, config.targets, train_good)
+    train_data = encode_steps(train_steps, n_types, config.targets, train_good, config.trap_weight)
     val_data = encode_steps(val_steps, n_types, config.targets, val_good) if val_steps else None
     scored = val_data if val_data is not None else train_data
     scored_steps, scored_good = (val_steps, val_good) if val_data is not None else (train_steps, train_good)
@@ -471,7 +519,9 @@ def train(
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     goal_graphs = train_data.goal_graphs()
     if config.goal_choices == "every":
-        others = other_choices(train_steps, train_data, n_types, config.targets, train_good)
+        others = other_choices(
+            train_steps, train_data, n_types, config.targets, train_good, config.trap_weight
+        )
         goal_graphs = Graphs.cat([goal_graphs, others])
     obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
     goal_part = ("goal", policy.gnn_goal, goal_graphs)

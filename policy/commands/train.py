@@ -57,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--networks", TrainConfig, "networks")
     add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--later-ties", TrainConfig, "later_ties")
+    add_flag(parser, "--trap-weight", TrainConfig, "trap_weight", dest="trap_weight")
     add_flag(parser, "--select", TrainConfig, "select")
     add_flag(parser, "--seed", TrainConfig, "seed")
     add_flag(parser, "--threads", TrainConfig, "threads")
@@ -97,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         networks=args.networks,
         goal_choices=args.goal_choices,
         later_ties=args.later_ties,
+        trap_weight=args.trap_weight,
         select=args.select,
     )
     configure_threads(config.threads)
