@@ -224,6 +224,33 @@ def test_other_choices_with_good_targets_mark_each_objects_good_goals():
         assert set(graphs.y[k].nonzero().flatten().tolist()) == {obj, *(n_o + g for g in goals)}
 
 
+def test_trap_weight_weighs_the_nodes_of_valid_moves_into_a_deadlock():
+    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.training import other_choices
+
+    steps = _demonstrated(objects=12)
+    plain, weighed = encode_steps(steps, 4, "good"), encode_steps(steps, 4, "good", trap_weight=5.0)
+    assert torch.equal(plain.w_obj, torch.ones_like(plain.w_obj))
+    seen_obj = seen_goal = 0
+    for k, step in enumerate(steps):
+        n_o, good = step.scene.n_objects, Feasibility(step.state.layout).good_moves(step.state)
+        valid = step.state.moves()
+        bad_objects = {o for o, _ in valid} - {o for o, _ in good}
+        bad_goals = {g for _, g in valid} - {g for _, g in good}
+        heavy = set((weighed.w_obj[k] == 5.0).nonzero().flatten().tolist())
+        assert heavy == bad_objects | {n_o + g for g in bad_goals}
+        assert not heavy & set(weighed.y_obj[k].nonzero().flatten().tolist())  # never a target
+        mine = {g for o, g in valid if o == step.object} - {g for o, g in good if o == step.object}
+        assert set((weighed.w_goal[k] == 5.0).nonzero().flatten().tolist()) == {n_o + g for g in mine}
+        seen_obj, seen_goal = seen_obj + bool(heavy), seen_goal + bool(mine)
+    assert seen_obj and seen_goal  # the demonstrations have traps of both kinds
+    steps = _demonstrated(n_types=2, objects=12, seed=1)  # one with another cube's trap (rare)
+    others = other_choices(steps, encode_steps(steps, 2, "good"), 2, "good", trap_weight=5.0)
+    assert (others.weight == 5.0).any() and not (others.weight[others.y > 0] == 5.0).any()
+    loss = node_bce(torch.zeros(1, 3), torch.zeros(1, 3), torch.ones(1, 3), torch.tensor([[1.0, 1.0, 4.0]]))
+    assert torch.isclose(loss, torch.tensor(2 * np.log(2.0), dtype=torch.float32))
+
+
 def test_training_gnn_goal_alone_leaves_gnn_obj_as_it_was(tmp_path):
     config = TrainConfig(
         policy=PolicyConfig(n_types=2, layers=2, hidden=16),
@@ -248,6 +275,8 @@ def test_incoherent_training_options_are_refused():
         TrainConfig(targets="expert", goal_choices="every")
     with pytest.raises(ValueError, match="init"):
         TrainConfig(networks="goal")
+    with pytest.raises(ValueError, match="trap_weight"):
+        TrainConfig(trap_weight=3.0)  # the paper's targets mark the traps' goals as right
 
 
 def test_visits_follow_the_models_own_moves_and_label_good_ones(tiny_run, tmp_path):
