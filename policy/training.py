@@ -149,6 +149,12 @@ class TrainConfig(BaseModel):
         "whose valid moves are all bad; for GNN_goal a valid goal of the chosen object that is bad), "
         "against 1 for every other node: 1 is the paper's loss; needs targets 'good'",
     )
+    keep: Literal["best", "last"] = Field(
+        "best",
+        description="which weights the run writes: best (the epoch, or the --init start, with the best "
+        "validation score) or last (the last epoch's, whatever its score: an ingredient of a model "
+        "soup, see pickgraph average)",
+    )
     later_ties: bool = Field(
         False,
         description="keep the latest of equally good epochs: where validation saturates at once (one "
@@ -560,8 +566,11 @@ def train(
             on_best(policy, {"epoch": epoch, "validation_accuracy": acc})
         if epoch >= config.min_epochs and epoch - best_epoch >= config.patience:
             break
-    assert best_state is not None
-    policy.load_state_dict(best_state)
+    if config.keep == "last":
+        best_epoch, best_acc = len(history), history[-1]["validation_accuracy"]
+    else:
+        assert best_state is not None
+        policy.load_state_dict(best_state)
     policy.eval()
     summary = {
         "epochs_run": len(history),

@@ -270,6 +270,23 @@ def test_training_gnn_goal_alone_leaves_gnn_obj_as_it_was(tmp_path):
     assert all(np.isnan(h["loss_obj"]) and np.isfinite(h["loss_goal"]) for h in summary["history"])
 
 
+def test_keep_last_writes_the_last_epoch_and_best_keeps_a_better_start(tiny_run, tmp_path):
+    config, policy, _ = tiny_run
+    init = checkpoint.save(tmp_path / "start", policy, {"train": config.model_dump()})
+    ruinous = config.model_copy(
+        update={"init": str(init), "epochs": 1, "min_epochs": 0, "learning_rate": 1.0}
+    )
+    kept, summary = train(ruinous)
+    last, last_summary = train(ruinous.model_copy(update={"keep": "last"}))
+    start = policy.state_dict()
+    assert summary["best_epoch"] == 0 and all(torch.equal(v, start[k]) for k, v in kept.state_dict().items())
+    assert (
+        last_summary["best_epoch"] == 1
+        and last_summary["validation_accuracy"] < summary["validation_accuracy"]
+    )
+    assert not all(torch.equal(v, start[k]) for k, v in last.state_dict().items())
+
+
 def test_incoherent_training_options_are_refused():
     with pytest.raises(ValueError, match="goal_choices"):
         TrainConfig(targets="expert", goal_choices="every")
