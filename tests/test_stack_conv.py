@@ -213,3 +213,11 @@ def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     assert inference(net).__qualname__.startswith("numpy_stack")
     assert np.allclose(inference(net)(x, mask) * mask, expected * mask, atol=1e-4)
     assert np.allclose(inference(net)(x[:1], mask[:1]), expected[:1], atol=1e-4)
+
+
+def test_moves_left_is_how_far_off_a_deadlock_is():
+    from benchmarks.decision_errors import moves_left
+
+    assert moves_left(TaskState.of(stacks([[0, 1]], [[1], [0]]))) == 2  # finishable: every move
+    assert moves_left(TaskState.of(stacks([[0, 1]], [[0, 1]]))) == 0  # o0 is under o1, g1 over g0
+    assert moves_left(TaskState.of(stacks([[0, 1], [2]], [[0, 1], [2]]))) == 1  # o2, then stuck
