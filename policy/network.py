@@ -110,28 +110,42 @@ ADDED = (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:
-    """``start``'s weights for a policy of ``config``: as they are for the same architecture; for a
-    wider one of the same size (``WIDER``), each weight ``start`` has as it was and each added one
-    zero, so that training starts from ``start``'s very decisions."""
+    """``start``'s weights for a policy of ``config``, so that training starts from ``start``'s very
+    decisions: as they are for the same architecture; for a wider one (``WIDER``), each added weight
+    zero; for a deeper one, the layers past ``start``'s depth are identities (root weight I, every
+    other weight and bias zero: after a ReLU, ``h >= 0`` and ``ReLU(I h) = h``)."""
     weights = start.state_dict()
     if start.config == config:
         return weights
-    same_size = start.config == config.model_copy(update={"conv": start.config.conv})
-    if not same_size or config.conv not in WIDER.get(start.config.conv, ()):
+    same_size = start.config == config.model_copy(
+        update={"conv": start.config.conv, "layers": start.config.layers}
+    )
+    wider = config.conv == start.config.conv or config.conv in WIDER.get(start.config.conv, ())
+    if not same_size or not wider or config.layers < start.config.layers:
         raise ValueError(
-            f"--init model has architecture {start.config}, not {config} (nor one it widens: {WIDER})"
+            f"--init model has architecture {start.config}, not {config} (nor one it widens: {WIDER}, "
+            "or deepens)"
         )
 
     def core(name: str) -> str:  # the name without the wrapping layers' parts
         return name.replace(".relational.", ".").replace(".stack.", ".").replace(".sage.", ".")
 
+    def added_layer(name: str) -> bool:
+        parts = name.split(".")
+        return parts[1] == "convs" and int(parts[2]) >= start.config.layers
+
     known = {core(name): value for name, value in weights.items()}
-    return {
-        name: torch.zeros_like(fresh)
-        if any(a in name for a in ADDED) and core(name) not in known
-        else known[core(name)]
-        for name, fresh in TwoGNNPolicy(config).state_dict().items()
-    }
+    out = {}
+    for name, fresh in TwoGNNPolicy(config).state_dict().items():
+        if added_layer(name):
+            out[name] = (
+                torch.eye(fresh.shape[0]) if core(name).endswith(".root.weight") else torch.zeros_like(fresh)
+            )
+        elif any(a in name for a in ADDED) and core(name) not in known:
+            out[name] = torch.zeros_like(fresh)
+        else:
+            out[name] = known[core(name)]
+    return out
 
 
 def average(policies: list[TwoGNNPolicy]) -> TwoGNNPolicy:

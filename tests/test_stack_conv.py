@@ -105,15 +105,23 @@ def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
 
 @pytest.mark.parametrize(
     ("narrow", "wide"),
-    [("sage", "stack"), ("sage", "relational"), ("stack", "relational"), ("relational", "extremal")],
+    [
+        ("sage", "stack"),
+        ("sage", "relational"),
+        ("stack", "relational"),
+        ("relational", "extremal"),
+        ("relational", "relational+2"),  # two identity layers deeper
+        ("sage", "stack+1"),
+    ],
 )
-def test_a_wider_policy_starts_from_a_narrower_ones_decisions(narrow, wide, tmp_path):
+def test_a_wider_or_deeper_policy_starts_from_a_narrower_ones_decisions(narrow, wide, tmp_path):
     torch.manual_seed(0)
     start = TwoGNNPolicy(PolicyConfig(n_types=3, conv=narrow, layers=2, hidden=16)).eval()
     for name, weight in start.named_parameters():  # a trained stack policy's under/over are not zero
         if any(part in name for part in (".under.", ".over.", ".counterparts.")):
             torch.nn.init.normal_(weight)
-    config = PolicyConfig(n_types=3, conv=wide, layers=2, hidden=16)
+    conv, _, deeper = wide.partition("+")
+    config = PolicyConfig(n_types=3, conv=conv, layers=2 + int(deeper or 0), hidden=16)
     policy = TwoGNNPolicy(config)
     policy.load_state_dict(initial_weights(start, config))
     scene = stacks([[0, 1], [2]], [[1, 0], [2]])
