@@ -178,6 +178,8 @@ class DenseMatchingConv(nn.Module):
 
     with ``P`` from :func:`peers`. Why: GNN_goal chooses among the open goals of one type, and
     GNN_obj among the cubes of one type; each needs to weigh a candidate against the others like it.
+    Measured: widened from the shipped relational model, one epoch scored below the start on
+    validation (docs/results.md, second round).
 
     Shapes:
         h [B, M, in_features], mask [B, M], under, counterparts and peers [B, M, M]
@@ -230,7 +232,9 @@ class DenseExtremalConv(nn.Module):
 
     with the maximum channel-wise (:func:`counterpart_max`). Why: a move is good when *some* open
     goal of the cube's type keeps the task finishable, an existence; the mean over a type's goals
-    dilutes the one open goal among four to six closed ones, the maximum keeps it.
+    dilutes the one open goal among four to six closed ones, the maximum keeps it. Measured: widened
+    from the shipped relational model, one epoch left its validation raw completion where it was
+    (0.831) and a second lowered it (docs/results.md, third round).
 
     Shapes:
         h [B, M, in_features], mask [B, M], under and counterparts [B, M, M], kinds and partners
