@@ -20,13 +20,16 @@ import torch
 from pickgraph.policy.layers import (
     DenseExtremalConv,
     DenseMatchingConv,
+    DenseMovesConv,
     DenseRelationalConv,
     DenseSAGEConv,
     DenseStackConv,
 )
 from pickgraph.policy.network import NodeClassifier
 
-Stacked: TypeAlias = DenseStackConv | DenseRelationalConv | DenseMatchingConv | DenseExtremalConv
+Stacked: TypeAlias = (
+    DenseStackConv | DenseRelationalConv | DenseMatchingConv | DenseExtremalConv | DenseMovesConv
+)
 """The layers ``numpy_stack`` runs."""
 
 Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -121,7 +124,9 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     def weights(conv: Stacked) -> tuple[np.ndarray, ...]:
         """Theta_0, Theta_1, b, then the message weights in the order of ``net.relations``."""
         extra = [conv.peers] if isinstance(conv, DenseMatchingConv) else []
-        typed: Stacked = conv.relational if isinstance(conv, DenseMatchingConv | DenseExtremalConv) else conv
+        extra += [conv.moves] if isinstance(conv, DenseMovesConv) else []
+        wrapping = DenseMatchingConv | DenseExtremalConv | DenseMovesConv
+        typed: Stacked = conv.relational if isinstance(conv, wrapping) else conv
         if isinstance(typed, DenseRelationalConv):
             extra.insert(0, typed.counterparts)
         stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed

@@ -2,9 +2,10 @@
 
 A batch is ``h`` [B, M, F] with a node mask [B, M] (1 for real nodes, 0 for padding); every
 real node is a neighbour of every other real node (the paper's fully connected scene graph).
-Past the paper, ``DenseStackConv``, ``DenseRelationalConv``, ``DenseMatchingConv`` and
-``DenseExtremalConv`` add messages along relations computed once per graph ([B, M, M]: the cube
-under and over a node, its counterparts, its peers), the last one also the counterparts' maximum.
+Past the paper, ``DenseStackConv``, ``DenseRelationalConv``, ``DenseMatchingConv``,
+``DenseMovesConv`` and ``DenseExtremalConv`` add messages along relations computed once per
+graph ([B, M, M]: the cube under and over a node, its counterparts, its peers, its reachable
+counterparts), the last one also the counterparts' maximum.
 """
 
 from __future__ import annotations
@@ -202,6 +203,54 @@ class DenseMatchingConv(nn.Module):
         return self.relational(h, mask, under, pairs) + like @ self.peers(h)
 
 
+def movable_counterparts(
+    object_types: torch.Tensor, goal_types: torch.Tensor, reachable: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    r"""Row-normalised "j is a reachable counterpart of i" weights [B, M, M], from the one-hot types
+    [B, M, N] and the reachable feature [B, M]: for an object, the reachable goals of its type; for a
+    goal, the reachable objects of its type. For a reachable node, the other ends of the moves it
+    can take part in now; in GNN_goal's input, the chosen object alone is reachable.
+
+    .. math:: V_{ij} = \frac{[t_i = t_j,\ \text{one an object, one a goal}]\, r_j}{\sum_k [\dots]\, r_k}
+    """
+    same = object_types @ goal_types.transpose(1, 2)
+    same = (same + same.transpose(1, 2)) * (mask * reachable).unsqueeze(1) * mask.unsqueeze(2)
+    return same / same.sum(dim=2, keepdim=True).clamp(min=1.0)
+
+
+class DenseMovesConv(nn.Module):
+    r"""The relational convolution plus the mean over each node's reachable counterparts (past the
+    paper).
+
+    .. math::
+        h_i' = \mathrm{relational}(h)_i + \Theta_5 \sum_j V_{ij} h_j
+
+    with ``V`` from :func:`movable_counterparts`. Why: GNN_goal's choice between two open goals
+    turns on the chosen cube's stack (the types under it) against each goal's stack (the types over
+    it); the chosen cube reaches a goal through the mean over its counterparts diluted by the other
+    cubes of its type, placed ones included, and through ``V`` alone.
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under, counterparts and moves [B, M, M]
+        -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.relational = DenseRelationalConv(in_features, out_features)
+        self.moves = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(
+        self,
+        h: torch.Tensor,
+        mask: torch.Tensor,
+        under: torch.Tensor,
+        pairs: torch.Tensor,
+        movable: torch.Tensor,
+    ) -> torch.Tensor:
+        return self.relational(h, mask, under, pairs) + movable @ self.moves(h)
+
+
 def type_groups(object_types: torch.Tensor, goal_types: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Each node's group and its counterparts' group among the 2N groups of (kind, type), as
     one-hots [B, M, 2N] from the one-hot types [B, M, N] of the object and goal nodes: ``kinds``
@@ -266,4 +315,5 @@ CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "relational": DenseRelationalConv,
     "matching": DenseMatchingConv,
     "extremal": DenseExtremalConv,
+    "moves": DenseMovesConv,
 }

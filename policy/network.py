@@ -10,7 +10,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
 from pickgraph.policy.features import POSITION, feature_size, reachable_column
-from pickgraph.policy.layers import CONVOLUTIONS, counterparts, peers, type_groups, vertical_neighbours
+from pickgraph.policy.layers import (
+    CONVOLUTIONS,
+    counterparts,
+    movable_counterparts,
+    peers,
+    type_groups,
+    vertical_neighbours,
+)
 from pickgraph.proto.world import CUBE_EDGE_M
 
 
@@ -20,12 +27,13 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal"] = Field(
+    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal", "moves"] = Field(
         "sage",
         description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
         "relational: stack with the mean over the nodes of the same type and the other kind; "
         "matching: relational with the mean over the other nodes of the same type and kind; "
-        "extremal: relational with the maximum over the nodes of the same type and the other kind",
+        "extremal: relational with the maximum over the nodes of the same type and the other kind; "
+        "moves: relational with the mean over the reachable nodes of the same type and the other kind",
     )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
@@ -45,10 +53,11 @@ class NodeClassifier(nn.Module):
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
-        self.stacked = config.conv in ("stack", "relational", "matching", "extremal")
-        self.typed = config.conv in ("relational", "matching", "extremal")
+        self.stacked = config.conv in ("stack", "relational", "matching", "extremal", "moves")
+        self.typed = config.conv in ("relational", "matching", "extremal", "moves")
         self.peered = config.conv == "matching"
         self.extremal = config.conv == "extremal"
+        self.moving = config.conv == "moves"
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -75,6 +84,9 @@ class NodeClassifier(nn.Module):
             out.append(counterparts(x[..., :n], x[..., n : 2 * n], mask))
         if self.peered:
             out.append(peers(x[..., :n], x[..., n : 2 * n], mask))
+        if self.moving:
+            reach = x[..., reachable_column(n)]
+            out.append(movable_counterparts(x[..., :n], x[..., n : 2 * n], reach, mask))
         if self.extremal:
             kinds, partners = type_groups(
                 x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
@@ -101,12 +113,12 @@ class TwoGNNPolicy(nn.Module):
 
 
 WIDER = {
-    "sage": ("stack", "relational", "matching", "extremal"),
-    "stack": ("relational", "matching", "extremal"),
-    "relational": ("matching", "extremal"),
+    "sage": ("stack", "relational", "matching", "extremal", "moves"),
+    "stack": ("relational", "matching", "extremal", "moves"),
+    "relational": ("matching", "extremal", "moves"),
 }
 """Architectures a model's weights can start: each adds weight matrices to the one before it."""
-ADDED = (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.")
+ADDED = (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.", ".moves.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:

@@ -7,17 +7,18 @@ import pytest
 import torch
 
 from pickgraph.policy import checkpoint
-from pickgraph.policy.features import POSITION, encode
+from pickgraph.policy.features import POSITION, encode, mark_chosen, reachable_column
 from pickgraph.policy.generator import demonstrate
 from pickgraph.policy.layers import (
     DenseStackConv,
     counterpart_max,
     counterparts,
+    movable_counterparts,
     peers,
     type_groups,
     vertical_neighbours,
 )
-from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
+from pickgraph.policy.network import ADDED, PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
 from pickgraph.policy.scene import Feasibility, Scene, TaskState
@@ -87,6 +88,24 @@ def test_counterparts_are_the_nodes_of_the_same_type_and_the_other_kind():
     assert torch.equal(like[o1], torch.eye(6)[o2]) and torch.equal(like[g0], torch.eye(6)[g2])
 
 
+def test_movable_counterparts_are_the_reachable_nodes_of_the_same_type_and_the_other_kind():
+    scene = stacks([[0, 1], [1]], [[1, 0], [1]])  # objects o0:0 o1:1 o2:1, goals g0:1 g1:0 g2:1
+    state = TaskState.of(scene)
+    x = torch.from_numpy(encode(scene, state, 2))[None]
+    reach = x[..., reachable_column(2)]
+    movable = movable_counterparts(x[..., :2], x[..., 2:4], reach, torch.ones(1, 6))[0]
+    o0, o1, o2, g0, g1, g2 = range(6)
+    # o0 is under o1 and g1 over g0: reachable are o1, o2 (type 1) and g0, g2 (open, type 1)
+    assert reach[0].tolist() == [0, 1, 1, 1, 0, 1]
+    assert torch.allclose(movable[o1], (torch.eye(6)[g0] + torch.eye(6)[g2]) / 2)
+    assert torch.allclose(movable[g0], (torch.eye(6)[o1] + torch.eye(6)[o2]) / 2)
+    assert torch.equal(movable[o0], torch.zeros(6)) and torch.equal(movable[g1], torch.zeros(6))
+    chosen = torch.from_numpy(mark_chosen(encode(scene, state, 2), 3, o2, 2))[None]  # GNN_goal's input
+    reach = chosen[..., reachable_column(2)]
+    movable = movable_counterparts(chosen[..., :2], chosen[..., 2:4], reach, torch.ones(1, 6))[0]
+    assert torch.equal(movable[g0], torch.eye(6)[o2]) and torch.equal(movable[g2], torch.eye(6)[o2])
+
+
 def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
     scene = stacks([[0, 1], [1]], [[1, 0], [1]])  # objects o0:0 o1:1 o2:1, goals g0:1 g1:0 g2:1
     x = torch.from_numpy(encode(scene, TaskState.of(scene), 2))[None]
@@ -110,6 +129,7 @@ def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
         ("sage", "relational"),
         ("stack", "relational"),
         ("relational", "extremal"),
+        ("relational", "moves"),
         ("relational", "relational+2"),  # two identity layers deeper
         ("sage", "stack+1"),
     ],
@@ -199,14 +219,14 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal"])
+@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal", "moves"])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
     torch.manual_seed(0)
     net = TwoGNNPolicy(PolicyConfig(n_types=4, conv=conv, layers=3, hidden=16)).gnn_obj.eval()
     for name, weight in net.named_parameters():  # make the relations matter as much as the rest
-        if any(part in name for part in (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.")):
+        if any(part in name for part in ADDED):
             torch.nn.init.normal_(weight)
     rng = np.random.default_rng(0)
     scenes = [sample_task(TEST, rng, n) for n in (18, 18, 7)]
