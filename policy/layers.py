@@ -228,7 +228,9 @@ class DenseMovesConv(nn.Module):
     with ``V`` from :func:`movable_counterparts`. Why: GNN_goal's choice between two open goals
     turns on the chosen cube's stack (the types under it) against each goal's stack (the types over
     it); the chosen cube reaches a goal through the mean over its counterparts diluted by the other
-    cubes of its type, placed ones included, and through ``V`` alone.
+    cubes of its type, placed ones included, and through ``V`` alone. Measured: widened from the
+    shipped relational model, one epoch completed 0.707 and 0.717 of the Table I tasks against its
+    0.767 (docs/results.md, third round).
 
     Shapes:
         h [B, M, in_features], mask [B, M], under, counterparts and moves [B, M, M]
