@@ -149,6 +149,12 @@ class TrainConfig(BaseModel):
         "whose valid moves are all bad; for GNN_goal a valid goal of the chosen object that is bad), "
         "against 1 for every other node: 1 is the paper's loss; needs targets 'good'",
     )
+    loss: Literal["bce", "bce+list"] = Field(
+        "bce",
+        description="bce: the paper's per-node BCE (Eq. 1); bce+list: plus the cross-entropy of a "
+        "softmax over the candidates (objects for GNN_obj, goals for GNN_goal) against the targets "
+        "among them, the ranking the cascade's argmax reads",
+    )
     keep: Literal["best", "last"] = Field(
         "best",
         description="which weights the run writes: best (the epoch, or the --init start, with the best "
@@ -174,13 +180,14 @@ class TrainConfig(BaseModel):
 
 @dataclass
 class Graphs:
-    """One GNN's training graphs: padded features [S, M, F], targets, node mask and the nodes'
-    weights in the loss [S, M]."""
+    """One GNN's training graphs: padded features [S, M, F], targets, node mask, the nodes'
+    weights in the loss and the candidates its decision is taken among [S, M]."""
 
     x: torch.Tensor
     y: torch.Tensor
     mask: torch.Tensor
     weight: torch.Tensor
+    candidates: torch.Tensor
 
     def __len__(self) -> int:
         return self.x.shape[0]
@@ -213,10 +220,10 @@ class Batchable:
         return Batchable(*(t[index] for t in vars(self).values()))
 
     def obj_graphs(self) -> Graphs:
-        return Graphs(self.x_obj, self.y_obj, self.mask, self.w_obj)
+        return Graphs(self.x_obj, self.y_obj, self.mask, self.w_obj, self.is_object)
 
     def goal_graphs(self) -> Graphs:
-        return Graphs(self.x_goal, self.y_goal, self.mask, self.w_goal)
+        return Graphs(self.x_goal, self.y_goal, self.mask, self.w_goal, self.mask * (1 - self.is_object))
 
 
 def _same_type_goals(state: TaskState, obj: int) -> list[int]:
@@ -329,7 +336,7 @@ def other_choices(
         y[row, [obj, *(n_o + g for g in goals)]] = 1.0
         if trap_weight != 1.0 and good is not None:
             weight[row, [n_o + g for g in traps(steps[k].state, good[k], obj)[1]]] = trap_weight
-    return Graphs(x, y, mask, weight)
+    return Graphs(x, y, mask, weight, mask * (1 - data.is_object[index]))
 
 
 def node_bce(
@@ -341,6 +348,20 @@ def node_bce(
     if weight is not None:
         loss = loss * weight
     return ((loss * mask).sum(1) / mask.sum(1)).mean()
+
+
+def listwise_ce(logits: torch.Tensor, target: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """The cross-entropy of a softmax over each graph's candidates [S, M] against its targets among
+    them, spread evenly; graphs without a target among their candidates are left out. It scores the
+    ranking the cascade's argmax reads, where the BCE scores each node alone."""
+    right = target * candidates
+    count = right.sum(1)
+    rows = count > 0
+    if not rows.any():
+        return logits.sum() * 0.0
+    logp = torch.log_softmax(logits.masked_fill(candidates <= 0, float("-inf")), dim=1)
+    logp = torch.where(candidates > 0, logp, torch.zeros_like(logp))
+    return -((right * logp).sum(1)[rows] / count[rows]).mean()
 
 
 def masked_argmax(logits: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
@@ -398,7 +419,9 @@ def decision_accuracy(
 Part = tuple[str, torch.nn.Module, Graphs]
 
 
-def _epoch(groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_size: int) -> dict[str, float]:
+def _epoch(
+    groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_size: int, listwise: bool = False
+) -> dict[str, float]:
     """One pass over each group of (name, network, graphs) whose graphs share their rows: a batch
     sums the group's losses for one optimiser step (the networks' parameters are disjoint, so that
     is the same as a step per network). Returns each network's mean loss."""
@@ -412,7 +435,10 @@ def _epoch(groups: list[list[Part]], optimiser: torch.optim.Optimizer, batch_siz
             total = torch.zeros(())
             for name, network, graphs in group:
                 batch = graphs.take(index)
-                loss = node_bce(network(batch.x, batch.mask), batch.y, batch.mask, batch.weight)
+                logits = network(batch.x, batch.mask)
+                loss = node_bce(logits, batch.y, batch.mask, batch.weight)
+                if listwise:
+                    loss = loss + listwise_ce(logits, batch.y, batch.candidates)
                 total = total + loss
                 sums[name] += loss.item() * len(index)
             optimiser.zero_grad()
@@ -546,7 +572,7 @@ def train(
     for epoch in range(1, config.epochs + 1):
         t0 = time.perf_counter()
         policy.train()
-        losses = _epoch(groups, optimiser, config.batch_size)
+        losses = _epoch(groups, optimiser, config.batch_size, config.loss == "bce+list")
         acc = score(policy)
         if acc > best_acc or (config.later_ties and acc == best_acc):
             best_acc, best_epoch = acc, epoch

@@ -60,10 +60,11 @@ def test_train_records_the_past_the_paper_options_in_the_model_card(tmp_path):
     assert stage["data"]["expert"] == "mobility" and stage["data"]["tasks"] == "both"
     assert stage["later_ties"] is True and stage["networks"] == "both"
     tuned = tmp_path / "goal"
-    goal_only = ["--init", str(out), "--networks", "goal", "--goal-choices", "every"]
+    goal_only = ["--init", str(out), "--networks", "goal", "--goal-choices", "every", "--loss", "bce+list"]
     assert main(["train", "--out", str(tuned), *flags, *goal_only]) == 0
     card = json.loads(tuned.with_suffix(".json").read_text())
     stage = card["train"][0]
     # the start is scored, and fine-tuning keeps it unless an epoch beats it
     assert card["training"]["validation_accuracy"] >= card["training"]["start_validation_accuracy"] >= 0.0
     assert (stage["networks"], stage["goal_choices"], stage["init"]) == ("goal", "every", str(out))
+    assert stage["loss"] == "bce+list"

@@ -287,6 +287,25 @@ def test_keep_last_writes_the_last_epoch_and_best_keeps_a_better_start(tiny_run,
     assert not all(torch.equal(v, start[k]) for k, v in last.state_dict().items())
 
 
+def test_the_listwise_loss_ranks_the_candidates_against_the_right_ones():
+    from pickgraph.policy.training import listwise_ce
+
+    logits = torch.tensor([[0.0, 0.0, 0.0, 9.0], [1.0, 2.0, 3.0, 4.0]])
+    target = torch.tensor([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
+    candidates = torch.tensor([[1.0, 1.0, 1.0, 0.0], [1.0, 1.0, 1.0, 0.0]])
+    # row 0: one right candidate of three at equal logits (the fourth node is no candidate);
+    # row 1: no right candidate, left out
+    assert torch.isclose(
+        listwise_ce(logits, target, candidates), torch.tensor(np.log(3.0), dtype=torch.float32)
+    )
+    target[0, 1] = 1.0  # two right of three: the softmax's mass on them is 2/3
+    assert torch.isclose(
+        listwise_ce(logits, target, candidates), torch.tensor(np.log(3.0), dtype=torch.float32)
+    )
+    logits[0, 0] = 20.0  # all the mass on one right candidate: half the target's spread is missed
+    assert torch.isclose(listwise_ce(logits, target, candidates), torch.tensor(10.0), atol=1e-3)
+
+
 def test_incoherent_training_options_are_refused():
     with pytest.raises(ValueError, match="goal_choices"):
         TrainConfig(targets="expert", goal_choices="every")

@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--trap-weight", TrainConfig, "trap_weight", dest="trap_weight")
     add_flag(parser, "--select", TrainConfig, "select")
     add_flag(parser, "--keep", TrainConfig, "keep")
+    add_flag(parser, "--loss", TrainConfig, "loss")
     add_flag(parser, "--seed", TrainConfig, "seed")
     add_flag(parser, "--threads", TrainConfig, "threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -102,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         trap_weight=args.trap_weight,
         select=args.select,
         keep=args.keep,
+        loss=args.loss,
     )
     configure_threads(config.threads)
     stages = [config]
