@@ -19,17 +19,14 @@ import torch
 
 from pickgraph.policy.layers import (
     DenseExtremalConv,
-    DenseMatchingConv,
-    DenseMovesConv,
     DenseRelationalConv,
     DenseSAGEConv,
     DenseStackConv,
+    RelationalPlusOne,
 )
 from pickgraph.policy.network import NodeClassifier
 
-Stacked: TypeAlias = (
-    DenseStackConv | DenseRelationalConv | DenseMatchingConv | DenseExtremalConv | DenseMovesConv
-)
+Stacked: TypeAlias = DenseStackConv | DenseRelationalConv | RelationalPlusOne | DenseExtremalConv
 """The layers ``numpy_stack`` runs."""
 
 Forward = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -109,24 +106,22 @@ def numpy_sage(net: NodeClassifier) -> Forward:
 
 
 def numpy_stack(net: NodeClassifier) -> Forward:
-    r"""``net`` of stack (relational, matching, extremal) layers as numpy; each layer is
+    r"""``net`` of stack (relational, matching, moves, extremal) layers as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b
-              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ P h \Theta_5]]
+              + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ R h \Theta_5]]
               \; [+ \max_C(h)\, \Theta_5]\big)
 
-    with ``K`` (``C``, ``P``) the graph's ``NodeClassifier.relations`` (computed once per call). The
-    products with ``h`` are one, with the weights side by side, folded once per graph size; the
-    extremal layer's maximum over counterparts is taken per type (a handful of small maxima, not the
-    [n, n, F] masked one of ``layers.counterpart_max``).
+    with ``K`` (``C``, ``R``: peers or reachable counterparts) the graph's
+    ``NodeClassifier.relations`` (computed once per call). The products with ``h`` are one, with the
+    weights side by side, folded once per graph size; the extremal layer's maximum over
+    counterparts is taken once per (kind, type) group, as ``layers.counterpart_max`` takes it.
     """
 
     def weights(conv: Stacked) -> tuple[np.ndarray, ...]:
         """Theta_0, Theta_1, b, then the message weights in the order of ``net.relations``."""
-        extra = [conv.peers] if isinstance(conv, DenseMatchingConv) else []
-        extra += [conv.moves] if isinstance(conv, DenseMovesConv) else []
-        wrapping = DenseMatchingConv | DenseExtremalConv | DenseMovesConv
-        typed: Stacked = conv.relational if isinstance(conv, wrapping) else conv
+        extra = [conv.extra] if isinstance(conv, RelationalPlusOne) else []
+        typed: Stacked = conv.relational if isinstance(conv, RelationalPlusOne | DenseExtremalConv) else conv
         if isinstance(typed, DenseRelationalConv):
             extra.insert(0, typed.counterparts)
         stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed
@@ -142,7 +137,7 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     ]
     readout_w, readout_b = _readout(net)
     fold = _folding(layers)
-    extremal = any(e is not None for e in extremes)
+    extremal = "groups" in net.needs
 
     def same_size(h: np.ndarray, relations: list[np.ndarray], groups: tuple[np.ndarray, ...]) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]

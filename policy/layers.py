@@ -171,7 +171,32 @@ def peers(object_types: torch.Tensor, goal_types: torch.Tensor, mask: torch.Tens
     return same / same.sum(dim=2, keepdim=True).clamp(min=1.0)
 
 
-class DenseMatchingConv(nn.Module):
+class RelationalPlusOne(nn.Module):
+    r"""The relational convolution plus the mean along one more relation ``R`` [B, M, M]:
+
+    .. math::
+        h_i' = \mathrm{relational}(h)_i + \Theta_5 \sum_j R_{ij} h_j
+
+    The base of the layers that differ only in ``R`` (its weights are ``extra``).
+    """
+
+    def __init__(self, in_features: int, out_features: int):
+        super().__init__()
+        self.relational = DenseRelationalConv(in_features, out_features)
+        self.extra = nn.Linear(in_features, out_features, bias=False)
+
+    def forward(
+        self,
+        h: torch.Tensor,
+        mask: torch.Tensor,
+        under: torch.Tensor,
+        pairs: torch.Tensor,
+        relation: torch.Tensor,
+    ) -> torch.Tensor:
+        return self.relational(h, mask, under, pairs) + relation @ self.extra(h)
+
+
+class DenseMatchingConv(RelationalPlusOne):
     r"""The relational convolution plus the mean over each node's peers (past the paper).
 
     .. math::
@@ -186,21 +211,6 @@ class DenseMatchingConv(nn.Module):
         h [B, M, in_features], mask [B, M], under, counterparts and peers [B, M, M]
         -> [B, M, out_features]
     """
-
-    def __init__(self, in_features: int, out_features: int):
-        super().__init__()
-        self.relational = DenseRelationalConv(in_features, out_features)
-        self.peers = nn.Linear(in_features, out_features, bias=False)
-
-    def forward(
-        self,
-        h: torch.Tensor,
-        mask: torch.Tensor,
-        under: torch.Tensor,
-        pairs: torch.Tensor,
-        like: torch.Tensor,
-    ) -> torch.Tensor:
-        return self.relational(h, mask, under, pairs) + like @ self.peers(h)
 
 
 def movable_counterparts(
@@ -218,7 +228,7 @@ def movable_counterparts(
     return same / same.sum(dim=2, keepdim=True).clamp(min=1.0)
 
 
-class DenseMovesConv(nn.Module):
+class DenseMovesConv(RelationalPlusOne):
     r"""The relational convolution plus the mean over each node's reachable counterparts (past the
     paper).
 
@@ -236,21 +246,6 @@ class DenseMovesConv(nn.Module):
         h [B, M, in_features], mask [B, M], under, counterparts and moves [B, M, M]
         -> [B, M, out_features]
     """
-
-    def __init__(self, in_features: int, out_features: int):
-        super().__init__()
-        self.relational = DenseRelationalConv(in_features, out_features)
-        self.moves = nn.Linear(in_features, out_features, bias=False)
-
-    def forward(
-        self,
-        h: torch.Tensor,
-        mask: torch.Tensor,
-        under: torch.Tensor,
-        pairs: torch.Tensor,
-        movable: torch.Tensor,
-    ) -> torch.Tensor:
-        return self.relational(h, mask, under, pairs) + movable @ self.moves(h)
 
 
 def type_groups(object_types: torch.Tensor, goal_types: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

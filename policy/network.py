@@ -43,6 +43,18 @@ class PolicyConfig(BaseModel):
     )
 
 
+RELATIONS: dict[str, tuple[str, ...]] = {
+    "sage": (),
+    "gat": (),
+    "stack": ("under",),
+    "relational": ("under", "counterparts"),
+    "matching": ("under", "counterparts", "peers"),
+    "moves": ("under", "counterparts", "movable"),
+    "extremal": ("under", "counterparts", "groups"),
+}
+"""What each convolution takes beside ``h``, in its forward's order (``NodeClassifier.relations``)."""
+
+
 class NodeClassifier(nn.Module):
     """Message-passing layers with ReLU, then one logit per node (a sigmoid gives p(v))."""
 
@@ -53,11 +65,7 @@ class NodeClassifier(nn.Module):
         self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
-        self.stacked = config.conv in ("stack", "relational", "matching", "extremal", "moves")
-        self.typed = config.conv in ("relational", "matching", "extremal", "moves")
-        self.peered = config.conv == "matching"
-        self.extremal = config.conv == "extremal"
-        self.moving = config.conv == "moves"
+        self.needs = RELATIONS[config.conv]
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -74,25 +82,21 @@ class NodeClassifier(nn.Module):
                 weight.register_hook(lambda grad, keep=keep: grad * keep)
 
     def relations(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The [B, M, M] weights the layers take beside ``h`` (none for sage and gat), then for the
-        extremal layer the type groups [B, M, 2N]."""
-        out = []
-        if self.stacked:  # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
-            out.append(vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M))
-        if self.typed:
-            n = self.n_types
-            out.append(counterparts(x[..., :n], x[..., n : 2 * n], mask))
-        if self.peered:
-            out.append(peers(x[..., :n], x[..., n : 2 * n], mask))
-        if self.moving:
-            reach = x[..., reachable_column(n)]
-            out.append(movable_counterparts(x[..., :n], x[..., n : 2 * n], reach, mask))
-        if self.extremal:
-            kinds, partners = type_groups(
-                x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
-            )
-            out += [kinds, partners]
-        return tuple(out)
+        """What the layers take beside ``h``, in the order of ``RELATIONS``: the [B, M, M] weights,
+        then for the extremal layer the type groups [B, M, 2N] (two tensors)."""
+        if not self.needs:
+            return ()
+        n = self.n_types
+        objects, goals = x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
+        made = {
+            # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
+            "under": lambda: (vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M),),
+            "counterparts": lambda: (counterparts(objects, goals, mask),),
+            "peers": lambda: (peers(objects, goals, mask),),
+            "movable": lambda: (movable_counterparts(objects, goals, x[..., reachable_column(n)], mask),),
+            "groups": lambda: type_groups(objects, goals),
+        }
+        return tuple(t for need in self.needs for t in made[need]())
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Logits [B, M] for features [B, M, 2N+9] and node mask [B, M]."""
@@ -118,7 +122,7 @@ WIDER = {
     "relational": ("matching", "extremal", "moves"),
 }
 """Architectures a model's weights can start: each adds weight matrices to the one before it."""
-ADDED = (".under.", ".over.", ".counterparts.", ".peers.", ".extremes.", ".moves.")
+ADDED = (".under.", ".over.", ".counterparts.", ".extra.", ".extremes.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:

@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--networks", TrainConfig, "networks")
     add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--later-ties", TrainConfig, "later_ties")
-    add_flag(parser, "--trap-weight", TrainConfig, "trap_weight", dest="trap_weight")
+    add_flag(parser, "--trap-weight", TrainConfig, "trap_weight")
     add_flag(parser, "--select", TrainConfig, "select")
     add_flag(parser, "--keep", TrainConfig, "keep")
     add_flag(parser, "--loss", TrainConfig, "loss")
