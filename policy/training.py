@@ -247,6 +247,14 @@ def good_moves_of(steps: list[Step]) -> list[Moves]:
     return out
 
 
+def _good_for(targets: str, steps: list[Step], good: list[Moves] | None) -> list[Moves] | None:
+    """The good moves the ``targets`` mark: ``good`` (or searched) for good targets, else none (so a
+    caller's known good moves never turn the paper's targets into the good ones)."""
+    if targets != "good":
+        return None
+    return good if good is not None else good_moves_of(steps)
+
+
 def traps(state: TaskState, good: Moves, obj: int | None = None) -> tuple[set[int], set[int]]:
     """The objects and goals of ``state``'s valid moves into a deadlock: those in a valid move and in
     no good one; with ``obj``, no objects, and the goals of ``obj``'s valid moves that are not good."""
@@ -267,8 +275,7 @@ def encode_steps(
     targets (the module's docstring); ``good`` is ``good_moves_of(steps)`` where already known.
     With good targets, the nodes of ``traps`` weigh ``trap_weight`` in the loss, every other 1."""
     size = max(len(s.scene) for s in steps)
-    if targets == "good" and good is None:
-        good = good_moves_of(steps)
+    good = _good_for(targets, steps, good)
     f = 2 * n_types + 9
     x_obj = np.zeros((len(steps), size, f), np.float32)
     x_goal = np.zeros_like(x_obj)
@@ -316,8 +323,7 @@ def other_choices(
     ``good_moves_of(steps)``."""
     column = reachable_column(n_types)
     rows: list[tuple[int, int, list[int]]] = []  # (step, object, the goals its targets mark)
-    if targets != "paper" and good is None:
-        good = good_moves_of(steps)
+    good = _good_for(targets, steps, good)
     for k, step in enumerate(steps):
         reachable = data.x_obj[k, : step.scene.n_objects, column].nonzero().flatten().tolist()
         others = [obj for obj in reachable if obj != step.object]
@@ -334,7 +340,7 @@ def other_choices(
         n_o = steps[k].scene.n_objects
         x[row, :n_o] = torch.from_numpy(mark_chosen(data.x_obj[k, :n_o].numpy(), n_o, obj, n_types))
         y[row, [obj, *(n_o + g for g in goals)]] = 1.0
-        if trap_weight != 1.0 and good is not None:
+        if trap_weight != 1.0 and good is not None:  # good targets
             weight[row, [n_o + g for g in traps(steps[k].state, good[k], obj)[1]]] = trap_weight
     return Graphs(x, y, mask, weight, mask * (1 - data.is_object[index]))
 
