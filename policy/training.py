@@ -49,7 +49,15 @@ class DataConfig(BaseModel):
 
     demos: int = Field(1000, ge=1, description="training demonstrations (task instances)")
     max_types: int = Field(5, ge=1, description="types per demonstration are drawn from 1..max_types")
-    max_objects: int = Field(12, ge=1, description="objects per demonstration are drawn from 1..max_objects")
+    max_objects: int = Field(
+        12, ge=1, description="objects per demonstration are drawn from min_objects..max_objects"
+    )
+    min_objects: int = Field(
+        1,
+        ge=1,
+        description="the fewest objects of a demonstration: small tasks hold almost no deadlocks to learn "
+        "from (on 1..24, tasks of at most 12 objects give a quarter of the states)",
+    )
     max_stacks: int = Field(
         4, ge=1, description="object stacks and goal stacks are each drawn from 1..max_stacks"
     )
@@ -70,6 +78,12 @@ class DataConfig(BaseModel):
         description="also train on the states this model's raw decisions reach on the training tasks "
         "while they stay finishable, each with a good move (one DAgger round; past the paper)",
     )
+    fresh: bool = Field(
+        False,
+        description="draw new training demonstrations every epoch (validation stays): demonstrations "
+        "cost ~5 ms each, an epoch of training ~10 ms a state, and a run that saw the same 700 tasks "
+        "nine times fitted them while its validation fell",
+    )
     validation_fraction: float = Field(
         0.1, ge=0.0, lt=1.0, description="validation demonstrations, as a share of --demos"
     )
@@ -84,6 +98,10 @@ class DataConfig(BaseModel):
     def _separate_validation(self) -> DataConfig:
         if self.visits is not None and self.validation_objects is None:
             raise ValueError("visits need validation_objects: a held-out share would be visited too")
+        if self.fresh and self.validation_objects is None:
+            raise ValueError("fresh needs validation_objects: a held-out share would be drawn anew")
+        if self.min_objects > self.max_objects:
+            raise ValueError(f"min_objects {self.min_objects} is above max_objects {self.max_objects}")
         return self
 
     def draw(self, spec: TaskSpec, rng: np.random.Generator, k: int) -> Scene:
@@ -95,7 +113,7 @@ class DataConfig(BaseModel):
         return TaskSpec(
             type_slots=type_slots,
             types=(1, self.max_types),
-            objects=(1, self.max_objects),
+            objects=(self.min_objects, self.max_objects),
             object_stacks=(1, self.max_stacks),
             goal_stacks=(1, self.max_stacks),
             region="train",
@@ -492,6 +510,30 @@ def visited_steps(model: str, tasks: list[Scene], rng: np.random.Generator) -> l
     return [v for v in visits if v]
 
 
+def _training_groups(
+    config: TrainConfig, policy: TwoGNNPolicy, steps: list[Step]
+) -> tuple[list[list[Part]], Batchable, list[Moves] | None, Graphs]:
+    """What :func:`_epoch` trains on from ``steps``: the groups of (name, network, graphs), the
+    encoded states, their good moves (with good targets) and GNN_goal's graphs."""
+    n_types = config.policy.n_types
+    # The searches for good moves run once per state: targets, other choices and scores share them.
+    good = good_moves_of(steps) if config.targets == "good" else None
+    data = encode_steps(steps, n_types, config.targets, good, config.trap_weight)
+    goal_graphs = data.goal_graphs()
+    if config.goal_choices == "every":
+        others = other_choices(steps, data, n_types, config.targets, good, config.trap_weight)
+        goal_graphs = Graphs.cat([goal_graphs, others])
+    obj_part = ("obj", policy.gnn_obj, data.obj_graphs())
+    goal_part = ("goal", policy.gnn_goal, goal_graphs)
+    if config.networks == "goal":
+        groups = [[goal_part]]
+    elif config.goal_choices == "every":
+        groups = [[obj_part], [goal_part]]
+    else:  # the paper's: one batch of states trains both
+        groups = [[obj_part, goal_part]]
+    return groups, data, good, goal_graphs
+
+
 @dataclass
 class EpochReport:
     epoch: int
@@ -529,22 +571,9 @@ def train(
         data = config.data
         val_demos = [demonstrate(data.draw(spec, rng, k), rng, data.expert) for k in range(n_val)]
     val_steps = [s for d in val_demos for s in d]
-    # The searches for good moves run once per state: targets, other choices and scores share them.
-    train_good = good_moves_of(train_steps) if config.targets == "good" else None
     val_wants_good = config.targets == "good" or config.select != "valid"
     val_good = good_moves_of(val_steps) if val_steps and val_wants_good else None
-    train_data = encode_steps(train_steps, n_types, config.targets, train_good, config.trap_weight)
     val_data = encode_steps(val_steps, n_types, config.targets, val_good) if val_steps else None
-    scored = val_data if val_data is not None else train_data
-    scored_steps, scored_good = (val_steps, val_good) if val_data is not None else (train_steps, train_good)
-    good = good_pairs(scored_steps, scored.x_obj.shape[1], scored_good) if config.select != "valid" else None
-
-    def score(policy: TwoGNNPolicy) -> float:
-        policy.eval()
-        accuracy = decision_accuracy(policy, scored, n_types, good)
-        if config.select != "done":
-            return accuracy
-        return raw_completion(policy, [d[0].scene for d in val_demos]) + accuracy / 1000
 
     policy = TwoGNNPolicy(config.policy)
     if initial is not None:
@@ -555,20 +584,20 @@ def train(
         start = checkpoint.load(config.init)
         policy.load_state_dict(initial_weights(start.policy, config.policy))
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    goal_graphs = train_data.goal_graphs()
-    if config.goal_choices == "every":
-        others = other_choices(
-            train_steps, train_data, n_types, config.targets, train_good, config.trap_weight
-        )
-        goal_graphs = Graphs.cat([goal_graphs, others])
-    obj_part = ("obj", policy.gnn_obj, train_data.obj_graphs())
-    goal_part = ("goal", policy.gnn_goal, goal_graphs)
-    if config.networks == "goal":
-        groups = [[goal_part]]
-    elif config.goal_choices == "every":
-        groups = [[obj_part], [goal_part]]
-    else:  # the paper's: one batch of states trains both
-        groups = [[obj_part, goal_part]]
+    groups, train_data, train_good, goal_graphs = _training_groups(config, policy, train_steps)
+    if val_data is not None:
+        scored, scored_steps, scored_good = val_data, val_steps, val_good
+    else:
+        scored, scored_steps, scored_good = train_data, train_steps, train_good
+    good = good_pairs(scored_steps, scored.x_obj.shape[1], scored_good) if config.select != "valid" else None
+
+    def score(policy: TwoGNNPolicy) -> float:
+        policy.eval()
+        accuracy = decision_accuracy(policy, scored, n_types, good)
+        if config.select != "done":
+            return accuracy
+        return raw_completion(policy, [d[0].scene for d in val_demos]) + accuracy / 1000
+
     best_acc, best_epoch, best_state, start_acc = -1.0, 0, None, None
     if initial is not None or config.init is not None:  # fine-tuning must not end worse than it began
         best_acc = start_acc = score(policy)
@@ -577,6 +606,9 @@ def train(
     started = time.perf_counter()
     for epoch in range(1, config.epochs + 1):
         t0 = time.perf_counter()
+        if config.data.fresh and epoch > 1:
+            fresh = [s for d in make_demonstrations(config.data, n_types, rng) for s in d]
+            groups, train_data, _, goal_graphs = _training_groups(config, policy, fresh)
         policy.train()
         losses = _epoch(groups, optimiser, config.batch_size, config.loss == "bce+list")
         acc = score(policy)

@@ -364,3 +364,43 @@ def test_average_is_the_mean_of_every_weight_and_refuses_mixed_architectures(tmp
     assert torch.equal(
         loaded.policy.state_dict()["gnn_obj.readout.bias"], mean.state_dict()["gnn_obj.readout.bias"]
     )
+
+
+def test_min_objects_bounds_the_demonstrations_from_below():
+    data = DataConfig(demos=40, max_types=2, min_objects=5, max_objects=7, max_stacks=2)
+    sizes = {len(d[0].scene.objects) for d in make_demonstrations(data, 2, np.random.default_rng(3))}
+    assert sizes <= {5, 6, 7} and len(sizes) > 1, sizes
+    with pytest.raises(ValueError, match="min_objects"):
+        DataConfig(min_objects=13, max_objects=12)
+
+
+def test_fresh_draws_new_training_tasks_every_epoch_and_keeps_the_validation(monkeypatch):
+    from pickgraph.policy import training
+
+    drawn: list[list[tuple]] = []
+    scored: list[list[tuple]] = []
+    real_draw, real_score = training.make_demonstrations, training.raw_completion
+
+    def recording_draw(config, type_slots, rng):  # type: ignore[no-untyped-def]
+        demos = real_draw(config, type_slots, rng)
+        drawn.append([tuple(e.position) for d in demos for e in d[0].scene.objects])
+        return demos
+
+    def recording_score(policy, tasks):  # type: ignore[no-untyped-def]
+        scored.append([tuple(e.position) for t in tasks for e in t.objects])
+        return real_score(policy, tasks)
+
+    monkeypatch.setattr(training, "make_demonstrations", recording_draw)
+    monkeypatch.setattr(training, "raw_completion", recording_score)
+    data = DataConfig(demos=8, max_types=2, max_objects=5, max_stacks=2, validation_objects=4, fresh=True)
+    config = TrainConfig(
+        policy=PolicyConfig(n_types=2, layers=2, hidden=16), data=data, epochs=3, min_epochs=0, select="done"
+    )
+    train(config)
+    assert len(drawn) == 3 and drawn[0] != drawn[1] != drawn[2] != drawn[0]
+    assert len(scored) == 3 and scored[0] == scored[1] == scored[2]
+    drawn.clear()
+    train(config.model_copy(update={"data": data.model_copy(update={"fresh": False})}))
+    assert len(drawn) == 1
+    with pytest.raises(ValueError, match="fresh needs validation_objects"):
+        DataConfig(fresh=True)

@@ -28,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--types", PolicyConfig, "n_types", dest="types")
     add_flag(parser, "--demos", DataConfig, "demos")
     add_flag(parser, "--max-objects", DataConfig, "max_objects")
+    add_flag(parser, "--min-objects", DataConfig, "min_objects")
     add_flag(parser, "--max-stacks", DataConfig, "max_stacks")
     add_flag(parser, "--conv", PolicyConfig, "conv", help="message passing")
     add_flag(parser, "--layers", PolicyConfig, "layers")
@@ -54,6 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--expert", DataConfig, "expert")
     add_flag(parser, "--tasks", DataConfig, "tasks")
     add_flag(parser, "--visits", DataConfig, "visits")
+    add_flag(parser, "--fresh", DataConfig, "fresh")
     add_flag(parser, "--networks", TrainConfig, "networks")
     add_flag(parser, "--goal-choices", TrainConfig, "goal_choices")
     add_flag(parser, "--later-ties", TrainConfig, "later_ties")
@@ -80,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             demos=args.demos,
             max_types=args.types,
             max_objects=args.max_objects,
+            min_objects=args.min_objects,
             max_stacks=args.max_stacks,
             random_yaw=args.random_yaw,
             validation_objects=args.val_objects,
@@ -87,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             expert=args.expert,
             tasks=args.tasks,
             visits=args.visits,
+            fresh=args.fresh,
         ),
         seed=args.seed,
         epochs=args.epochs,
