@@ -21,6 +21,7 @@ from pickgraph.policy.layers import (
     DenseExtremalConv,
     DenseRelationalConv,
     DenseSAGEConv,
+    DenseSequenceConv,
     DenseStackConv,
     RelationalPlusOne,
 )
@@ -194,6 +195,6 @@ def inference(net: NodeClassifier) -> Forward:
     net.eval()
     if all(isinstance(c, DenseSAGEConv) for c in net.convs):
         return numpy_sage(net)
-    if all(isinstance(c, Stacked) for c in net.convs):
+    if all(isinstance(c, Stacked) and not isinstance(c, DenseSequenceConv) for c in net.convs):
         return numpy_stack(net)
     return torch_forward(net)

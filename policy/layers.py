@@ -248,6 +248,34 @@ class DenseMovesConv(RelationalPlusOne):
     """
 
 
+PROFILE_DEPTH = 8
+"""Cubes of a stack a profile reads under and over a node (Table I's tallest stacks have 17)."""
+
+
+def profile_size(n_types: int) -> int:
+    """Features of :func:`stack_profile` for N types: 2N+1 a cube, ``PROFILE_DEPTH`` each way."""
+    return 2 * PROFILE_DEPTH * (2 * n_types + 1)
+
+
+def stack_profile(under: torch.Tensor, columns: torch.Tensor) -> torch.Tensor:
+    r"""What lies under and over each node, cube by cube: [B, M, 2 D F] from the vertical weights
+    ``under`` [B, M, M] (:func:`vertical_neighbours`) and per-node ``columns`` [B, M, F] (the
+    type one-hots and the placed/filled flag):
+
+    .. math:: \pi_i = \big[ (K^d c)_i,\ ((K^\top)^d c)_i \big]_{d = 1..D}
+
+    For a stack's top the types of the cubes it frees, in order; for an open goal the types its goal
+    stack still asks for over it. Why: whether a move walks into a deadlock turns on matching such
+    sequences several cubes deep (docs/results.md, third round), and ``K`` carries one cube a layer.
+    """
+    down, up, parts = columns, columns, []
+    over = under.transpose(1, 2)
+    for _ in range(PROFILE_DEPTH):
+        down, up = under @ down, over @ up
+        parts += [down, up]
+    return torch.cat(parts, dim=-1)
+
+
 def type_groups(object_types: torch.Tensor, goal_types: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Each node's group and its counterparts' group among the 2N groups of (kind, type), as
     one-hots [B, M, 2N] from the one-hot types [B, M, N] of the object and goal nodes: ``kinds``
@@ -305,6 +333,43 @@ class DenseExtremalConv(nn.Module):
         return self.relational(h, mask, under, pairs) + self.extremes(top)
 
 
+class DenseSequenceConv(RelationalPlusOne):
+    r"""The moves convolution plus each node's stack profile (past the paper).
+
+    .. math::
+        h_i' = \mathrm{moves}(h)_i + \Theta_6 \pi_i
+
+    with ``pi`` from :func:`stack_profile`, the same input to every layer. Why: the choice between
+    two open goals for a stack's top (or between two tops) turns on the types under the cube against
+    the types over each goal, several cubes deep; message passing along ``K`` reads one cube a layer
+    and mixes it with everything else, the profile hands every layer the whole sequence.
+
+    Args:
+        in_features: size of h_i.
+        out_features: size of h_i'.
+        profile_features: size of pi_i (:func:`profile_size`).
+
+    Shapes:
+        h [B, M, in_features], mask [B, M], under, counterparts and moves [B, M, M], profile
+        [B, M, profile_features] -> [B, M, out_features]
+    """
+
+    def __init__(self, in_features: int, out_features: int, profile_features: int):
+        super().__init__(in_features, out_features)
+        self.profile = nn.Linear(profile_features, out_features, bias=False)
+
+    def forward(  # type: ignore[override]
+        self,
+        h: torch.Tensor,
+        mask: torch.Tensor,
+        under: torch.Tensor,
+        pairs: torch.Tensor,
+        relation: torch.Tensor,
+        profile: torch.Tensor,
+    ) -> torch.Tensor:
+        return super().forward(h, mask, under, pairs, relation) + self.profile(profile)
+
+
 CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "sage": DenseSAGEConv,
     "gat": DenseGATConv,
@@ -313,4 +378,5 @@ CONVOLUTIONS: dict[str, type[nn.Module]] = {
     "matching": DenseMatchingConv,
     "extremal": DenseExtremalConv,
     "moves": DenseMovesConv,
+    "sequence": DenseSequenceConv,
 }

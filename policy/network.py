@@ -15,6 +15,8 @@ from pickgraph.policy.layers import (
     counterparts,
     movable_counterparts,
     peers,
+    profile_size,
+    stack_profile,
     type_groups,
     vertical_neighbours,
 )
@@ -27,13 +29,14 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal", "moves"] = Field(
+    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal", "moves", "sequence"] = Field(
         "sage",
         description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
         "relational: stack with the mean over the nodes of the same type and the other kind; "
         "matching: relational with the mean over the other nodes of the same type and kind; "
         "extremal: relational with the maximum over the nodes of the same type and the other kind; "
-        "moves: relational with the mean over the reachable nodes of the same type and the other kind",
+        "moves: relational with the mean over the reachable nodes of the same type and the other kind; "
+        "sequence: moves with the types of the cubes under and over each node, eight deep",
     )
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
@@ -51,6 +54,7 @@ RELATIONS: dict[str, tuple[str, ...]] = {
     "matching": ("under", "counterparts", "peers"),
     "moves": ("under", "counterparts", "movable"),
     "extremal": ("under", "counterparts", "groups"),
+    "sequence": ("under", "counterparts", "movable", "profile"),
 }
 """What each convolution takes beside ``h``, in its forward's order (``NodeClassifier.relations``)."""
 
@@ -62,7 +66,8 @@ class NodeClassifier(nn.Module):
         super().__init__()
         conv = CONVOLUTIONS[config.conv]
         sizes = [feature_size(config.n_types)] + [config.hidden] * config.layers
-        self.convs = nn.ModuleList(conv(a, b) for a, b in itertools.pairwise(sizes))
+        extra = (profile_size(config.n_types),) if "profile" in RELATIONS[config.conv] else ()
+        self.convs = nn.ModuleList(conv(a, b, *extra) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
         self.needs = RELATIONS[config.conv]
@@ -88,9 +93,12 @@ class NodeClassifier(nn.Module):
             return ()
         n = self.n_types
         objects, goals = x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
+        # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
+        under = vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M)
+        columns = torch.cat([x[..., : 2 * n], x[..., -1:]], dim=-1) * mask.unsqueeze(-1)
         made = {
-            # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
-            "under": lambda: (vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M),),
+            "under": lambda: (under,),
+            "profile": lambda: (stack_profile(under, columns),),
             "counterparts": lambda: (counterparts(objects, goals, mask),),
             "peers": lambda: (peers(objects, goals, mask),),
             "movable": lambda: (movable_counterparts(objects, goals, x[..., reachable_column(n)], mask),),
@@ -117,12 +125,13 @@ class TwoGNNPolicy(nn.Module):
 
 
 WIDER = {
-    "sage": ("stack", "relational", "matching", "extremal", "moves"),
-    "stack": ("relational", "matching", "extremal", "moves"),
-    "relational": ("matching", "extremal", "moves"),
+    "sage": ("stack", "relational", "matching", "extremal", "moves", "sequence"),
+    "stack": ("relational", "matching", "extremal", "moves", "sequence"),
+    "relational": ("matching", "extremal", "moves", "sequence"),
+    "moves": ("sequence",),
 }
 """Architectures a model's weights can start: each adds weight matrices to the one before it."""
-ADDED = (".under.", ".over.", ".counterparts.", ".extra.", ".extremes.")
+ADDED = (".under.", ".over.", ".counterparts.", ".extra.", ".extremes.", ".profile.")
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:

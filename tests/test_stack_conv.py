@@ -15,6 +15,7 @@ from pickgraph.policy.layers import (
     counterparts,
     movable_counterparts,
     peers,
+    stack_profile,
     type_groups,
     vertical_neighbours,
 )
@@ -51,6 +52,28 @@ def test_the_kernel_finds_the_cubes_the_stacking_rule_finds():
         n_o = scene.n_objects
         assert (near[:n_o, :n_o] == on_objects).all() and (near[n_o:, n_o:] == on_goals).all()
         assert not near[:n_o, n_o:].any() and not near[n_o:, :n_o].any()
+
+
+def test_the_profile_reads_a_stack_cube_by_cube_under_and_over():
+    scene = stacks([[0, 1, 2, 1]], [[2, 0, 1]])  # bottom first
+    x = torch.from_numpy(encode(scene, TaskState.of(scene), 3))[None]
+    mask = torch.ones(1, len(scene))
+    columns = torch.cat([x[..., :6], x[..., -1:]], dim=-1)
+    profile = stack_profile(vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M), columns)[0]
+    width = columns.shape[-1]
+
+    def level(node: int, depth: int, under: bool) -> np.ndarray:
+        start = (2 * (depth - 1) + (0 if under else 1)) * width
+        return profile[node, start : start + width].numpy()
+
+    top, goal_bottom = 3, 4
+    for depth, below in ((1, 2), (2, 1), (3, 0)):  # the top frees o2, then o1, then o0
+        assert np.allclose(level(top, depth, under=True), columns[0, below].numpy(), atol=1e-3)
+    assert np.allclose(level(top, 4, under=True), 0, atol=1e-3)
+    assert np.allclose(level(top, 1, under=False), 0, atol=1e-3)
+    for depth, above in ((1, 5), (2, 6)):  # the open goal asks for g1's type, then g2's
+        assert np.allclose(level(goal_bottom, depth, under=False), columns[0, above].numpy(), atol=1e-3)
+    assert np.allclose(level(goal_bottom, 3, under=False), 0, atol=1e-3)
 
 
 def test_stack_messages_come_from_the_cubes_under_and_over_only():
@@ -130,6 +153,7 @@ def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
         ("stack", "relational"),
         ("relational", "extremal"),
         ("relational", "moves"),
+        ("relational", "sequence"),
         ("relational", "relational+2"),  # two identity layers deeper
         ("sage", "stack+1"),
     ],
