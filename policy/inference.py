@@ -5,7 +5,7 @@ units); at that size torch's per-call overhead outweighs the arithmetic. numpy r
 (see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
 size, so graphs of one size share one matrix product per layer; the stack, relational and matching
 layers (see ``layers``) are that plus a product with each of the graph's relation matrices, the
-extremal layer plus a maximum per type. GAT layers
+extremal layer plus a maximum per type, the sequence layer plus a product with the stack profile. GAT layers
 are left to torch.
 """
 
@@ -21,7 +21,6 @@ from pickgraph.policy.layers import (
     DenseExtremalConv,
     DenseRelationalConv,
     DenseSAGEConv,
-    DenseSequenceConv,
     DenseStackConv,
     RelationalPlusOne,
 )
@@ -107,11 +106,11 @@ def numpy_sage(net: NodeClassifier) -> Forward:
 
 
 def numpy_stack(net: NodeClassifier) -> Forward:
-    r"""``net`` of stack (relational, matching, moves, extremal) layers as numpy; each layer is
+    r"""``net`` of stack (relational, matching, moves, extremal, sequence) layers as numpy; each layer is
 
     .. math:: h' = \mathrm{ReLU}\big((\Theta_0 - \Theta_1/(n-1))\, h + \Theta_1 s/(n-1) + b
               + K h \Theta_2 + K^\top h \Theta_3 \; [+ C h \Theta_4 \; [+ R h \Theta_5]]
-              \; [+ \max_C(h)\, \Theta_5]\big)
+              \; [+ \max_C(h)\, \Theta_5] \; [+ \pi \Theta_6]\big)
 
     with ``K`` (``C``, ``R``: peers or reachable counterparts) the graph's
     ``NodeClassifier.relations`` (computed once per call). The products with ``h`` are one, with the
@@ -132,6 +131,12 @@ def numpy_stack(net: NodeClassifier) -> Forward:
         return tuple(t.detach().numpy().copy() for t in tensors)
 
     layers = [weights(conv) for conv in net.convs]
+    profiled = "profile" in net.needs
+    profile_weights = (
+        np.concatenate([conv.profile.weight.detach().numpy().T for conv in net.convs], axis=1)
+        if profiled
+        else None
+    )
     extremes = [
         conv.extremes.weight.detach().numpy().T.copy() if isinstance(conv, DenseExtremalConv) else None
         for conv in net.convs
@@ -140,11 +145,21 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     fold = _folding(layers)
     extremal = "groups" in net.needs
 
-    def same_size(h: np.ndarray, relations: list[np.ndarray], groups: tuple[np.ndarray, ...]) -> np.ndarray:
+    def same_size(
+        h: np.ndarray,
+        relations: list[np.ndarray],
+        groups: tuple[np.ndarray, ...],
+        profile: np.ndarray | None,
+    ) -> np.ndarray:
         """Logits [b, n] of b unpadded graphs of n nodes, ``h`` [b, n, F]; ``relations`` [b, n, n]
         in the order of the layers' message weights; ``groups`` the extremal layers' kinds and
-        partners (``layers.type_groups``)."""
-        for (weights, neighbours, bias), extreme in zip(fold(h.shape[1]), extremes, strict=True):
+        partners (``layers.type_groups``); ``profile`` the sequence layers' input
+        (``layers.stack_profile``)."""
+        # the profile is every layer's input: its products with all the layers' weights are one
+        profiles = None if profile is None else profile @ profile_weights
+        for depth, ((weights, neighbours, bias), extreme) in enumerate(
+            zip(fold(h.shape[1]), extremes, strict=True)
+        ):
             hidden = bias.shape[0]
             top = None if extreme is None else _counterpart_max(h, *groups) @ extreme
             parts = h @ weights  # [b, n, (1 + relations) H]: own, and the messages before weighting
@@ -153,6 +168,8 @@ def numpy_stack(net: NodeClassifier) -> Forward:
                 h += relation @ parts[..., k * hidden : (k + 1) * hidden]
             if top is not None:
                 h += top
+            if profiles is not None:
+                h += profiles[..., depth * hidden : (depth + 1) * hidden]
             np.maximum(h, 0.0, out=h)
         return h @ readout_w + readout_b
 
@@ -167,9 +184,10 @@ def numpy_stack(net: NodeClassifier) -> Forward:
                 under, *others = (
                     r.numpy() for r in net.relations(torch.from_numpy(h), torch.ones(len(rows), n))
                 )
+            profile = others.pop() if profiled else None
             groups = tuple(others[-2:]) if extremal else ()
             matrices = others[:-2] if extremal else others
-            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *matrices], groups)
+            out[rows, :n] = same_size(h, [under, under.transpose(0, 2, 1), *matrices], groups, profile)
         return out
 
     return forward
@@ -195,6 +213,6 @@ def inference(net: NodeClassifier) -> Forward:
     net.eval()
     if all(isinstance(c, DenseSAGEConv) for c in net.convs):
         return numpy_sage(net)
-    if all(isinstance(c, Stacked) and not isinstance(c, DenseSequenceConv) for c in net.convs):
+    if all(isinstance(c, Stacked) for c in net.convs):
         return numpy_stack(net)
     return torch_forward(net)

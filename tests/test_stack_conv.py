@@ -243,7 +243,7 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal", "moves"])
+@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal", "moves", "sequence"])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
