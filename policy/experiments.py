@@ -300,7 +300,8 @@ def ablations(s: Sizes) -> Experiment:
 
 def beyond(s: Sizes) -> Experiment:
     """The shipped models against the issue's past-the-paper targets and on harder distributions."""
-    default, types8, relational = ShippedModel("default"), ShippedModel("types8"), ShippedModel("relational")
+    default, types8 = ShippedModel("default"), ShippedModel("types8")
+    relational, sequence = ShippedModel("relational"), ShippedModel("sequence")
     cases = [
         (default, "table1", 0, "Table I task (target: raw completion >= 0.8, guard 1.0)"),
         (default, "fig4", 9, "40 objects (target: >= 0.99 replay, >= 0.9 end-of-ep., guard 1.0)"),
@@ -315,6 +316,11 @@ def beyond(s: Sizes) -> Experiment:
         (relational, "drawn18", 0, "Table I task drawn independently, kept when completable"),
         (relational, "fig4", 9, "40 objects (target: >= 0.99 replay, >= 0.9 end-of-ep., guard 1.0)"),
         (relational, "wide18", 0, "18 objects, 6-9 object and 6-9 goal stacks"),
+        (sequence, "table1", 0, "Table I task (target: raw completion >= 0.8, guard 1.0)"),
+        (sequence, "drawn18", 0, "Table I task drawn independently, kept when completable"),
+        (sequence, "fig4", 9, "40 objects (target: >= 0.99 replay, >= 0.9 end-of-ep., guard 1.0)"),
+        (sequence, "tall18", 0, "18 objects, one object stack, 1-2 goal stacks"),
+        (sequence, "wide18", 0, "18 objects, 6-9 object and 6-9 goal stacks"),
     ]
     rows = tuple(
         Row(f"{m.name}: {label}", EvalSpec(m, name, point, s.runs), group=m.name)

@@ -33,10 +33,10 @@ def test_the_shipped_models_on_independently_drawn_tasks(model, name, replay, en
     assert result.completion_guarded == 1.0, result
 
 
-def test_the_relational_model_walks_into_fewer_deadlocks_than_the_default():
-    """Raw completion (no guard) of the Table I task: the relational model against the default, on
-    the same 60 tasks. On 300 (docs/results.md, "What was tried for raw completion"): 0.497 for the
-    default; for the relational model see there."""
+def test_the_relational_and_sequence_models_walk_into_fewer_deadlocks_than_the_default():
+    """Raw completion (no guard) of the Table I task, the three models on the same 60 tasks. On 300
+    (docs/results.md, "What was tried for raw completion"): 0.497 for the default, 0.767 for the
+    relational model, and the sequence model's there (the issue's target: 0.8)."""
     point = any_scenario("table1", 5).points[0]
     rng = np.random.default_rng(7)
     tasks = [point.draw(rng) for _ in range(60)]
@@ -44,9 +44,11 @@ def test_the_relational_model_walks_into_fewer_deadlocks_than_the_default():
         name: evaluate_point(
             Planner.load(DEFAULT_MODEL.with_name(name)), point.label, point.x, tasks, np.random.default_rng(8)
         )
-        for name in ("default", "relational")
+        for name in ("default", "relational", "sequence")
     }
-    default, relational = results["default"], results["relational"]
+    default, relational, sequence = results["default"], results["relational"], results["sequence"]
     assert relational.completion_raw >= default.completion_raw + 0.1, results
     assert relational.strict_accuracy.mean > default.strict_accuracy.mean, results
-    assert relational.accuracy_replay.mean >= 0.98 and relational.completion_guarded == 1.0, results
+    assert sequence.completion_raw >= 0.8 and sequence.completion_raw > relational.completion_raw, results
+    for model in (relational, sequence):
+        assert model.accuracy_replay.mean >= 0.98 and model.completion_guarded == 1.0, results
