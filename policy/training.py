@@ -81,7 +81,7 @@ class DataConfig(BaseModel):
     fresh: bool = Field(
         False,
         description="draw new training demonstrations every epoch (validation stays): demonstrations "
-        "cost ~5 ms each, an epoch of training ~10 ms a state, and a run that saw the same 700 tasks "
+        "cost ~5 ms each, an epoch ~15 ms a state with its validation, and a run that saw the same 700 tasks "
         "nine times fitted them while its validation fell",
     )
     validation_fraction: float = Field(
