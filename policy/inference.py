@@ -5,8 +5,8 @@ units); at that size torch's per-call overhead outweighs the arithmetic. numpy r
 (see ``layers.DenseSAGEConv``) with the root and neighbour weights folded into one matrix per graph
 size, so graphs of one size share one matrix product per layer; the stack, relational and matching
 layers (see ``layers``) are that plus a product with each of the graph's relation matrices, the
-extremal layer plus a maximum per type, the sequence layer plus a product with the stack profile. GAT layers
-are left to torch.
+extremal layer plus a maximum per type, the sequence layer plus a product with the stack profile.
+GAT layers are left to torch.
 """
 
 from __future__ import annotations

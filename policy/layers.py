@@ -5,7 +5,8 @@ real node is a neighbour of every other real node (the paper's fully connected s
 Past the paper, ``DenseStackConv``, ``DenseRelationalConv``, ``DenseMatchingConv``,
 ``DenseMovesConv`` and ``DenseExtremalConv`` add messages along relations computed once per
 graph ([B, M, M]: the cube under and over a node, its counterparts, its peers, its reachable
-counterparts), the last one also the counterparts' maximum.
+counterparts), the extremal one also the counterparts' maximum; ``DenseSequenceConv`` adds each
+node's stack profile (the cubes eight deep under and over it) to the moves layer.
 """
 
 from __future__ import annotations
@@ -342,7 +343,10 @@ class DenseSequenceConv(RelationalPlusOne):
     with ``pi`` from :func:`stack_profile`, the same input to every layer. Why: the choice between
     two open goals for a stack's top (or between two tops) turns on the types under the cube against
     the types over each goal, several cubes deep; message passing along ``K`` reads one cube a layer
-    and mixes it with everything else, the profile hands every layer the whole sequence.
+    and mixes it with everything else, the profile hands every layer the whole sequence. Measured:
+    widened from the shipped relational model and trained on fresh tasks, the shipped sequence model
+    completes 0.827 of the Table I tasks raw against 0.767, and its bad moves along the expert's
+    trajectories fell from 141 to 76 of 5400 (docs/results.md, fourth round).
 
     Args:
         in_features: size of h_i.

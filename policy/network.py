@@ -95,10 +95,10 @@ class NodeClassifier(nn.Module):
         objects, goals = x[..., :n] * mask.unsqueeze(-1), x[..., n : 2 * n] * mask.unsqueeze(-1)
         # features hold positions scaled to cubes of CUBE_EDGE_M (size_invariant)
         under = vertical_neighbours(x[..., POSITION], mask, CUBE_EDGE_M)
-        columns = torch.cat([x[..., : 2 * n], x[..., -1:]], dim=-1) * mask.unsqueeze(-1)
         made = {
             "under": lambda: (under,),
-            "profile": lambda: (stack_profile(under, columns),),
+            # the type one-hots and the placed/filled flag of every node
+            "profile": lambda: (stack_profile(under, torch.cat([objects, goals, x[..., -1:]], dim=-1)),),
             "counterparts": lambda: (counterparts(objects, goals, mask),),
             "peers": lambda: (peers(objects, goals, mask),),
             "movable": lambda: (movable_counterparts(objects, goals, x[..., reachable_column(n)], mask),),

@@ -517,7 +517,7 @@ def _training_groups(
     encoded states, their good moves (with good targets) and GNN_goal's graphs."""
     n_types = config.policy.n_types
     # The searches for good moves run once per state: targets, other choices and scores share them.
-    good = good_moves_of(steps) if config.targets == "good" else None
+    good = _good_for(config.targets, steps, None)
     data = encode_steps(steps, n_types, config.targets, good, config.trap_weight)
     goal_graphs = data.goal_graphs()
     if config.goal_choices == "every":

@@ -19,7 +19,7 @@ from pickgraph.policy.layers import (
     type_groups,
     vertical_neighbours,
 )
-from pickgraph.policy.network import ADDED, PolicyConfig, TwoGNNPolicy, initial_weights
+from pickgraph.policy.network import ADDED, RELATIONS, PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
 from pickgraph.policy.scene import Feasibility, Scene, TaskState
@@ -243,7 +243,7 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", ["stack", "relational", "matching", "extremal", "moves", "sequence"])
+@pytest.mark.parametrize("conv", [conv for conv, needs in RELATIONS.items() if needs])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 

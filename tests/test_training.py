@@ -1,6 +1,7 @@
 """A tiny training run learns, and model files round-trip and refuse tampering."""
 
 import json
+import typing
 
 import numpy as np
 import pytest
@@ -98,9 +99,7 @@ def test_missing_and_foreign_files_are_refused(tmp_path):
         checkpoint.load(tmp_path / "x")
 
 
-@pytest.mark.parametrize(
-    "conv", ["sage", "gat", "stack", "relational", "matching", "extremal", "moves", "sequence"]
-)
+@pytest.mark.parametrize("conv", typing.get_args(PolicyConfig.model_fields["conv"].annotation))
 def test_every_convolution_is_permutation_equivariant_and_ignores_padding(conv):
     torch.manual_seed(0)
     net = TwoGNNPolicy(PolicyConfig(n_types=2, conv=conv, layers=2, hidden=16)).gnn_obj.eval()
