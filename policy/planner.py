@@ -43,7 +43,7 @@ from pickgraph.policy.scene import (
 )
 from pickgraph.policy.table import TableArea, free_spot
 
-Status = Literal["ok", "done", "deadlock"]
+Status = Literal["ok", "done", "deadlock", "no_goals"]
 
 Action = Literal["place", "set_aside"]
 
@@ -197,7 +197,7 @@ class Planner:
         self.card = card
         self.guard = guard
         self.table = table or TableArea()
-        """The cell's workspace, which scenes must lie in, and where set-aside cubes may go."""
+        """The cell's workspace (goals and set-aside spots) and table (objects)."""
         self.n_types = policy.config.n_types
         self._width = feature_size(self.n_types)
         self._gnn_obj = inference(policy.gnn_obj)
@@ -258,6 +258,9 @@ class Planner:
         decisions: list[Decision | None] = [None] * len(scenes)
         pending: dict[int, _Pending] = {}
         for k, (scene, state) in enumerate(zip(scenes, states, strict=True)):
+            if not scene.n_goals:  # before "done": nothing to fill is most likely a mistake
+                decisions[k] = Decision("no_goals", None, None, {}, {})
+                continue
             if state.done:
                 decisions[k] = Decision("done", None, None, {}, {})
                 continue

@@ -30,7 +30,8 @@ from typing import Literal
 
 import numpy as np
 
-from pickgraph.proto.world import CUBE_EDGE_M, WORKSPACE_X_M, WORKSPACE_Y_M
+from pickgraph.proto.messages import QUATERNION_NORM_TOL, TILT_TOL_DEG
+from pickgraph.proto.world import CUBE_EDGE_M, TABLE_X_M, TABLE_Y_M, WORKSPACE_X_M, WORKSPACE_Y_M
 
 Kind = Literal["object", "goal"]
 
@@ -48,15 +49,21 @@ PENETRATION_TOL = 0.15
 """Two cubes of one kind whose volumes overlap deeper than this are refused (perception noise of a
 millimetre or two on 2 cm cubes stays below it)."""
 WORKSPACE_MARGIN = 1.0
-"""How far outside the workspace rectangle a cube centre may lie."""
+"""How far outside the workspace rectangle a goal's centre may lie, in edges."""
+_MIN_UPRIGHT = math.cos(math.radians(TILT_TOL_DEG))
+"""The vertical component of the most vertical face axis of a cube resting on a face."""
 
 
 @dataclass(frozen=True)
 class Workspace:
-    """The rectangle of the table a cell can reach (metres, world frame)."""
+    """Where a cell builds stacks (``x``, ``y``: goals and set-aside spots lie in it) and the table
+    top around it (``table_x``, ``table_y``: objects may lie anywhere on it, the arm reaching them
+    or not). Metres, world frame."""
 
     x: tuple[float, float] = WORKSPACE_X_M
     y: tuple[float, float] = WORKSPACE_Y_M
+    table_x: tuple[float, float] = TABLE_X_M
+    table_y: tuple[float, float] = TABLE_Y_M
 
 
 class SceneError(ValueError):
@@ -98,8 +105,9 @@ class Scene:
             np.array([e.orientation for e in entities], dtype=float).reshape(-1, 4),
             edge,
         )
-        self.__dict__["objects"] = tuple(objects)
-        self.__dict__["goals"] = tuple(goals)
+        if not self._renormalised:  # else the entities given hold the quaternions as they came
+            self.__dict__["objects"] = tuple(objects)
+            self.__dict__["goals"] = tuple(goals)
 
     @classmethod
     def from_arrays(
@@ -143,6 +151,15 @@ class Scene:
         self.n_objects = n_objects
         self.types = types
         self.positions = positions
+        norms = np.sqrt((orientations**2).sum(axis=1))
+        self.orientation_norms = norms
+        """Each quaternion's length as given; ``orientations`` holds them normalised (zero ones kept)."""
+        off_unit = np.abs(norms - 1.0) > 1e-12
+        self._renormalised = bool(off_unit.any())
+        if self._renormalised:
+            orientations = orientations.copy()
+            scale = norms[off_unit]
+            orientations[off_unit] /= np.where(scale > 0, scale, 1.0)[:, None]
         self.orientations = orientations
 
     @staticmethod
@@ -237,13 +254,16 @@ class Scene:
     def object_goal_distance(self) -> np.ndarray:
         return self._pairwise[0][: self.n_objects, self.n_objects :]
 
-    def validate(self, n_types: int | None = None, workspace: Workspace | None = None) -> None:
+    def validate(
+        self, n_types: int | None = None, workspace: Workspace | None = None, table_z: float | None = None
+    ) -> None:
         """Raise ``SceneError`` for a scene no policy can plan on, or that cannot be physically so.
 
         Physically impossible: a cube outside the ``workspace`` (when given), two cubes of one kind
         interpenetrating, a cube neither on the table (the plane under the lowest cube) nor resting
-        on cubes of its kind. A goal configuration may use fewer cubes of a type than there are
-        (the spare cubes stay, or are set aside when in the way), never more.
+        on cubes of its kind; with ``table_z`` (the height of a known table top), also a cube sunk
+        into it. A goal configuration may use fewer cubes of a type than there are (the spare cubes
+        stay, or are set aside when in the way), never more.
         """
         self._check_entries(n_types, workspace)
         dist = self._pairwise[0]
@@ -252,7 +272,7 @@ class Scene:
         if np.count_nonzero(near[:n_o, :n_o]) + np.count_nonzero(near[n_o:, n_o:]) > len(self.ids):
             self._check_overlap()  # more than the diagonal: say which two
         self._check_interpenetration()
-        self._check_support()
+        self._check_support(table_z)
 
     def _check_entries(self, n_types: int | None, workspace: Workspace | None) -> None:
         """Ids, poses, types and counts; each refusal names the first entity at fault."""
@@ -264,10 +284,17 @@ class Scene:
         if bad.any():
             e = self.entity(int(np.argmax(bad)))
             raise SceneError("non_finite", f"{e.kind} {e.id!r} has a non-finite pose", e.id)
-        zero = (self.orientations**2).sum(axis=1) < 1e-12
-        if zero.any():
-            e = self.entity(int(np.argmax(zero)))
-            raise SceneError("bad_orientation", f"{e.kind} {e.id!r} has a zero quaternion", e.id)
+        off_unit = np.abs(self.orientation_norms - 1.0) > QUATERNION_NORM_TOL
+        if off_unit.any():
+            node = int(np.argmax(off_unit))
+            e = self.entity(node)
+            raise SceneError(
+                "bad_orientation",
+                f"{e.kind} {e.id!r} has a quaternion of length {self.orientation_norms[node]:.4g}: a "
+                f"rotation's is 1 (within {QUATERNION_NORM_TOL} it is normalised)",
+                e.id,
+            )
+        self._check_tilt()
         if workspace is not None:  # before any distance: a cube at 1e38 m would overflow them
             self._check_workspace(workspace)
         out_of_range = (types < 0) | (types >= n_types if n_types is not None else False)
@@ -302,21 +329,58 @@ class Scene:
                     "overlap", f"{first.kind}s {first.id!r} and {second.id!r} occupy one place", second.id
                 )
 
+    def _upright(self) -> np.ndarray:
+        """Per node: the vertical component of the cube's most vertical face axis (1: on a face)."""
+        w, x, y, z = self.orientations.T
+        # The world's z axis in the cube's frame: the third row of the rotation matrix.
+        up = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)
+        return np.abs(up).max(axis=1)
+
+    def tilt_deg(self) -> np.ndarray:
+        """Per node: the angle between the vertical and the cube's most vertical face axis (0 for a
+        cube resting on a face, 45 for one on an edge)."""
+        return np.degrees(np.arccos(np.clip(self._upright(), -1.0, 1.0)))
+
+    def _check_tilt(self) -> None:
+        """Every cube rests on a face: its most vertical face axis within ``TILT_TOL_DEG``."""
+        tilted = self._upright() < _MIN_UPRIGHT
+        if tilted.any():
+            node = int(np.argmax(tilted))
+            e = self.entity(node)
+            raise SceneError(
+                "tilted",
+                f"{e.kind} {e.id!r} is tilted {self.tilt_deg()[node]:.0f}° from resting on a face "
+                f"(at most {TILT_TOL_DEG:.0f}°): on an edge it is neither stacked on nor gripped",
+                e.id,
+            )
+
     def _check_workspace(self, workspace: Workspace) -> None:
+        """Goals lie in the workspace (by a margin of ``WORKSPACE_MARGIN`` edges); objects on the table."""
         margin = WORKSPACE_MARGIN * self.edge
         x, y = self.positions[:, 0], self.positions[:, 1]
-        outside = (
-            (x < workspace.x[0] - margin)
-            | (x > workspace.x[1] + margin)
-            | (y < workspace.y[0] - margin)
-            | (y > workspace.y[1] + margin)
+        goal = np.arange(len(self.ids)) >= self.n_objects
+        x_range = (
+            np.where(goal, workspace.x[0] - margin, workspace.table_x[0]),
+            np.where(goal, workspace.x[1] + margin, workspace.table_x[1]),
         )
+        y_range = (
+            np.where(goal, workspace.y[0] - margin, workspace.table_y[0]),
+            np.where(goal, workspace.y[1] + margin, workspace.table_y[1]),
+        )
+        outside = (x < x_range[0]) | (x > x_range[1]) | (y < y_range[0]) | (y > y_range[1])
         if outside.any():
             e = self.entity(int(np.argmax(outside)))
+            if e.kind == "goal":
+                (x0, x1), (y0, y1) = workspace.x, workspace.y
+                where = f"the workspace x {x0}..{x1}, y {y0}..{y1} m"
+            else:
+                where = (
+                    f"the table x {workspace.table_x[0]}..{workspace.table_x[1]}, "
+                    f"y {workspace.table_y[0]}..{workspace.table_y[1]} m"
+                )
             raise SceneError(
                 "outside_workspace",
-                f"{e.kind} {e.id!r} at x={e.position[0]:.3g}, y={e.position[1]:.3g} m is outside the "
-                f"workspace x {workspace.x[0]}..{workspace.x[1]}, y {workspace.y[0]}..{workspace.y[1]} m",
+                f"{e.kind} {e.id!r} at x={e.position[0]:.3g}, y={e.position[1]:.3g} m is outside {where}",
                 e.id,
             )
 
@@ -365,15 +429,24 @@ class Scene:
         resting = np.concatenate([obj_on_obj.any(axis=1), goal_on_goal.any(axis=1)])
         return ~(on_table | resting)
 
-    def _check_support(self) -> None:
-        """Every cube lies on the table (the plane under the lowest cube) or rests on cubes of its kind."""
+    def _check_support(self, table_z: float | None) -> None:
+        """Every cube lies on the table (at ``table_z``; None: the plane under the lowest cube) or
+        rests on cubes of its kind."""
         if not len(self):
             return
-        floating = self.floating()
+        bottoms = self.positions[:, 2] - self.edge / 2
+        table = bottoms.min() if table_z is None else table_z
+        sunk = bottoms < table - REST_Z_TOL * self.edge
+        if sunk.any():
+            e = self.entity(int(np.argmax(sunk)))
+            depth = table - bottoms[int(np.argmax(sunk))]
+            raise SceneError(
+                "interpenetrating", f"{e.kind} {e.id!r} is {depth * 1e3:.0f} mm into the table top", e.id
+            )
+        floating = self.floating(table)
         if floating.any():
             e = self.entity(int(np.argmax(floating)))
-            bottoms = self.positions[:, 2] - self.edge / 2
-            gap = bottoms[int(np.argmax(floating))] - bottoms.min()
+            gap = bottoms[int(np.argmax(floating))] - table
             raise SceneError(
                 "floating",
                 f"{e.kind} {e.id!r} is {gap * 1e3:.0f} mm above the table with no {e.kind} under it",

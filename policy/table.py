@@ -48,7 +48,7 @@ def table_of(cell: CellDescription) -> TableArea:
     """The table area of a cell description: its workspace, and the hand's clearances for its cubes."""
     clearance = SPOT_CLEARANCE_BASE_M + SPOT_CLEARANCE_PER_EDGE * cell.cube_edge_m
     return TableArea(
-        Workspace(cell.workspace_x_m, cell.workspace_y_m),
+        Workspace(cell.workspace_x_m, cell.workspace_y_m, cell.table_x_m, cell.table_y_m),
         clearance_m=clearance,
         preferred_clearance_m=max(TableArea.preferred_clearance_m, 2 * clearance),
     )

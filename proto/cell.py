@@ -29,6 +29,8 @@ from pickgraph.proto.messages import MAX_IMAGE_SIDE, CameraInfo, Intrinsics, Pos
 from pickgraph.proto.world import (
     CUBE_EDGE_M,
     TABLE_RGB,
+    TABLE_X_M,
+    TABLE_Y_M,
     TABLE_Z_M,
     TYPE_COLOURS_RGB,
     WORKSPACE_X_M,
@@ -229,6 +231,11 @@ class CellDescription(_Model):
     table_z_m: float = Field(TABLE_Z_M, allow_inf_nan=False)
     workspace_x_m: tuple[float, float] = WORKSPACE_X_M
     workspace_y_m: tuple[float, float] = WORKSPACE_Y_M
+    table_x_m: tuple[float, float] = Field(
+        TABLE_X_M,
+        description="the table top's extent (objects may lie anywhere on it; goals lie in the workspace)",
+    )
+    table_y_m: tuple[float, float] = TABLE_Y_M
     max_stack_m: float = Field(
         0.18,
         gt=0.0,
@@ -253,9 +260,17 @@ class CellDescription(_Model):
         for axis, (low, high) in (
             ("workspace_x_m", self.workspace_x_m),
             ("workspace_y_m", self.workspace_y_m),
+            ("table_x_m", self.table_x_m),
+            ("table_y_m", self.table_y_m),
         ):
             if not (math.isfinite(low) and math.isfinite(high) and low < high):
                 raise _refusal(axis, "must be (low, high) with low < high")
+        table = (self.table_x_m, self.table_y_m)
+        for axis, (low, high), (t_low, t_high) in zip(
+            ("workspace_x_m", "workspace_y_m"), (self.workspace_x_m, self.workspace_y_m), table, strict=True
+        ):
+            if low < t_low or high > t_high:
+                raise _refusal(axis, f"({low}, {high}) is not on the table ({t_low}, {t_high})")
         if self.max_stack_m < self.cube_edge_m:
             raise _refusal("max_stack_m", f"{self.max_stack_m} m holds no cube of {self.cube_edge_m} m")
         if any(not 0 < c <= 255 for c in self.table_rgb):

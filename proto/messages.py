@@ -24,12 +24,13 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
-REVISION = 4
+REVISION = 5
 """Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
 task outlook and the scene's cube edge; 3 frame sets (several views of one instant), frames that
 name a camera of the service's cell description, and the views of each perceived entity; 4 avoided
 moves refused at the pick (no move of that object at all), blockers under other cubes, and the
-build order. Every
+build order; 5 the status ``no_goals``, the codes ``bad_depth``, ``bad_intrinsics`` and ``tilted``,
+normalised quaternions, and objects anywhere on the table (goals in the workspace). Every
 addition is optional with a default, so earlier messages parse unchanged."""
 
 # Limits. Each one refused gets its own error code (see ErrorCode).
@@ -44,6 +45,10 @@ MAX_MODEL_BYTES = 64 << 20
 """A model push (the shipped models are ~1.2 MB): ``payload_too_large``."""
 MAX_ATTACHMENT_BYTES = 1024
 """A request's zenoh attachment (its deadline): ``invalid_request``."""
+QUATERNION_NORM_TOL = 0.01
+"""A quaternion whose length is within this of 1 is normalised; farther: ``bad_orientation``."""
+TILT_TOL_DEG = 10.0
+"""A cube whose nearest face normal is farther than this from vertical rests on an edge: ``tilted``."""
 MAX_IMAGE_SIDE = 4096
 MAX_IMAGE_PIXELS = 3840 * 2160
 """Width x height of one frame (4K UHD): ``image_too_large``."""
@@ -57,16 +62,19 @@ ErrorCode = Literal[
     "too_many_entities",
     "image_too_large",
     "bad_frame",  # frame header inconsistent with its arrays, or a frame sent as plain JSON
+    "bad_depth",  # depth that cannot show a table scene: out of range, in the wrong unit, or no valid pixel
+    "bad_intrinsics",  # a focal length that is not positive, or a principal point outside the picture
     "non_finite",  # NaN or infinity in a pose
     "duplicate_id",  # the rest are the policy's scene checks (pickgraph.policy.scene)
-    "bad_orientation",
+    "bad_orientation",  # a quaternion that is zero or farther than QUATERNION_NORM_TOL from unit length
+    "tilted",  # a cube that does not rest on a face (tilted beyond TILT_TOL_DEG)
     "type_out_of_range",
     "count_mismatch",
     "goals_exceed_objects",  # a type with more goals than objects to fill them
     "overlap",
     "interpenetrating",  # two cubes of one kind whose volumes overlap
     "floating",  # a cube neither on the table nor resting on cubes of its kind
-    "outside_workspace",  # a cube outside the cell's workspace
+    "outside_workspace",  # a goal outside the cell's workspace, or an object off the table
     "bad_cube_edge",  # a cube edge that is not a positive length
     "no_free_spot",  # a set-aside was needed, but no spot of the table is free
     "no_perception_plugin",
@@ -347,10 +355,12 @@ class DecideTimings(_Model):
 class DecideReply(_Message):
     """``ok``: pick ``object`` and, by ``action``, place it in ``goal`` or set it aside on the table
     (``goal`` null); either way ``target`` is the pose to put it at. ``done``: every goal is filled;
-    ``deadlock``: no move can finish the task. ``corrected``: the guard replaced the network's choice
-    (``correction`` says why; every set-aside is one). ``outlook``: the set-asides the task needs."""
+    ``deadlock``: no move can finish the task; ``no_goals`` (r5): the scene has no goal to fill (a
+    goal configuration sent as the current scene, most likely). ``corrected``: the guard replaced
+    the network's choice (``correction`` says why; every set-aside is one). ``outlook``: the
+    set-asides the task needs."""
 
-    status: Literal["ok", "done", "deadlock"]
+    status: Literal["ok", "done", "deadlock", "no_goals"]
     action: Literal["place", "set_aside"] | None = Field(None, description="with status ok (r2)")
     object: ChosenEntity | None = None
     goal: ChosenEntity | None = None

@@ -3,11 +3,13 @@ beyond pickgraph.proto). Backends are found by entry point, see pickgraph.plugin
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import SceneGraph
-from pickgraph.proto.motion import ExecutionReport, JointTrajectory, MotionRequest
+from pickgraph.proto.motion import ExecutionReport, FailureCode, JointTrajectory, MotionRequest
 
 
 @runtime_checkable
@@ -36,6 +38,33 @@ class MotionPlugin(Protocol):
     """
 
     def plan(self, request: MotionRequest) -> JointTrajectory: ...
+
+
+@dataclass(frozen=True)
+class Reach:
+    """Whether a top-down pick of a cube is possible; if not, ``code`` (a ``FailureCode``) and a
+    ``reason`` for people."""
+
+    ok: bool
+    code: FailureCode | None = None
+    reason: str = ""
+
+
+@runtime_checkable
+class ReachCheck(Protocol):
+    """An optional capability of a motion plugin: can the arm pick a cube at a pose at all?
+
+    ``can_reach`` answers for the arm alone, in the empty cell (world frame, the cube's centre and
+    its orientation, w x y z): whether some top-down grasp of the cube there, and the straight
+    descent onto it, lie within the arm's reach and joint limits. A cube that does not rest on a
+    face (tilted) cannot be grasped from above. Other cubes in the hand's way are not considered:
+    they can be moved, and ``plan`` refuses such a motion itself (``no_clearance``). A client leaves
+    a cube that cannot be reached out of the scenes it asks about.
+    """
+
+    def can_reach(
+        self, position: Sequence[float], orientation: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
+    ) -> Reach: ...
 
 
 @runtime_checkable

@@ -12,6 +12,11 @@ TABLE_Z_M = 0.2
 
 WORKSPACE_X_M = (0.3, 0.7)
 WORKSPACE_Y_M = (-0.2, 0.2)
+"""Where stacks are built and goals lie (and set-aside cubes go)."""
+TABLE_X_M = (0.15, 1.05)
+TABLE_Y_M = (-0.55, 0.55)
+"""The table top's extent, around the workspace: a cube knocked or dropped anywhere on it stays in
+the scene (whether the arm reaches it is the motion plugin's to say)."""
 TEST_DISC_CENTRE_M = (0.5, 0.0)
 TEST_DISC_RADIUS_M = 0.1
 """Training positions avoid this disc, so that test scenes can probe unseen positions."""

@@ -13,7 +13,8 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from pickgraph.policy.scene import Scene
+from pickgraph.policy.scene import Scene, SceneError
+from pickgraph.policy.table import table_of
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.codec import base_encoding, decode_request
@@ -157,7 +158,19 @@ class RequestPreparer:
             raise ProtocolError("perception_failed", f"{self.perception_name}: {exc}", field) from None
         finally:
             job.perceive_ms += job.elapsed_ms(start)
+        self._check_perceived(graph, field)
         return graph
+
+    def _check_perceived(self, graph: m.SceneGraph, field: str) -> None:
+        """What a perception plugin returns is checked like a client's scene graph, and on the cell's
+        own table top (the plugin knows the cell): refused with the physical check's code."""
+        try:
+            scene_of(graph, self.cell.cube_edge_m).validate(
+                workspace=table_of(self.cell).workspace, table_z=self.cell.table_z_m
+            )
+        except SceneError as error:
+            message = f"perception plugin {self.perception_name!r} saw an impossible scene: {error.message}"
+            raise ProtocolError(error.code, message, field, error.entity) from None
 
     def _run_plugin_views(
         self, frames: FramesPayload | None, frame_set: m.FrameSet, field: str, job: Job
@@ -190,4 +203,6 @@ class RequestPreparer:
             raise ProtocolError("perception_failed", f"{self.perception_name}: {exc}", field) from None
         finally:
             job.perceive_ms += job.elapsed_ms(start)
-        return m.SceneGraph.model_validate(graph), views
+        checked = m.SceneGraph.model_validate(graph)
+        self._check_perceived(checked, field)
+        return checked, views

@@ -45,15 +45,77 @@ def test_interpenetrating_cubes_are_refused_and_touching_ones_are_not():
     assert _refusal(Scene(half, goals)) == ("interpenetrating", "o1")
 
 
-def test_cubes_outside_the_workspace_are_refused_before_anything_overflows():
+def test_cubes_off_the_table_are_refused_before_anything_overflows():
     goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)),)
     far = (Entity("o0", "object", 0, (3.5e38, 0, Z0)),)
     assert _refusal(Scene(far, goals), Workspace()) == ("outside_workspace", "o0")
     planner = Planner.random(n_types=5)
-    with pytest.raises(SceneError, match="outside the workspace"):
+    with pytest.raises(SceneError, match="outside the table"):
         planner.decide(Scene(far, goals))
     inside = (Entity("o0", "object", 0, (0.69, -0.19, Z0)),)
     Scene(inside, goals).validate(n_types=5, workspace=Workspace())
+
+
+def test_objects_may_lie_anywhere_on_the_table_and_goals_only_in_the_workspace():
+    """A knocked cube 4.5 cm outside the workspace is still on the table: planned on, and picked."""
+    goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)),)
+    knocked = (Entity("o0", "object", 0, (0.5, -0.245, Z0)),)
+    scene = Scene(knocked, goals)
+    scene.validate(n_types=5, workspace=Workspace())
+    decision = Planner.random(n_types=5).decide(scene)
+    assert decision.status == "ok" and decision.object is not None and decision.object.id == "o0"
+    off_table = (Entity("o0", "object", 0, (0.5, -0.6, Z0)),)
+    assert _refusal(Scene(off_table, goals), Workspace()) == ("outside_workspace", "o0")
+    far_goal = (Entity("g0", "goal", 0, (0.5, -0.245, Z0)),)
+    assert _refusal(Scene(knocked, far_goal), Workspace()) == ("outside_workspace", "g0")
+
+
+def _about_x(degrees: float) -> tuple[float, float, float, float]:
+    half = math.radians(degrees) / 2
+    return (math.cos(half), math.sin(half), 0.0, 0.0)
+
+
+@pytest.mark.parametrize("kind", ["object", "goal"])
+def test_a_cube_on_an_edge_is_refused_and_one_on_any_face_is_not(kind):
+    other = "goal" if kind == "object" else "object"
+    spare = Entity(f"{other[0]}0", other, 0, (0.4, 0.0, Z0))
+    for degrees, refused in ((45, True), (11, True), (9, False), (90, False), (180, False), (-88, False)):
+        cube = Entity(f"{kind[0]}1", kind, 0, (0.6, 0.1, Z0), _about_x(degrees))
+        scene = Scene((cube,), (spare,)) if kind == "object" else Scene((spare,), (cube,))
+        if refused:
+            assert _refusal(scene) == ("tilted", cube.id), degrees
+        else:
+            scene.validate(n_types=5)
+    assert np.allclose(scene.tilt_deg(), [2.0, 0.0], atol=1e-6) or np.allclose(
+        scene.tilt_deg(), [0.0, 2.0], atol=1e-6
+    )
+
+
+def test_quaternions_near_unit_length_are_normalised_and_others_refused():
+    goals = (Entity("g0", "goal", 0, (0.5, 0.1, Z0)),)
+    near = Scene((Entity("o0", "object", 0, (0.4, 0, Z0), (1.005, 0.0, 0.0, 0.0)),), goals)
+    near.validate(n_types=5)
+    assert np.allclose(near.orientations[0], [1, 0, 0, 0]) and near.object(0).orientation == (1, 0, 0, 0)
+    for q in ((2.0, 0.0, 0.0, 0.0), (0.98, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)):
+        scene = Scene((Entity("o0", "object", 0, (0.4, 0, Z0), q),), goals)
+        assert _refusal(scene) == ("bad_orientation", "o0"), q
+    # Normalising keeps the rotation: a yaw sent at length 1.008 is the same yaw.
+    yawed = np.array(yaw_quaternion(0.3)) * 1.008
+    scene = Scene.from_arrays(
+        ["o0", "g0"],
+        1,
+        np.array([0, 0]),
+        np.array([[0.4, 0, Z0], [0.5, 0.1, Z0]]),
+        np.stack([yawed, [1, 0, 0, 0]]),
+    )
+    assert np.allclose(scene.orientations[0], yaw_quaternion(0.3))
+
+
+def test_a_scene_without_goals_has_its_own_status():
+    objects = (Entity("o0", "object", 0, (0.4, 0, Z0)),)
+    assert Planner.random(n_types=5).decide(Scene(objects, ())).status == "no_goals"
+    filled = Scene(objects, (Entity("g0", "goal", 0, (0.4, 0, Z0)),))
+    assert Planner.random(n_types=5).decide(filled).status == "done"
 
 
 @pytest.mark.parametrize("edge", [0.02, 0.025, 0.03, 0.04, 0.05])

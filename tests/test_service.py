@@ -219,6 +219,52 @@ def test_perception_failure_is_reported(service_factory):
     assert caught.value.code == "perception_failed" and "lens cap on" in caught.value.message
 
 
+def test_cubes_on_an_edge_long_quaternions_and_empty_goal_sets_get_their_own_answers(service):
+    goal, current = _flat_scene()
+    scene = [*current.entities, *(e.model_copy(update={"kind": "goal"}) for e in goal.entities)]
+    on_edge = scene[0].model_copy(update={"orientation": (0.9239, 0.3827, 0.0, 0.0)})
+    too_long = scene[0].model_copy(update={"orientation": (2.0, 0.0, 0.0, 0.0)})
+    near_unit = scene[0].model_copy(update={"orientation": (1.004, 0.0, 0.0, 0.0)})
+    with client_for(service) as client:
+        for cube, code in ((on_edge, "tilted"), (too_long, "bad_orientation")):
+            with pytest.raises(PickgraphError) as caught:
+                client.decide(m.SceneGraph(entities=[cube, *scene[1:]]))
+            assert (caught.value.code, caught.value.entity) == (code, "o0")
+        assert client.decide(m.SceneGraph(entities=[near_unit, *scene[1:]])).status == "ok"
+        assert client.decide(current).status == "no_goals"
+        assert client.decide(goal=goal, current=goal).status == "done"
+
+
+@pytest.mark.parametrize(
+    ("position", "orientation", "code"),
+    [
+        ((0.5, 0.0, 1.41), (1.0, 0.0, 0.0, 0.0), "floating"),  # 1.2 m above the table
+        ((0.5, 0.0, 0.15), (1.0, 0.0, 0.0, 0.0), "interpenetrating"),  # inside the table top
+        ((0.5, 0.0, 0.21), (0.9239, 0.3827, 0.0, 0.0), "tilted"),  # 45° about x: on an edge
+        ((0.5, 0.9, 0.21), (1.0, 0.0, 0.0, 0.0), "outside_workspace"),  # off the table
+    ],
+)
+def test_what_perception_returns_is_checked_like_a_scene(service_factory, position, orientation, code):
+    class Impossible:
+        def perceive(self, frame):
+            cubes = [m.EntityMsg(id="c0", kind="object", type=0, position=(0.4, 0.0, 0.21))]
+            cubes.append(
+                m.EntityMsg(id="c1", kind="object", type=0, position=position, orientation=orientation)
+            )
+            return m.SceneGraph(entities=cubes)
+
+    impossible = service_factory(perception=Impossible(), instance="impossible")
+    goal, current = _flat_scene()
+    with client_for(impossible) as client:
+        with pytest.raises(PickgraphError) as caught:
+            client.perceive(render_markers(goal))
+        assert (caught.value.code, caught.value.entity, caught.value.field) == (code, "c1", "frame")
+        with pytest.raises(PickgraphError) as caught:
+            client.decide(goal=render_markers(goal), current=current)
+        assert (caught.value.code, caught.value.field) == (code, "goal")
+        assert "Impossible" in caught.value.message or "perception plugin" in caught.value.message
+
+
 def _concurrent_decides(service, count: int, timeout: float = 10.0) -> list[object]:
     """``count`` gets fired at once from one session: replies or PickgraphErrors, in order."""
     results: list[object] = [None] * count

@@ -75,9 +75,6 @@ SQUEEZE_M = 0.01
 SETTLE_STEPS = 60
 MOVED_M = 0.003
 """A cube that ends farther than this from where it started was moved."""
-TABLE_X_M = (0.15, 1.05)
-TABLE_Y_M = (-0.55, 0.55)
-"""The table top's extent: in front of the robot, whose base stands below the table top."""
 ROBOT_COLLISION_ID = 1
 """Robot shapes share this id and an ignore bit: the links do not collide with each other (Franka's
 capsules of neighbouring links overlap), but they do with the cubes and the table."""
@@ -209,10 +206,11 @@ class SapienCell:
         scene.set_timestep(TIMESTEP_S)
         assert self.table_z is not None
         table = scene.create_actor_builder()
-        half = [0.5 * (TABLE_X_M[1] - TABLE_X_M[0]), 0.5 * (TABLE_Y_M[1] - TABLE_Y_M[0]), 0.05]
+        (x0, x1), (y0, y1) = self.cell.table_x_m, self.cell.table_y_m  # the robot's base stands below it
+        half = [0.5 * (x1 - x0), 0.5 * (y1 - y0), 0.05]
         centre = [
-            0.5 * (TABLE_X_M[0] + TABLE_X_M[1]),
-            0.5 * (TABLE_Y_M[0] + TABLE_Y_M[1]),
+            0.5 * (x0 + x1),
+            0.5 * (y0 + y1),
             self.table_z - 0.05,
         ]
         table.add_box_collision(half_size=half)
