@@ -167,6 +167,33 @@ class MotionFailure(_Message):
     )
 
 
+class MotionRefusal(RuntimeError):
+    """Raised by a motion plugin's ``plan`` for a request it will not carry out: a refusal, not a
+    bug. The closed loop asks the service for another move (``stage`` says which: ``pick``, none
+    of this cube; ``place``, not this goal or spot; None, this move only). Any other exception
+    from ``plan`` is a plugin failure that stops the loop.
+
+    Args:
+        code: a stable ``FailureCode``.
+        message: for people.
+        entity: the cube the refusal is about (the one in the way, for ``no_clearance``), if any.
+        stage: ``pick``, ``place`` or None.
+    """
+
+    def __init__(
+        self, code: FailureCode, message: str, entity: str | None = None, stage: MotionStage | None = None
+    ) -> None:
+        super().__init__(f"{code}: {message}")
+        self.code: FailureCode = code
+        self.message = message
+        self.entity = entity
+        self.stage = stage
+
+    def failure(self) -> MotionFailure:
+        """The refusal's wire form."""
+        return MotionFailure(code=self.code, message=self.message, entity=self.entity, stage=self.stage)
+
+
 class ExecutionReport(_Message):
     """What a cell did with a trajectory: which cube it carried from where to where, and which
     other cubes it moved (``knocked``: a run that touched them says so)."""

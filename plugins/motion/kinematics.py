@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pickgraph.proto.motion import FailureCode, MotionStage
+from pickgraph.proto.motion import MotionRefusal
 
 FloatArray = NDArray[np.float64]
 
@@ -115,17 +115,8 @@ FINGERTIP_BELOW_TCP = FINGER_JOINT_Z + 0.04525 + 0.00925 - HAND_TCP_D
 """How far the rubber tips reach below the tool centre point (9.5 mm)."""
 
 
-class MotionError(RuntimeError):
-    """A request the Panda cannot carry out; ``code`` is a stable ``FailureCode`` string."""
-
-    def __init__(
-        self, code: FailureCode, message: str, entity: str | None = None, stage: MotionStage | None = None
-    ) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code: FailureCode = code
-        self.message = message
-        self.entity = entity  # the cube a ``no_clearance`` refusal is about
-        self.stage = stage  # pick: no move of the cube can be made; place: this goal or spot only
+class MotionError(MotionRefusal):
+    """A request the Panda cannot carry out (``pickgraph.proto.motion.MotionRefusal``)."""
 
 
 READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
