@@ -17,6 +17,17 @@ goal configuration once (``perceive``), and each step's decision is asked with t
 When the fixed camera's picture cannot be right (a cube cut by its border, or fewer cubes of a type
 than the goals need: a cube hidden behind a stack), the loop looks again with the wrist camera from
 poses around the stacks (``pickgraph.looking``), says what it did, and asks with the fused scene.
+
+A cube knocked or dropped anywhere on the table stays in the task: the service takes objects on the
+whole table top (goals and set-aside spots lie in the workspace). Left out of the scenes sent to
+the service, each with its reason printed, are only the cubes that cannot be picked: off the table
+(out of its extent or below its top), tilted (resting on an edge: no top-down grasp takes it), or
+where the motion plugin says the arm cannot reach (its ``ReachCheck`` capability, where it has
+one). The task goes on with the cubes that remain while they are enough for the goals; when they
+are not, the episode ends ``needs_help``, naming the cube. So it does when cubes block each other's
+picks (every motion refused for the other) and the moves left cannot finish the task without them.
+Exit codes: 0 when every goal is filled, 3 when a person must help (``needs_help``), 1 when the loop
+stopped otherwise, 2 for a set-up error.
 """
 
 from __future__ import annotations
@@ -36,7 +47,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationIn
 from pydantic_core import PydanticCustomError
 
 from pickgraph.proto.flags import add_flag, flag_error, values
-from pickgraph.proto.messages import AvoidMove, DecideReply, SceneGraph
+from pickgraph.proto.messages import TILT_TOL_DEG, AvoidMove, DecideReply, SceneGraph
+from pickgraph.proto.plugins import InjectsFaults, Reach, ReachCheck, RendersPictures, StatesHandRoom
 
 if TYPE_CHECKING:
     from pickgraph.policy.planner import Planner
@@ -51,6 +63,32 @@ DEFAULT_FOOTPRINT_M = 0.12
 (``footprint_radius_m``; the Panda's is 0.114 m with 2 cm cubes)."""
 MAX_REFUSALS_PER_STEP = 8
 """Motions refused in one step before the demo gives up (each refused move is avoided next)."""
+MAX_VISITS = 2
+"""Steps that may start with the cubes where they are (each within half an edge of one of its type)
+before the loop ends: no move can make progress if the moves between bring them back each time."""
+EXIT_NEEDS_HELP = 3
+"""``pickgraph demo``'s exit code when the episode ended ``needs_help``."""
+
+EndCode = Literal[
+    "done",
+    "needs_help",
+    "deadlock",
+    "no_goals",
+    "service_error",
+    "motion_refused",
+    "no_progress",
+    "out_of_steps",
+]
+"""How an episode ended: ``done`` the service found every goal filled; ``needs_help`` a cube the
+goals need cannot be picked (``EpisodeReport.help`` holds it, ``stopped`` names it); ``deadlock`` /
+``no_goals`` the
+service's status; ``service_error`` the service refused a step; ``motion_refused`` every move of a
+step was refused; ``no_progress`` the cubes came back to where they were twice before (with no
+refused pick to name: else it is ``needs_help``); ``out_of_steps`` the loop ran out of steps."""
+UnpickableCode = Literal["off_table", "tilted", "unreachable", "blocked"]
+"""Why a cube cannot be picked: ``off_table``, ``tilted`` and ``unreachable`` (the arm alone cannot:
+the cube is left out of the scenes sent to the service), ``blocked`` (every motion to pick it was
+refused for the cubes around it, and no move left can finish the task)."""
 
 
 class DemoSettings(BaseModel):
@@ -94,7 +132,8 @@ class DemoSettings(BaseModel):
     fault: Literal["knock", "drop"] | None = Field(
         None,
         description="sapien cell: knock a stack over (knock) or drop the carried cube on its way (drop) at "
-        "step --fault-step, seeded by --seed; the loop looks again and goes on",
+        "step --fault-step, seeded by --seed; the loop looks again and goes on (a cube it cannot pick is "
+        "left out; if the goals need it, the episode ends needs_help, exit code 3)",
     )
     fault_step: int = Field(3, description="the step --fault happens at")
 
@@ -288,7 +327,94 @@ class SetUpError(Exception):
 
 
 class _Stop(Exception):
-    """The loop gives up before the goal configuration: why."""
+    """The loop gives up before the goal configuration: how (``code``) and why (the message)."""
+
+    def __init__(self, code: EndCode, message: str) -> None:
+        super().__init__(message)
+        self.code: EndCode = code
+
+
+@dataclasses.dataclass(frozen=True)
+class Unpickable:
+    """A cube that cannot be picked, and why."""
+
+    id: str
+    type: int
+    position: tuple[float, float, float]
+    code: UnpickableCode
+    reason: str
+    """Why, for people: a clause that follows the cube's name and place."""
+
+    def __str__(self) -> str:
+        x, y, _ = self.position
+        return f"cube {self.id} (type {self.type}) at x={x:.3f}, y={y:.3f} m {self.reason}"
+
+
+@dataclasses.dataclass
+class Pickable:
+    """Which cubes of a scene can still be picked, by the checks a cube must pass, in order: on the
+    cell's table (within its extent, and not below its top: a cube that fell off it is out), resting
+    on a face (tilted by at most ``TILT_TOL_DEG``, as the service's scene check), and within the
+    arm's reach where the motion plugin is a ``ReachCheck``. The table is the region, not the
+    workspace: a cube beside the workspace is picked like any other."""
+
+    cell: CellDescription
+    reach: ReachCheck | None
+    _answers: dict[tuple[float, ...], Reach] = dataclasses.field(default_factory=dict)
+    """``can_reach``'s answers by pose (to 0.1 mm): a cube that stays put is not asked about again."""
+
+    def left_out(self, cubes: SceneGraph) -> list[Unpickable]:
+        from pickgraph.policy.scene import Scene
+
+        if not cubes.entities:
+            return []
+        scene = Scene.from_arrays(
+            [e.id for e in cubes.entities],
+            len(cubes.entities),
+            np.array([e.type for e in cubes.entities]),
+            np.array([e.position for e in cubes.entities]),
+            np.array([e.orientation for e in cubes.entities]),
+        )
+        out = []
+        for e, tilt in zip(cubes.entities, scene.tilt_deg(), strict=True):  # tilt: the service's measure
+            code, reason = self._why_not(e.position, e.orientation, float(tilt))
+            if code is not None:
+                out.append(Unpickable(e.id, e.type, tuple(e.position), code, reason))  # type: ignore[arg-type]
+        return out
+
+    def _why_not(
+        self, position: Sequence[float], orientation: Sequence[float], tilt: float
+    ) -> tuple[UnpickableCode | None, str]:
+        x, y, z = position
+        (x0, x1), (y0, y1) = self.cell.table_x_m, self.cell.table_y_m
+        if not (x0 <= x <= x1 and y0 <= y <= y1) or z < self.cell.table_z_m:
+            table = f"x {x0}..{x1}, y {y0}..{y1} m, top at z={self.cell.table_z_m} m"
+            return "off_table", f"fell off the table (z={z:.3f} m; the table: {table})"
+        if tilt > TILT_TOL_DEG:
+            return "tilted", (
+                f"is tilted {tilt:.0f}° from resting on a face (at most {TILT_TOL_DEG:.0f}°): "
+                "a top-down grasp cannot take it"
+            )
+        if self.reach is None:
+            return None, ""
+        key = tuple(round(v, 4) for v in (*position, *orientation))
+        if key not in self._answers:
+            self._answers[key] = self.reach.can_reach(position, orientation)
+        answer = self._answers[key]
+        if answer.ok:
+            return None, ""
+        return "unreachable", f"where the arm cannot reach it ({answer.code}: {answer.reason})"
+
+
+def _short(cubes: SceneGraph, goals: Counter[int]) -> dict[int, tuple[int, int]]:
+    """The types with fewer cubes in ``cubes`` than the ``goals`` of that type: type -> (cubes, goals)."""
+    have = Counter(e.type for e in cubes.entities)
+    return {t: (have[t], n) for t, n in goals.items() if have[t] < n}
+
+
+def _without(cubes: SceneGraph, out: Sequence[Unpickable]) -> SceneGraph:
+    gone = {c.id for c in out}
+    return cubes.model_copy(update={"entities": [e for e in cubes.entities if e.id not in gone]})
 
 
 @dataclasses.dataclass
@@ -314,10 +440,25 @@ class EpisodeReport:
     finish): strict accuracy."""
     stopped: str | None = None
     """Why the loop stopped before the goal configuration was reached, if it did."""
+    ended: EndCode | None = None
+    """How the episode ended, as a code (``stopped`` says why)."""
+    left_out: list[Unpickable] = dataclasses.field(default_factory=list)
+    """Every cube left out of the scenes sent to the service (each once, by id and code)."""
+    help: list[Unpickable] = dataclasses.field(default_factory=list)
+    """With ``ended`` ``needs_help``: the cubes a person must see to."""
+    beside_workspace: list[str] = dataclasses.field(default_factory=list)
+    """Cubes kept in the task while outside the workspace (knocked or dropped there), each once."""
 
     @property
     def completed(self) -> bool:
         return self.filled == self.goals
+
+    @property
+    def exit_code(self) -> int:
+        """``pickgraph demo``'s: 0 completed, ``EXIT_NEEDS_HELP`` when a person must help, else 1."""
+        if self.completed:
+            return 0
+        return EXIT_NEEDS_HELP if self.ended == "needs_help" else 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -351,7 +492,76 @@ def run(args: argparse.Namespace) -> int:
         f"{np.median(report.plan_ms) if report.plan_ms else float('nan'):.0f} ms, "
         f"robot time {report.robot_s:.1f} s"
     )
-    return 0 if report.completed else 1
+    if not report.completed and report.stopped:
+        print(f"ended {report.ended}: {report.stopped}")
+    return report.exit_code
+
+
+def _visits(visited: list[SceneGraph], cubes: SceneGraph, edge: float) -> int:
+    """How many of the ``visited`` scenes had these cubes: as many of each type, each within half an
+    edge of one of its type."""
+
+    def same(a: SceneGraph, b: SceneGraph) -> bool:
+        return len(a.entities) == len(b.entities) and all(
+            any(
+                f.type == e.type and np.linalg.norm(np.subtract(f.position, e.position)) < edge / 2
+                for f in b.entities
+            )
+            for e in a.entities
+        )
+
+    return sum(same(cubes, earlier) for earlier in visited)
+
+
+def _blocked(avoid: list[AvoidMove], cubes: SceneGraph) -> list[Unpickable]:
+    """The cubes whose every pick the motion plugin refused (the ``avoid`` moves at the pick stage,
+    the demo's own holds aside), once each, with the refusal."""
+    where = {e.id: e for e in cubes.entities}
+    out: dict[str, Unpickable] = {}
+    for move in avoid:
+        if move.stage == "pick" and move.object in where and not move.reason.startswith("held "):
+            e = where[move.object]
+            why = f"cannot be picked ({move.reason})"
+            out.setdefault(e.id, Unpickable(e.id, e.type, tuple(e.position), "blocked", why))  # type: ignore[arg-type]
+    return list(out.values())
+
+
+def _note_beside(report: EpisodeReport, cubes: SceneGraph, cell: CellDescription) -> None:
+    """Add the ``cubes`` outside the cell's workspace to ``report.beside_workspace``."""
+    (x0, x1), (y0, y1) = cell.workspace_x_m, cell.workspace_y_m
+    for e in cubes.entities:
+        x, y, _ = e.position
+        if not (x0 <= x <= x1 and y0 <= y <= y1) and e.id not in report.beside_workspace:
+            report.beside_workspace.append(e.id)
+
+
+def _leave_out(
+    report: EpisodeReport,
+    out: list[Unpickable],
+    short: dict[int, tuple[int, int]],
+    say: Callable[[str], None],
+) -> None:
+    """Say which cubes are left out (each once); raise ``_Stop`` (``needs_help``) when the goals
+    need one: its type has fewer cubes left than goals."""
+    known = {(c.id, c.code) for c in report.left_out}
+    for cube in out:
+        if (cube.id, cube.code) not in known:
+            report.left_out.append(cube)
+            spare = "" if cube.type in short else "; a spare: the cubes left are enough for the goals"
+            say(f"  left out: {cube}{spare}")
+    if needed := [cube for cube in out if cube.type in short]:
+        counts = ", ".join(
+            f"{short[t][0]} type-{t} cubes left for {short[t][1]} goals" for t in sorted(short)
+        )
+        raise _needs_help(report, needed, "the goals need", f" ({counts})")
+
+
+def _needs_help(report: EpisodeReport, cubes: list[Unpickable], clause: str, tail: str = "") -> _Stop:
+    """The ``needs_help`` end naming ``cubes`` (kept in ``report.help``): '<cube>; <cube>; ``clause``
+    it/them``tail``'."""
+    report.help = cubes
+    it = "it" if len(cubes) == 1 else "them"
+    return _Stop("needs_help", f"{'; '.join(map(str, cubes))}; {clause} {it}{tail}")
 
 
 def _judge(report: EpisodeReport, planner: Planner, goal: SceneGraph, truth: SceneGraph, edge: float) -> None:
@@ -403,9 +613,11 @@ def play(
     planner: Planner,
     say: Callable[[str], None] = print,
     judge: bool = False,
+    task: Scene | None = None,
 ) -> EpisodeReport:
-    """One closed-loop episode: the task of ``options`` in its cell, through a service of ``planner``
-    (``judge``: also score the network's own pair at each step). Raises SetUpError before it starts."""
+    """One closed-loop episode: the task of ``options`` in its cell (``task``: this one instead of the
+    one drawn), through a service of ``planner`` (``judge``: also score the network's own pair at
+    each step). Raises SetUpError before it starts; every other way it ends is in the report."""
     from pickgraph.clients.client import PickgraphClient, PickgraphError
     from pickgraph.looking import Camera, CellCameras, infer_placed
     from pickgraph.plugins import registry
@@ -425,8 +637,11 @@ def play(
         motion = registry.load("motion", options.motion, context)
     except registry.PluginError as exc:
         raise SetUpError(str(exc)) from None
-    task = draw_task(options, description, planner.n_types, getattr(motion, "stack_room_m", None))
+    if task is None:
+        room = motion.stack_room_m if isinstance(motion, StatesHandRoom) else None
+        task = draw_task(options, description, planner.n_types, room)
     graph = graph_of(task)
+    pickable = Pickable(description, motion if isinstance(motion, ReachCheck) else None)
     try:
         cell = registry.load(
             "sim",
@@ -437,12 +652,20 @@ def play(
         )
     except registry.PluginError as exc:
         raise SetUpError(str(exc)) from None
-    if options.render and not hasattr(cell, "picture"):
-        raise SetUpError(f"cell {options.cell!r} draws no pictures (it has no picture method)")
+    renders = cell if isinstance(cell, RendersPictures) else None
+    faults = cell if isinstance(cell, InjectsFaults) else None
+    for wanted, has, lacks in (
+        (options.render, renders, "draws no pictures"),
+        (options.fault, faults, "injects no faults"),
+    ):
+        if wanted and has is None:
+            cell.close()
+            raise SetUpError(f"cell {options.cell!r} {lacks}")
 
     def pictures(goal: bool) -> Camera:
         """The cell's own pictures: of the goal configuration, or of the cubes as they are."""
-        return lambda name, link_pose: cell.picture(name, goal=goal, link_pose=link_pose)  # type: ignore[attr-defined]
+        assert renders is not None
+        return lambda name, link_pose: renders.picture(name, goal=goal, link_pose=link_pose)
 
     settings = ServiceSettings(listen=(endpoint,), instance="demo")
     perception = registry.load("perception", "hsv", context) if options.rgbd else None
@@ -470,21 +693,27 @@ def play(
             _report(sight, say)
             shown = sight.result.scene.graph() if sight.looked_again else client.perceive(sight.frame).scene
         expected = Counter(e.type for e in shown.entities)  # each goal needs one cube of its type
-        say(f"task: {options.objects} cubes of {options.types} types, {len(goal.entities)} goals shown once")
+        n_types = len({e.type for e in graph.entities if e.kind == "object"})
+        say(f"task: {task.n_objects} cubes of {n_types} types, {len(goal.entities)} goals shown once")
         report, outlook = EpisodeReport(goals=len(goal.entities)), None
         decide_ms, plan_ms = report.decide_ms, report.plan_ms
         placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         held_back = HeldBack()
-        standing = Standing(getattr(motion, "footprint_radius_m", DEFAULT_FOOTPRINT_M))
+        visited: list[SceneGraph] = []  # the cubes at the start of each step
+        standing = Standing(
+            motion.footprint_radius_m if isinstance(motion, StatesHandRoom) else DEFAULT_FOOTPRINT_M
+        )
         # A plan sets each cube aside at most once; clearing the way for refused motions takes more.
         try:
-            for step in range(1, 5 * options.objects + 2):
-                if options.fault and step == options.fault_step:
-                    moved = cell.knock() if options.fault == "knock" else cell.drop_next()  # type: ignore[attr-defined]
+            for step in range(1, 5 * task.n_objects + 2):
+                if options.fault and faults is not None and step == options.fault_step:
+                    moved = faults.knock() if options.fault == "knock" else faults.drop_next()
                     say(f"  fault: {options.fault}" + (f" ({', '.join(moved)} moved)" if moved else ""))
                 current: SceneGraph | RgbdFrame = cell.observe()
                 if judge:
-                    _judge(report, planner, goal, current, description.cube_edge_m)
+                    truth = _without(current, pickable.left_out(current))
+                    if not _short(truth, expected):  # else the episode ends needs_help below
+                        _judge(report, planner, goal, truth, description.cube_edge_m)
                 around = current  # the cubes the motion keeps clear of: as the cameras see them, with --rgbd
                 if eyes:  # the client knows the cubes only from the pictures
                     sight = eyes.see(pictures(goal=False) if options.render else current, expected)
@@ -495,9 +724,20 @@ def play(
                         say(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
                     around = around.model_copy(update={"entities": [*around.entities, *implied]})
                     current = around if sight.looked_again or implied else sight.frame
+                out = pickable.left_out(around)
+                kept = _without(around, out)
+                _note_beside(report, kept, description)
+                if out:
+                    current = kept  # the motion still keeps clear of them: they are there
+                    _leave_out(report, out, _short(kept, expected), say)
                 edge = description.cube_edge_m
                 # The moves refused at this step are added as they come.
                 avoid = [*held_back.avoid(around, edge), *standing.moves(around, edge)]
+                if _visits(visited, around, edge) >= MAX_VISITS:  # the guard goes round in circles
+                    if blocked := _blocked(avoid, around):
+                        raise _needs_help(report, blocked, "the moves left go round in circles without")
+                    raise _Stop("no_progress", f"the cubes are where they were {MAX_VISITS} times before")
+                visited.append(around)
                 deferred = standing.deferred(around, shown, edge)
                 refusals = 0
                 while True:
@@ -511,7 +751,7 @@ def play(
                     except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
                         hint = " (after looking again: see the doubts above)" if eyes else ""
                         raise _Stop(
-                            f"service refused the step: {error.code}: {error.message}{hint}"
+                            "service_error", f"service refused the step: {error.code}: {error.message}{hint}"
                         ) from None
                     decide_ms.append((time.perf_counter() - t0) * 1e3)
                     if outlook is None and reply.outlook is not None:
@@ -539,14 +779,16 @@ def play(
                         break
                     except Exception as exc:  # a refusal carries a code: ask the service for another move
                         code = getattr(exc, "code", type(exc).__name__)
-                        say(f"  motion refused {reply.object.id} -> {where}: {code}: {exc}")
+                        # A MotionError's str starts with its code; its message does not.
+                        message = getattr(exc, "message", None) or str(exc)
+                        say(f"  motion refused {reply.object.id} -> {where}: {code}: {message}")
                         refusals += 1
                         if refusals > MAX_REFUSALS_PER_STEP:
-                            raise _Stop(f"{refusals} motions refused in one step") from None
+                            raise _Stop("motion_refused", f"{refusals} motions refused in one step") from None
                         # A refused set-aside rules out its spot; a refused placement, the move.
                         goal_id = reply.goal.id if reply.goal is not None else None
                         spot = reply.target.position if goal_id is None else None
-                        why = f"{code}: {exc}"[:500]
+                        why = f"{code}: {message}"[:500]
                         blocker = getattr(
                             exc, "entity", None
                         )  # the cube in the way, if the refusal names one
@@ -558,6 +800,9 @@ def play(
                         avoid.append(refused)
                 if reply.status != "ok":
                     say(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
+                    if reply.status == "deadlock" and (blocked := _blocked(avoid, around)):
+                        raise _needs_help(report, blocked, "no move can finish the task without")
+                    report.ended = reply.status
                     if reply.status != "done":
                         report.stopped = f"service: {reply.status}: {reply.correction}"
                     break
@@ -577,9 +822,11 @@ def play(
                     f"decide {decide_ms[-1]:.1f} ms, plan {plan_ms[-1]:.0f} ms, robot {done.duration_s:.1f} s"
                     f"{'  ' + done.message if done.message else ''}{note if reply.corrected else ''}"
                 )
+            else:
+                report.ended, report.stopped = "out_of_steps", f"no goal configuration after {step} steps"
         except _Stop as stop:
-            report.stopped = str(stop)
-            say(f"  {stop}")
+            report.ended, report.stopped = stop.code, str(stop)
+            say(f"  {stop.code}: {stop}")
         final = cell.observe()
     cell.close()
     cubes = [(np.array(e.position), e.type) for e in final.entities]

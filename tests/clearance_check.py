@@ -89,7 +89,8 @@ def independent_clearance(
 ) -> float:
     """The smallest margin (m) of distance over requirement: 1 cm from every cube but the picked one
     (``planner.keep_clear``), ``SUPPORT_REQUIRED`` from the cubes under the pick and the goal; the
-    held cube (lift to release) only from the others; at most ``CAPPED``. Negative: a collision."""
+    held cube (lift to release) only from the others, and on the lift not from the cubes wholly
+    below the picked one's bottom; at most ``CAPPED``. Negative: a collision."""
     pick = np.asarray(request.pick.position)
     place = np.asarray(request.place.position)
     centres = np.asarray(request.obstacles, dtype=float)
@@ -101,12 +102,13 @@ def independent_clearance(
         under |= (np.linalg.norm(centres[:, :2] - spot[:2], axis=1) < CUBE / 2) & (centres[:, 2] < spot[2])
     span = samples.segment("lift").t_start, samples.segment("open").t_start
     loaded = (samples.times >= span[0]) & (samples.times <= span[1])
+    lifting = samples.times <= samples.segment("lift").t_end
     after = samples.times > samples.segment("open").t_end
     # Every CHECK_STRIDE-th sample, each shape's slack grown by half of how far its link moves to
     # the next checked sample (|Δorigin| + lever·‖ΔR‖): the samples between are covered.
     rows_checked = np.arange(0, len(samples.times), CHECK_STRIDE)
     frames = link_frames(samples.positions[rows_checked], planner.open_width)
-    loaded, after = loaded[rows_checked], after[rows_checked]
+    loaded, lifting, after = loaded[rows_checked], lifting[rows_checked], after[rows_checked]
     shifts = np.linalg.norm(np.diff(frames[:, :, :3, 3], axis=0), axis=-1)
     turns = np.linalg.norm(np.diff(frames[:, :, :3, :3], axis=0), axis=(-2, -1))
     worst = CAPPED
@@ -114,6 +116,7 @@ def independent_clearance(
     cubes.append((place, quaternion_to_matrix(np.asarray(request.place.orientation)), True))  # after release
     for index, (centre, rotation, support) in enumerate(cubes):
         placed = index == len(cubes) - 1
+        below = centre[2] + CUBE / 2 <= pick[2] - CUBE / 2 + 1e-3  # lifted straight up, it moves away
         required = SUPPORT_REQUIRED if support else planner.keep_clear
         for link, points, radius, slack, held in _shapes(planner.grasp_lift, surface_step):
             if held and support:
@@ -122,7 +125,10 @@ def independent_clearance(
             motion = np.zeros(len(rows_checked))
             motion[:-1] = 0.5 * (shifts[:, link] + lever * turns[:, link])
             motion[1:] = np.maximum(motion[1:], motion[:-1])
-            rows = loaded if held else after if placed else np.ones(len(rows_checked), dtype=bool)
+            if held:
+                rows = loaded & ~(lifting & below)
+            else:
+                rows = after if placed else np.ones(len(rows_checked), dtype=bool)
             origin = frames[:, link, :3, 3]
             lower = np.linalg.norm(origin - centre, axis=1) - lever - radius - CUBE * math.sqrt(3) / 2
             rows = rows & (lower - required - slack - motion < CAPPED)

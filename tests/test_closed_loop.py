@@ -205,3 +205,89 @@ def test_demo_tasks_keep_the_hands_room_between_stacks():
             gaps = [np.hypot(a[0] - b[0], a[1] - b[1]) for a in sites for b in sites if a < b]
             assert min(gaps) >= spacing - 1e-9
             assert max(stacks.values()) <= cell.max_stack_cubes
+
+
+Cube = (
+    tuple[str, int, tuple[float, float, float]]
+    | tuple[str, int, tuple[float, float, float], tuple[float, ...]]
+)
+
+
+def _play_task(objects: list[Cube], goals: list[tuple[int, float]]) -> tuple[demo.EpisodeReport, list[str]]:
+    """One demo episode in the kinematic cell of a hand-made task: ``objects`` (id, type, centre and
+    optionally orientation) and goals (type, x) in a row on the table at y = 0.1; the report and
+    the printed lines."""
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.scene import Entity, Scene
+    from pickgraph.policy.table import table_of
+    from pickgraph.proto.cell import CellDescription
+
+    cell = CellDescription.default()
+    task = Scene(
+        [Entity(c[0], "object", c[1], c[2], *c[3:]) for c in objects],  # type: ignore[arg-type]
+        [Entity(f"g{k}", "goal", t, (x, 0.1, Z0)) for k, (t, x) in enumerate(goals)],
+    )
+    lines: list[str] = []
+    options = demo.DemoSettings(cell="kinematic")
+    report = demo.play(options, cell, Planner.load(None, table=table_of(cell)), say=lines.append, task=task)
+    return report, lines
+
+
+def test_a_cube_beside_the_workspace_is_still_picked():
+    """A cube on the table but outside the workspace (where a knocked one may land) stays in the task."""
+    report, lines = _play_task([("o0", 0, (0.4, -0.1, Z0)), ("o1", 1, (0.5, -0.3, Z0))], [(0, 0.4), (1, 0.5)])
+    assert report.completed and report.ended == "done" and report.exit_code == 0, lines
+    assert any("o1 (type 1) -> goal/g1" in line for line in lines)
+    assert not report.left_out
+
+
+def test_an_unreachable_cube_the_goals_need_ends_the_episode_with_needs_help():
+    report, lines = _play_task([("o0", 0, (0.4, -0.1, Z0)), ("o1", 1, (0.98, 0.0, Z0))], [(0, 0.4), (1, 0.5)])
+    assert report.ended == "needs_help" and report.exit_code == demo.EXIT_NEEDS_HELP, lines
+    assert report.stopped is not None and "cube o1 (type 1) at x=0.980, y=0.000 m" in report.stopped
+    assert "the arm cannot reach it (unreachable" in report.stopped and "the goals need it" in report.stopped
+    assert (
+        [(c.id, c.code) for c in report.left_out]
+        == [(c.id, c.code) for c in report.help]
+        == [("o1", "unreachable")]
+    )
+    assert not any("->" in line for line in lines)  # it ends before the first move
+
+
+def test_unpickable_spare_cubes_are_left_out_and_the_task_goes_on():
+    """Spares the arm cannot reach, resting on an edge or fallen off the table are left out of the
+    scene sent to the service, each with its reason printed; the goals still get their cubes."""
+    on_edge = (0.9239, 0.3827, 0.0, 0.0)  # 45° about x
+    report, lines = _play_task(
+        [
+            ("o0", 0, (0.4, -0.1, Z0)), ("o1", 1, (0.5, -0.1, Z0)), ("o2", 0, (0.98, 0.3, Z0)),
+            ("o3", 1, (0.6, -0.1, Z0 + 0.004), on_edge), ("o4", 1, (0.5, 0.7, 0.0)),
+        ],
+        [(0, 0.4), (1, 0.5)],
+    )  # fmt: skip
+    assert report.completed and report.ended == "done", lines
+    assert {(c.id, c.code) for c in report.left_out} == {
+        ("o2", "unreachable"),
+        ("o3", "tilted"),
+        ("o4", "off_table"),
+    }
+    said = [line for line in lines if "left out:" in line]
+    assert len(said) == 3 and all("a spare" in line for line in said)  # each said once
+    moves = [line for line in lines if " -> " in line]
+    assert len(moves) == 2 and not any(f" {cube} " in line for line in moves for cube in ("o2", "o3", "o4"))
+
+
+def test_two_cubes_too_close_to_pick_either_end_the_episode_with_needs_help():
+    """Two cubes a drop left 3.4 cm apart on the table (demo --seed 1 --fault drop): the fingers
+    cannot reach down beside either, every move is refused, and the episode names both."""
+    report, lines = _play_task(
+        [
+            ("o0", 0, (0.679, 0.006, Z0), (-0.7845, 0.0, 0.0, 0.62)),
+            ("o1", 1, (0.663, -0.024, Z0), (0.0, 0.959, -0.282, 0.0)),
+        ],
+        [(0, 0.4), (1, 0.5)],
+    )
+    assert report.ended == "needs_help" and report.exit_code == demo.EXIT_NEEDS_HELP, lines
+    assert sorted((c.id, c.code) for c in report.help) == [("o0", "blocked"), ("o1", "blocked")]
+    assert report.stopped is not None and "no move can finish the task without them" in report.stopped
+    assert not report.left_out

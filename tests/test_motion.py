@@ -686,3 +686,77 @@ def test_stack_room_is_what_the_fingers_need_between_two_neighbours() -> None:
             assert refusal.code == "no_clearance"
             refused += 1
     assert refused > 0
+
+
+def test_reach_is_what_plan_can_pick() -> None:
+    """``can_reach`` (the ``ReachCheck`` capability): the workspace's corners and a cube beside it
+    are reachable and planned; a cube past the arm's reach, one on an edge and one below the table
+    are not, with ``plan``'s own codes, and ``plan`` refuses them too."""
+    from pickgraph.proto.cell import CellDescription
+    from pickgraph.proto.plugins import MotionPlugin, ReachCheck
+
+    cell = CellDescription.default()
+    planner = PandaPickAndPlace(cell=cell)
+    assert isinstance(planner, ReachCheck) and isinstance(planner, MotionPlugin)
+    z = stack_z(0)
+    on_edge = (0.9239, 0.3827, 0.0, 0.0)  # 45° about x
+
+    def plan(
+        position: tuple[float, float, float], orientation: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0)
+    ) -> None:
+        planner.plan(
+            MotionRequest(
+                pick={"position": position, "orientation": orientation},
+                place={"position": (0.5, 0.0, z)},
+                joint_positions=READY.tolist(),
+                gripper_width=0.08,
+            )
+        )
+
+    corners = [(x, y, z) for x in cell.workspace_x_m for y in cell.workspace_y_m]
+    for position in [*corners, (0.5, -0.3, z), (0.7, 0.0, stack_z(8))]:
+        assert planner.can_reach(position).ok, position
+        plan(position)
+    refused = [
+        ((0.98, 0.0, z), (1.0, 0.0, 0.0, 0.0), "unreachable"),
+        ((0.5, 0.0, z), on_edge, "invalid_request"),
+    ]
+    refused.append(((0.5, 0.0, TABLE_Z - 0.1), (1.0, 0.0, 0.0, 0.0), "invalid_request"))
+    for position, orientation, code in refused:
+        reach = planner.can_reach(position, orientation)
+        assert not reach.ok and reach.code == code and reach.reason, position
+        with pytest.raises(MotionError) as refusal:
+            plan(position, orientation)
+        assert refusal.value.code == code
+
+
+def test_a_cube_dropped_beside_a_stack_does_not_pin_its_top() -> None:
+    """A cube dropped on the table 3.4 cm from a two-cube stack (demo --seed 1 --fault drop): its
+    pick is refused, naming the stack's top in the hand's way; the top is lifted straight up away
+    from the dropped cube (wholly below its bottom), so it can be set aside first, clear by the
+    independent check."""
+    from pickgraph.proto.cell import CellDescription
+
+    planner = PandaPickAndPlace(cell=CellDescription.default())
+    z = stack_z(0)
+    cubes = {
+        "under": ((0.679, 0.006, z), yaw_quaternion(-1.77)),
+        "top": ((0.679, 0.006, z + CUBE), yaw_quaternion(1.2)),
+        "dropped": ((0.663, -0.024, z), yaw_quaternion(0.57)),
+    }
+
+    def request(pick: str) -> MotionRequest:
+        return MotionRequest(
+            pick={"position": cubes[pick][0], "orientation": cubes[pick][1]},
+            place={"position": (0.45, -0.15, z)},
+            joint_positions=READY.tolist(),
+            gripper_width=0.08,
+            obstacles=[position for position, _ in cubes.values()],
+            obstacle_orientations=[orientation for _, orientation in cubes.values()],
+            obstacle_ids=list(cubes),
+        )
+
+    with pytest.raises(MotionError) as refusal:
+        planner.plan(request("dropped"))
+    assert refusal.value.code == "no_clearance" and refusal.value.entity == "top"
+    assert settled_clearance(request("top"), planner) >= 0.0

@@ -19,7 +19,9 @@ cube's centre so that the fingertips stay clear of the cube it stands on.
 Keeping clear: the arm, hand and fingers (``kinematics``' collision model) and the held cube keep
 ``keep_clear`` from every cube but the picked one, through the whole motion; only the cubes under
 the pick and under the goal (which the held cube stands on, and beside which the fingers reach
-down) get ``support_clearance`` from the arm, and none from the held cube. Of the motions the
+down) get ``support_clearance`` from the arm, and none from the held cube; on the lift, neither do
+the cubes wholly below the held cube's bottom (lifted straight up, it only moves away from them:
+a cube dropped beside a stack does not pin the stack's top). Of the motions the
 primitive can make (two ways down to the cube, the wrist angles that grasp it, those that release
 it at the goal's yaw, two transfer heights) the first whose sampled trajectory keeps clear is
 returned, ranked by joint-limit margin; when none does, the refusal is ``no_clearance`` and names
@@ -29,8 +31,9 @@ axis, so a quarter turn of joint 7 gives another exact IK solution of the same l
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +85,7 @@ from pickgraph.proto.motion import (
     Segment,
     SpeedScales,
 )
+from pickgraph.proto.plugins import Reach
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
 QUARTER_TURN = math.pi / 2
@@ -204,12 +208,24 @@ def _nearest_symmetric_yaw(cube: float, reference: float) -> float:
 class _Surroundings:
     """The cubes a motion keeps clear of: ``arm`` with the arm's required clearances, ``placed``
     the same and the placed cube (after the release), ``held`` for the held cube (the columns under
-    the pick and the goal left out); ``names`` of ``placed``'s cubes."""
+    the pick and the goal left out), ``lifted`` for it on the lift (also the cubes wholly below it
+    at the pick); ``names`` of ``placed``'s cubes. ``held_index`` and ``lifted_index`` give each
+    of their cubes' index in ``arm``."""
 
     arm: Cubes
     placed: Cubes
     held: Cubes
+    lifted: Cubes
+    held_index: np.ndarray
+    lifted_index: np.ndarray
     names: list[str]
+
+    def named_as_arm(self, clearance: Clearance, lifting: bool) -> Clearance:
+        """A clearance of ``lifted`` (``lifting``) or ``held`` with its cube numbered as in ``arm``."""
+        if clearance.cube < 0:
+            return clearance
+        index = self.lifted_index if lifting else self.held_index
+        return dataclasses.replace(clearance, cube=int(index[clearance.cube]))
 
 
 class PandaPickAndPlace:
@@ -290,6 +306,29 @@ class PandaPickAndPlace:
         )
         return reach + self.keep_clear + CHECK_MARGIN + self.cube_size / math.sqrt(2)
 
+    def can_reach(
+        self, position: Sequence[float], orientation: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
+    ) -> Reach:
+        """``ReachCheck``: whether ``plan`` could pick a cube at this pose if nothing else were in
+        the way (the robot's base at the world origin, as in a request without ``base_pose``).
+
+        The checks ``plan`` makes before its clearance checks, with its codes and its IK: the cube
+        is above the table top and rests on a face, and the pose above it at the lowest transfer
+        height (``clearance`` over the cube itself), with the straight descent onto it, is reached
+        within the joint limits from the ready pose turned towards it, at some wrist angle.
+        """
+        pick = np.asarray(position, dtype=float)
+        try:
+            self._above_the_table("pick", pick)
+            yaw = cube_yaw(np.asarray(orientation, dtype=float))
+            grasp = pick + np.array([0.0, 0.0, self.grasp_lift])
+            lowest = pick[2] + self.cube_size + self.clearance + self.grasp_lift  # _safe_height, alone
+            above = np.array([grasp[0], grasp[1], lowest])
+            self._descent_options(READY.copy(), above, grasp, yaw, np.eye(4), np.eye(4))
+        except MotionError as refusal:
+            return Reach(ok=False, code=refusal.code, reason=refusal.message)
+        return Reach(ok=True)
+
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
         return self.plan_samples(request).to_message()
@@ -300,13 +339,10 @@ class PandaPickAndPlace:
         speed = request.speed or self.speed
         base = pose_matrix(np.asarray(request.base_pose.position), np.asarray(request.base_pose.orientation))
         to_base = np.linalg.inv(base)
-        half = self.cube_size / 2
         pick = np.asarray(request.pick.position)
         place = np.asarray(request.place.position)
         for name, position in (("pick", pick), ("place", place)):
-            # A millimetre of slack: cubes settled by a physics engine (or seen) sink a hair.
-            if position[2] < self.table_z + half - 1e-3:
-                raise MotionError("invalid_request", f"the {name} pose is below the table top")
+            self._above_the_table(name, position)
         pick_yaw = cube_yaw(np.asarray(request.pick.orientation))
         place_yaw = cube_yaw(np.asarray(request.place.orientation))
         around = self._surroundings(request, pick, place, place_yaw)
@@ -393,6 +429,8 @@ class PandaPickAndPlace:
             return (np.linalg.norm(centres[:, :2] - spot[:2], axis=1) < half) & (centres[:, 2] < spot[2])
 
         support = under(pick) | under(place)
+        # A millimetre of slack, as for the table: settled cubes sink a hair.
+        below = centres[:, 2] + half <= pick[2] - half + 1e-3
         required = np.where(support, self.support_clearance, self.keep_clear)
         arm = Cubes(centres, yaws, self.cube_size, required)
         placed = Cubes(
@@ -401,8 +439,14 @@ class PandaPickAndPlace:
             self.cube_size,
             np.append(required, self.support_clearance),
         )
-        held = Cubes(centres[~support], yaws[~support], self.cube_size, required[~support])
-        return _Surroundings(arm, placed, held, names)
+        held, lifted = ~support, ~support & ~below
+
+        def only(mask: np.ndarray) -> Cubes:
+            return Cubes(centres[mask], yaws[mask], self.cube_size, required[mask])
+
+        return _Surroundings(
+            arm, placed, only(held), only(lifted), np.nonzero(held)[0], np.nonzero(lifted)[0], names
+        )
 
     def _clearances(
         self, candidates: list[list[FloatArray]], cubes: Cubes, held: SphereCover | None
@@ -418,6 +462,14 @@ class PandaPickAndPlace:
             for k, clearance in zip(failed, finer, strict=True):
                 out[k] = clearance
         return out
+
+    def _held_clearances(
+        self, candidates: list[list[FloatArray]], around: _Surroundings, lifting: bool
+    ) -> list[Clearance]:
+        """``_clearances`` of the held cube (on the lift: ``lifting``), its cubes numbered as in
+        ``around.arm``."""
+        cubes = around.lifted if lifting else around.held
+        return [around.named_as_arm(c, lifting) for c in self._clearances(candidates, cubes, self._held)]
 
     def _clearances_at(
         self, candidates: list[list[FloatArray]], cubes: Cubes, held: SphereCover | None, step: float
@@ -450,12 +502,12 @@ class PandaPickAndPlace:
                 checks = [
                     self._clearances([[first] for first, _ in batch], around.arm, None),
                     self._clearances([[second] for _, second in batch], around.placed, None),
-                    self._clearances([[first, second] for first, second in batch], around.held, self._held),
+                    self._held_clearances([[first, second] for first, second in batch], around, False),
                 ]
             else:
                 checks = [
                     self._clearances([[first, second] for first, second in batch], around.arm, None),
-                    self._clearances([[second] for _, second in batch], around.held, self._held),
+                    self._held_clearances([[second] for _, second in batch], around, True),
                 ]
             for k, candidate in enumerate(batch):
                 yield candidate, min((check[k] for check in checks), key=lambda clearance: clearance.margin)
@@ -465,12 +517,14 @@ class PandaPickAndPlace:
         after the release), the held cube from the lift to the release. First on the samples
         ``COARSE_STEP`` apart in joint space (the padding for the motion between them covers the
         rest); only if that fails, on every sample."""
-        loaded = samples.during("lift", "transfer", "descend_place")
+        lifting = samples.during("lift")
+        carried = samples.during("transfer", "descend_place")
         released = samples.during("open", "retreat")
         checks = (
             (~released, around.arm, None),
             (released, around.placed, None),
-            (loaded, around.held, self._held),
+            (lifting, around.lifted, self._held),
+            (carried, around.held, self._held),
         )
 
         def worst(rows: np.ndarray) -> Clearance:
@@ -480,6 +534,8 @@ class PandaPickAndPlace:
                 )[0]
                 for mask, cubes, held in checks
             ]
+            results[2] = around.named_as_arm(results[2], lifting=True)
+            results[3] = around.named_as_arm(results[3], lifting=False)
             return min(results, key=lambda clearance: clearance.margin)
 
         travel = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(samples.positions, axis=0)).max(axis=1))])
@@ -500,6 +556,11 @@ class PandaPickAndPlace:
         if np.any(q < Q_MIN - 1e-6) or np.any(q > Q_MAX + 1e-6):
             raise MotionError("joint_limits", "the current joint positions are outside the joint limits")
         return np.clip(q, Q_MIN, Q_MAX)
+
+    def _above_the_table(self, name: str, position: FloatArray) -> None:
+        # A millimetre of slack: cubes settled by a physics engine (or seen) sink a hair.
+        if position[2] < self.table_z + self.cube_size / 2 - 1e-3:
+            raise MotionError("invalid_request", f"the {name} pose is below the table top")
 
     def _safe_height(self, request: MotionRequest) -> float:
         """TCP height for moves between cubes: the held cube's bottom ``clearance`` above every top."""
@@ -522,17 +583,42 @@ class PandaPickAndPlace:
     ) -> list[FloatArray]:
         """Joint paths of the descent onto the cube, best first; the first row is where ``pre_grasp`` goes.
 
+        The candidates are ``_descent_options``'; the joint-space move to each must not dip: it
+        stays above the lower of its two ends, less ``DIP``.
+        """
+        start_tcp = base @ forward_kinematics(q_start)
+        lowest_allowed = min(start_tcp[2, 3], safe_z) - DIP
+        fractions = np.linspace(0.0, 1.0, 50)[:, None]
+        descents = []
+        for shifts in self._descent_options(q_start, above_pick, grasp, pick_yaw, base, to_base):
+            for descend in shifts:
+                approach = base @ forward_kinematics(q_start + fractions * (descend[0] - q_start))
+                if approach[:, 2, 3].min() >= lowest_allowed:
+                    descents.append(descend)
+        if descents:
+            return descents
+        raise MotionError("collision", "every joint-space approach to the cube dips towards the scene")
+
+    @staticmethod
+    def _descent_options(
+        q_start: FloatArray,
+        above_pick: FloatArray,
+        grasp: FloatArray,
+        pick_yaw: float,
+        base: FloatArray,
+        to_base: FloatArray,
+    ) -> list[list[FloatArray]]:
+        """The straight descents from ``above_pick`` onto the cube, per IK seed (the one with more
+        joint margin, wrist excluded, first), each as its wrist angles within the limits (the
+        farthest from them first). Raises the first seed's ``MotionError`` when no seed gives one.
+
         IK above the cube runs from the current configuration and from the ready pose turned towards
         the cube (damped least squares never pulls the redundant elbow back, so over many picks
-        seeding only from the current configuration drifts towards the limits). Each gives a
-        descent per wrist angle within the limits; the one with more joint margin (wrist excluded)
-        comes first, and within it the wrist angle farthest from its limits. The joint-space move
-        to each must not dip: it stays above the lower of its two ends, less ``DIP``.
+        seeding only from the current configuration drifts towards the limits).
         """
         target_in_base = to_base @ np.append(above_pick, 1.0)
         ready = READY.copy()
         ready[0] = math.atan2(target_in_base[1], target_in_base[0])
-        start_tcp = base @ forward_kinematics(q_start)
         candidates: list[tuple[float, list[FloatArray]]] = []
         first_error: MotionError | None = None
         for seed in (q_start, ready):
@@ -548,17 +634,7 @@ class PandaPickAndPlace:
         if not candidates:
             assert first_error is not None
             raise first_error
-        lowest_allowed = min(start_tcp[2, 3], safe_z) - DIP
-        fractions = np.linspace(0.0, 1.0, 50)[:, None]
-        descents = []
-        for _, shifts in sorted(candidates, key=lambda candidate: -candidate[0]):
-            for descend in shifts:
-                approach = base @ forward_kinematics(q_start + fractions * (descend[0] - q_start))
-                if approach[:, 2, 3].min() >= lowest_allowed:
-                    descents.append(descend)
-        if descents:
-            return descents
-        raise MotionError("collision", "every joint-space approach to the cube dips towards the scene")
+        return [shifts for _, shifts in sorted(candidates, key=lambda candidate: -candidate[0])]
 
     @staticmethod
     def _placings(
