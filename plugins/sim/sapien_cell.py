@@ -456,7 +456,8 @@ class SapienCell:
 
     def _on_a_cube(self, cube: _Cube) -> bool:
         assert self.table_z is not None
-        return float(cube.actor.pose.p[2]) > self.table_z + 1.5 * self.edge
+        # On the table a centre is half an edge up, on a cube one and a half: split the difference.
+        return float(cube.actor.pose.p[2]) > self.table_z + self.edge
 
     def _covered(self, cube: _Cube) -> bool:
         p = np.asarray(cube.actor.pose.p)
