@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import functools
 import inspect
+import json
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
@@ -156,3 +157,19 @@ def _short(value: object) -> str:
     """An option's value as an error names it: its repr, or its type where the repr is long."""
     text = repr(value)
     return text if len(text) <= 60 else f"<{type(value).__name__}>"
+
+
+def parse_options(pairs: Sequence[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs (a ``--...-option`` flag's) as a plugin's options: each VALUE read as
+    JSON (``3``, ``0.5``, ``true``, ``"x"``, ``[1, 2]``), else taken as a string. ValueError names
+    ``flag`` for a pair without ``=``."""
+    options: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag} wants KEY=VALUE, got {pair!r}")
+        try:
+            options[key] = json.loads(value)
+        except ValueError:
+            options[key] = value
+    return options

@@ -290,6 +290,11 @@ class DecideOptions(_Model):
     )
 
 
+GOAL_ID_PREFIX = "goal/"
+"""In the one-shot form (``goal`` + ``current``) the goal configuration's cubes become goals named
+with this prefix: a decision's ``goal.id`` and ``options.avoid``'s goals use it."""
+
+
 class DecideRequest(_Message):
     """Which object to pick and in which goal to place it.
 

@@ -52,16 +52,37 @@ class PerceptionPlugin(Protocol):
     def perceive(self, frame: RgbdFrame) -> SceneGraph: ...
 
 
+class ViewsDisagree(ValueError):
+    """Raised by ``FusesViews.perceive_views`` for frames that cannot show one instant (two types
+    at one place, tables at two heights). ``views`` names the two that disagree."""
+
+    code = "views_disagree"
+
+    def __init__(self, message: str, views: tuple[str, ...] = ()) -> None:
+        super().__init__(f"{self.code}: {message}")
+        self.views = views
+
+
 @runtime_checkable
 class FusesViews(Protocol):
     """Optional: several named frames of one instant (a fixed camera and wrist looks) into one
     scene graph, a cube seen in several views being one cube. Returns the graph and, per entity
-    id, the names of the views that saw it. Raise an exception with ``code = "views_disagree"``
-    when the frames cannot show one instant."""
+    id, the names of the views that saw it. Raise ``ViewsDisagree`` (or any exception whose
+    ``code`` is ``"views_disagree"``) when the frames cannot show one instant. With it, the closed
+    loop looks again with a wrist camera when a view cannot be right."""
 
     def perceive_views(
         self, frames: list[tuple[str, RgbdFrame]]
     ) -> tuple[SceneGraph, dict[str, list[str]]]: ...
+
+
+@runtime_checkable
+class SeesCutCubes(Protocol):
+    """Optional: ``perceive_with_cut(frame)`` returns ``(whole, cut)``: the cubes ``perceive``
+    returns, and apart those cut by the picture's border (positions as well as the visible part
+    tells). The closed loop looks again at a cut cube instead of missing it."""
+
+    def perceive_with_cut(self, frame: RgbdFrame) -> tuple[SceneGraph, SceneGraph]: ...
 
 
 # --- motion ---------------------------------------------------------------------------------------
@@ -173,7 +194,8 @@ class RendersPictures(Protocol):
 
     ``picture(camera, goal, link_pose)``: an RGB-D frame from the cell description's camera
     ``camera`` — of the cubes as they are, or (``goal``) of the goal configuration; a wrist camera
-    from where its link is, or from ``link_pose`` (world frame). ``renderer`` names what draws them.
+    from where its link is, or from ``link_pose`` (world frame; raise ``MotionRefusal`` where
+    the arm cannot put the camera there). ``renderer`` names what draws them.
     """
 
     @property

@@ -10,6 +10,7 @@ import numpy as np
 from pickgraph.policy.planner import Avoid, Decision, Scores
 from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import (
+    GOAL_ID_PREFIX,
     ChosenEntity,
     DecideOptions,
     DecideReply,
@@ -20,9 +21,6 @@ from pickgraph.proto.messages import (
     TargetPose,
 )
 from pickgraph.proto.world import CUBE_EDGE_M
-
-GOAL_ID_PREFIX = "goal/"
-"""Ids of goals taken from a goal configuration, so that they never collide with the objects' ids."""
 
 
 def _scene(objects: list[EntityMsg], goals: list[EntityMsg], edge: float, goal_prefix: str = "") -> Scene:

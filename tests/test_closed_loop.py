@@ -137,7 +137,7 @@ def test_a_wrist_only_cell_sees_the_whole_workspace_from_its_survey_pose():
         expected = Counter(e.type for e in cubes.entities)
         sight = eyes.see(cubes, expected)
         assert sight.result.complete, sight.result.doubts
-        assert Counter(c.type for c in sight.result.scene.cubes) == expected
+        assert Counter(c.type for c in sight.result.graph.entities) == expected
 
 
 def test_the_kinematic_cell_stacks_cubes_of_the_cells_edge():
@@ -168,7 +168,7 @@ def test_a_cube_seen_resting_on_nothing_makes_the_loop_look_again():
     ]
     sight = CellCameras(cell, HsvDepthPerception(cell=cell, n_types=5)).see(SceneGraph(entities=cubes))
     assert sight.looked_again and sight.result.complete, sight.result.doubts
-    assert len(sight.result.scene.cubes) == len(cubes)
+    assert len(sight.result.graph.entities) == len(cubes)
 
 
 @pytest.mark.parametrize(

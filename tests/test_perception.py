@@ -405,11 +405,11 @@ def test_looking_again_from_the_wrist_finds_a_cube_hidden_behind_a_stack():
     fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
     assert len(perception.perceive(fixed).entities) == 12  # the fixed camera alone misses one
     expected = {t: sum(e.type == t for e in HIDDEN) for t in range(5)}
-    result = look_again(perception, [("fixed", fixed)], wrist_picture(HIDDEN), expected)
+    result = look_again(perception, [("fixed", fixed)], wrist_picture(HIDDEN), perception.cell, expected)
     assert result.complete and result.looks, result
-    graph = result.scene.graph()
+    graph = result.graph
     assert_read_back(HIDDEN, graph.entities, yaw_tol_deg=5.0)
-    views = result.scene.views()
+    views = result.views
     hidden = next(e.id for e in graph.entities if e.type == 4)
     assert "fixed" not in views[hidden] and views[hidden]
     assert any("fixed" in v and len(v) > 1 for v in views.values())  # seen by both: merged once
@@ -429,12 +429,12 @@ def test_looking_again_looks_first_under_a_cube_that_rests_on_nothing_seen():
     seen = perception.perceive(fixed).entities
     assert len(seen) < len(scene) and any(e.type == 1 and e.position[2] > 0.24 for e in seen)
     expected = {t: sum(e.type == t for e in scene) for t in range(5)}
-    result = look_again(perception, [("fixed", fixed)], wrist_picture(scene), expected)
+    result = look_again(perception, [("fixed", fixed)], wrist_picture(scene), perception.cell, expected)
     assert result.complete, result
     first = re.match(r"wrist#1: looked toward \(([-\d.]+), ([-\d.]+), ([-\d.]+)\)", result.looks[0])
     assert first, result.looks
     assert np.allclose([float(v) for v in first.groups()], (0.5, 0.1, 0.225), atol=0.002), result.looks
-    assert_read_back(scene, result.scene.graph().entities, yaw_tol_deg=5.0)
+    assert_read_back(scene, result.graph.entities, yaw_tol_deg=5.0)
 
 
 def test_looking_again_says_what_is_still_in_doubt_when_the_poses_run_out():
@@ -443,7 +443,9 @@ def test_looking_again_says_what_is_still_in_doubt_when_the_poses_run_out():
     perception = HsvDepthPerception(n_types=5)
     fixed = NOISY.render(m.SceneGraph(entities=HIDDEN))
     expected = {t: sum(e.type == t for e in HIDDEN) + (t == 2) for t in range(5)}  # one too many
-    result = look_again(perception, [("fixed", fixed)], wrist_picture(HIDDEN), expected, max_looks=3)
+    result = look_again(
+        perception, [("fixed", fixed)], wrist_picture(HIDDEN), perception.cell, expected, max_looks=3
+    )
     assert not result.complete and result.doubts == ["type 2: 3 seen, 4 expected"]
     assert len(result.looks) == 3
 
@@ -598,3 +600,193 @@ def test_a_frame_header_needs_a_camera_or_a_camera_name():
     with pytest.raises(ValidationError, match="camera or camera_name"):
         m.FrameHeader(width=4, height=4, colour=blob, depth=blob)
     assert m.FrameHeader(width=4, height=4, colour=blob, depth=blob, camera_name="fixed").camera is None
+
+
+# --- bounded by construction (issue 21): what no table scene can be, and frames that stress hsv ---
+
+
+def _user_frame() -> RgbdFrame:
+    """Issue 21's frame: float32 depth in millimetres declared as metres (640x480)."""
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    return RgbdFrame(frame.colour, frame.depth.astype(np.float32), frame.camera, depth_unit_m=1.0)
+
+
+def _peak_bytes(call) -> tuple[int, object]:
+    """The peak of traced allocations while ``call()`` runs, and what it returned or raised."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        out = call()
+    except ValueError as exc:
+        out = exc
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak, out
+
+
+def test_depth_in_the_wrong_unit_costs_hsv_no_more_than_the_frame():
+    """Read directly (no service checks), the frame that took 24 GB is no table scene: every depth
+    is past MAX_DEPTH_M, so no measurement."""
+    import time
+
+    frame = _user_frame()
+    start = time.perf_counter()
+    peak, out = _peak_bytes(lambda: HsvDepthPerception().read(frame))
+    assert isinstance(out, ValueError) and "table" in str(out)
+    assert time.perf_counter() - start < 1.0
+    assert peak < 4 * frame.depth.nbytes
+
+
+def test_adversarial_cube_pixels_stay_within_the_budgets():
+    """Blocks of palette colours at random cube heights over most of the picture: thousands of
+    would-be cubes in every type and layer. Refused (or read) within the memory bound and in well
+    under a second of work."""
+    import time
+
+    from pickgraph.plugins.perception.hsv import MEMORY_BYTES_PER_PIXEL
+
+    base = NOISY.render(m.SceneGraph(entities=[]))
+    rng = np.random.default_rng(0)
+    palette = np.array([c.rgb for c in CellDescription.default().palette], np.uint8)
+    metres = base.depth.astype(np.float32) * np.float32(base.depth_unit_m)
+    for side, share in ((1, 0.95), (3, 0.8), (16, 0.8)):
+        blocks = (base.height // side + 1, base.width // side + 1)
+        lift = (rng.integers(1, 20, blocks) * CUBE_EDGE_M).astype(np.float32) * (rng.random(blocks) < share)
+        lifted = np.kron(lift, np.ones((side, side), np.float32))[: base.height, : base.width]
+        painted = np.kron(palette[rng.integers(0, len(palette), blocks)], np.ones((side, side, 1), np.uint8))
+        colour = np.where((lifted > 0)[..., None], painted[: base.height, : base.width], base.colour)
+        frame = RgbdFrame(colour.astype(np.uint8), metres - lifted, base.camera, depth_unit_m=1.0)
+        start = time.thread_time()
+        peak, out = _peak_bytes(lambda frame=frame: HsvDepthPerception().read(frame))
+        assert time.thread_time() - start < 1.5, side
+        assert peak < MEMORY_BYTES_PER_PIXEL * base.width * base.height + (8 << 20), (side, peak)
+        assert isinstance(out, ValueError) and "not a" in str(out), (side, out)
+
+
+def test_footprints_are_the_same_on_the_grid_and_without_it():
+    """The sparse patches are the dense grid's, in the same order; points kilometres apart cost no
+    grid as wide as they are."""
+    from pickgraph.plugins.perception import hsv
+
+    rng = np.random.default_rng(2)
+    for _ in range(60):
+        xy = rng.normal(0.5, float(rng.choice([0.01, 0.05, 0.2])), (int(rng.integers(1, 300)), 2))
+        dense = hsv._footprints(xy, CUBE_EDGE_M)
+        cells = np.floor(xy / (CUBE_EDGE_M / 8)).astype(np.int64)
+        count, of_point = hsv._sparse_patches(cells - cells.min(axis=0) + 1)
+        sparse = [np.flatnonzero(of_point == k) for k in range(1, count)]
+        assert len(dense) == len(sparse) and all(
+            np.array_equal(a, b) for a, b in zip(dense, sparse, strict=True)
+        )
+    far = np.concatenate([rng.normal(0.5, 0.01, (200, 2)), rng.uniform(-1e6, 1e6, (200, 2))])
+    peak, groups = _peak_bytes(lambda: hsv._footprints(far, CUBE_EDGE_M))
+    assert sum(len(g) for g in groups) == 400 and peak < 4 << 20
+
+
+def _checked(frame: RgbdFrame, **header_changes):
+    """``frame`` through a frames payload (its header's ``a__b`` set to the value given) and the
+    service's checks (``scene_frame``): the frame, or the ProtocolError."""
+    from pickgraph.proto.errors import ProtocolError
+    from pickgraph.proto.frames import decode_frames
+    from tests.frame_cases import perceive_payload
+
+    def change(header: dict) -> None:
+        for path, value in header_changes.items():
+            node = header
+            *steps, last = path.split("__")
+            for step in steps:
+                node = node[step]
+            node[last] = value
+
+    try:
+        message, frames = decode_frames(m.PerceiveRequest, perceive_payload(frame, change))
+        return frames.scene_frame(message.frame, "frame", CellDescription.default())
+    except ProtocolError as error:
+        return error
+
+
+@pytest.mark.parametrize(
+    ("depth", "unit", "code", "words"),
+    [
+        ("mm_float", 1.0, "bad_depth", "millimetres declared as metres"),
+        ("mm", 1.0, "bad_depth", "millimetres declared as metres"),
+        ("m_float", 0.001, "bad_depth", "metres declared as millimetres"),
+        ("zero", 0.001, "bad_depth", "no measured pixel"),
+        ("nan", 1.0, "bad_depth", "no measured pixel"),
+        ("noise", 1.0, "bad_depth", "noise"),
+        ("counts", 0.001, "bad_depth", "measured pixels lie within"),
+        ("mm", 1e-9, "bad_depth", "no depth camera"),
+        ("mm", 0.0, "bad_depth", "greater than 0"),
+    ],
+)
+def test_depth_that_cannot_show_a_table_scene_is_refused_naming_the_field(depth, unit, code, words):
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    rng = np.random.default_rng(0)
+    metres = frame.depth.astype(np.float32) * np.float32(0.001)
+    values = {
+        "mm_float": metres * np.float32(1e3),
+        "mm": frame.depth,
+        "m_float": metres,
+        "zero": np.zeros_like(frame.depth),
+        "nan": np.full(frame.depth.shape, np.nan, np.float32),
+        "noise": rng.uniform(0.05, 5.0, frame.depth.shape).astype(np.float32),
+        "counts": rng.integers(0, 65536, frame.depth.shape).astype(np.uint16),
+    }[depth]
+    error = _checked(RgbdFrame(frame.colour, values, frame.camera, depth_unit_m=1.0), depth_unit_m=unit)
+    assert getattr(error, "code", None) == code, error
+    assert error.field.startswith("depth") or error.field.startswith("frame.depth"), error.field
+    assert words in error.message
+
+
+@pytest.mark.parametrize(
+    ("changes", "code", "field"),
+    [
+        ({"camera__intrinsics__fx": 0.0}, "bad_intrinsics", "camera.intrinsics.fx"),
+        ({"camera__intrinsics__fy": -600.0}, "bad_intrinsics", "camera.intrinsics.fy"),
+        ({"camera__intrinsics__cx": -1.0}, "bad_intrinsics", "frame.camera.intrinsics.cx"),
+        ({"camera__intrinsics__cy": 481.0}, "bad_intrinsics", "frame.camera.intrinsics.cy"),
+        ({"camera__intrinsics__fx": 1.0}, "bad_intrinsics", "frame.camera.intrinsics.fx"),  # 179 degrees
+        (
+            {"camera__pose__orientation": [0.0, 0.0, 0.0, 0.0]},
+            "bad_orientation",
+            "frame.camera.pose.orientation",
+        ),
+        (
+            {"camera__pose__orientation": [0.0, 2.0, 0.0, 0.0]},
+            "bad_orientation",
+            "frame.camera.pose.orientation",
+        ),
+        ({"width": 5000}, "image_too_large", "width"),
+        ({"colour__length": 7}, "bad_frame", "frame.colour"),
+    ],
+)
+def test_cameras_and_arrays_that_cannot_be_are_refused_naming_the_field(changes, code, field):
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    error = _checked(frame, **changes)
+    assert (getattr(error, "code", None), getattr(error, "field", None)) == (code, field), error
+
+
+def test_a_good_frame_passes_and_a_nearly_unit_camera_quaternion_is_normalised():
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    checked = _checked(frame)
+    assert isinstance(checked, RgbdFrame) and checked.camera == frame.camera
+    q = [1.005 * v for v in frame.camera.pose.orientation]
+    checked = _checked(frame, camera__pose__orientation=q)
+    assert isinstance(checked, RgbdFrame)
+    assert np.linalg.norm(checked.camera.pose.orientation) == pytest.approx(1.0, abs=1e-12)
+    assert len(HsvDepthPerception().perceive(checked).entities) == 1
+
+
+def test_a_marker_like_frame_with_few_measured_pixels_passes_the_checks():
+    """Sparse depth (a few measured pixels) is no noise: the plugin decides what it shows."""
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    sparse = np.zeros_like(frame.depth)
+    sparse[::97, ::89] = frame.depth[::97, ::89]
+    assert isinstance(_checked(RgbdFrame(frame.colour, sparse, frame.camera)), RgbdFrame)
+
+
+def test_cube_pixels_of_no_type_the_model_knows_are_no_cube():
+    """Saturated pixels above the table whose hue is no known type's: an empty scene, not an error."""
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 4, 0.5, 0.0), cube("b", 3, 0.45, 0.05)]))
+    assert HsvDepthPerception(n_types=2).perceive(frame).entities == []

@@ -158,7 +158,6 @@ def test_the_demo_runs_the_gantry(author_env: Path) -> None:
     assert "6/6 goals filled" in done.stdout
 
 
-@pytest.mark.xfail(reason="demo --perception: issue 22 redesign", strict=False)
 def test_a_motion_plugin_bug_ends_the_demo_without_a_traceback(author_env: Path) -> None:
     done = pickgraph(
         author_env, "demo", "--cell", "kinematic", "--motion", "divide", "--objects", "4", "--types", "2"
@@ -167,9 +166,11 @@ def test_a_motion_plugin_bug_ends_the_demo_without_a_traceback(author_env: Path)
     assert "Traceback" not in done.stdout + done.stderr
     assert "ZeroDivisionError" in done.stdout + done.stderr
     assert "refused" not in done.stdout  # a bug is a plugin failure, not a refusal to ask around
+    assert done.returncode == 4 and done.stderr.count("\n") == 1, done.stderr
+    failure = "plugin_failed: motion 'divide': plan() raised ZeroDivisionError"
+    assert done.stderr.startswith(failure), done.stderr
 
 
-@pytest.mark.xfail(reason="demo --perception: issue 22 redesign", strict=False)
 def test_the_demo_sees_through_the_template_perception(author_env: Path) -> None:
     done = pickgraph(
         author_env,

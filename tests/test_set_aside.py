@@ -258,8 +258,8 @@ def test_a_cube_implied_by_the_executed_moves_is_inferred_and_flagged(service_fa
 def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
     """The only move left is refused because the hand would pass a cube already placed: that cube,
     on top of its goal stack, is set aside to clear the way (and the demo holds it back)."""
-    from pickgraph.demo import HeldBack
     from pickgraph.proto.messages import AvoidMove, SceneGraph
+    from pickgraph.refusals import HeldBack
     from pickgraph.service.convert import graph_of, reply_of
 
     planner = Planner.random(n_types=4, seed=1)
@@ -284,7 +284,7 @@ def test_a_placed_cube_in_the_way_is_taken_out_and_held_back():
         ("o0", "goal/g0", "place"),
     }
     done = graph_of(scene.moved(0, *decision.target).move(1, 1))
-    assert held.avoid(done, scene.edge) == [] and held.entries == []
+    assert held.avoid(done, scene.edge) == [] and held.held == []
 
 
 def test_a_covered_cube_in_the_way_is_uncovered_top_down():
@@ -350,8 +350,8 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
     """A refused placement stands from step to step while its cube and its blocker stay put; while
     it stands, placements into the unfilled goals above its goal's level, within the hand's
     footprint, are deferred."""
-    from pickgraph.demo import Standing
     from pickgraph.proto.messages import AvoidMove, SceneGraph
+    from pickgraph.refusals import Standing
     from pickgraph.service.convert import graph_of
 
     # Goal g0 alone at x = 0.35; a stack g1 (type 0) < g2 (type 1) at x = 0.41, 6 cm away.
@@ -364,7 +364,7 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
     assert [(m.object, m.goal) for m in standing.moves(objects, scene.edge)] == [("o0", "goal/g0")]
     deferred = standing.deferred(objects, shown, scene.edge)
     assert {(m.object, m.goal) for m in deferred} == {("o1", "goal/g2")}  # above g0's level, 6 cm away
-    assert Standing(footprint=0.05, entries=standing.entries).deferred(objects, shown, scene.edge) == []
+    assert Standing(footprint=0.05, refusals=standing.refusals).deferred(objects, shown, scene.edge) == []
     # The blocker moved: the refusal is gone, and so are the deferrals.
     moved = scene.moved(1, (0.6, 0.15, scene.objects[1].position[2]), scene.objects[1].orientation)
     after = SceneGraph(entities=[e for e in graph_of(moved).entities if e.kind == "object"])

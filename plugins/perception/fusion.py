@@ -23,22 +23,13 @@ import numpy as np
 from pickgraph.plugins.perception.hsv import HsvDepthPerception, Reading, SeenCube
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import SceneGraph
+from pickgraph.proto.plugins import ViewsDisagree
 
 SAME_CUBE_EDGES = 0.8
 """Cubes of one type from two views this near (in edges) are one cube. Half an edge left a sliver
 of a cube that a wrist view saw mostly hidden (12 pixels, its centre guessed 10.9 mm off) as a
 second cube beside the real one (demo --rgbd --objects 18 --types 5 --seed 29); two distinct
 cubes are at least an edge apart."""
-
-
-class ViewsDisagree(ValueError):
-    """Views that cannot show one instant; ``views`` names them, ``code`` is ``views_disagree``."""
-
-    code = "views_disagree"
-
-    def __init__(self, message: str, views: tuple[str, ...]):
-        super().__init__(f"{self.code}: {message}")
-        self.views = views
 
 
 @dataclass
@@ -137,5 +128,8 @@ def _at(
 
 
 def perceive_views(perception: HsvDepthPerception, frames: list[tuple[str, RgbdFrame]]) -> FusedScene:
-    """Read each named frame and fuse them."""
+    """Read each named frame and fuse them. Each view is read within ``hsv``'s own bounds, one at
+    a time (only its cubes are kept): the memory is that of the largest view's reading, the time
+    the views' together; merging the cubes takes time quadratic in their count (a few hundred at
+    most, ``hsv.MAX_CUBES`` a view)."""
     return fuse([(name, perception.read(frame)) for name, frame in frames], perception.cell.cube_edge_m)
