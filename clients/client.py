@@ -12,8 +12,10 @@ live instance, found through the instances' liveliness tokens, by its own key.
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
+from enum import Enum
 from pathlib import Path
 from typing import Literal, TypeVar
 
@@ -43,11 +45,22 @@ _NO_REPLY_BACKOFF_S = 0.02
 
 class PickgraphError(ProtocolError, RuntimeError):
     """The service refused a request (``code`` is one of pickgraph.proto.messages.ErrorCode), or the
-    client found no instance to answer (``unavailable``) or none answered in time (``timeout``)."""
+    client's own: ``timeout`` (an instance took the request but its answer did not come within the
+    timeout) or ``unavailable`` (no instance answered at all; the message says whether anything was
+    reached: "nothing listens at ENDPOINTS", "no instance answers KEY", "cannot join ...")."""
 
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
+
+
+class Outcome(Enum):
+    """How one query ended."""
+
+    OK = "ok"  # a reply: the body is the answer
+    REFUSED = "refused"  # the service's ErrorReply (JSON body)
+    TIMEOUT = "timeout"  # zenoh's own error reply "Timeout": a queryable took it, no answer in time
+    NO_REPLY = "no_reply"  # no reply at all: nobody declares the key (or access control denies it)
 
 
 View = tuple[RgbdFrame, str | None, m.Pose | None]
@@ -87,6 +100,8 @@ class PickgraphClient:
         attempt, ``retries`` the attempts after a timeout, ``wait`` how long to wait for an instance
         to appear when none answers. Without ``zenoh_config`` the client is a peer that connects to
         the embedded default (tcp/127.0.0.1:7447) with multicast scouting off."""
+        if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
+            raise ValueError(f"timeout must be a positive number of seconds, not {timeout!r}")
         self.keys = Keys(namespace, fleet)
         self.instance = instance
         self.timeout = timeout
@@ -162,6 +177,25 @@ class PickgraphClient:
                 self._live.discard(name)
             else:
                 self._live.add(name)
+
+    def connected(self) -> bool:
+        """Whether the session reached any zenoh peer or router (a peer whose connect endpoints have
+        nothing listening opens anyway, alone)."""
+        session = self._session
+        if session is None:
+            return False
+        return any(True for _ in session.info.peers_zid()) or any(True for _ in session.info.routers_zid())
+
+    def nobody(self, what: str) -> PickgraphError:
+        """The ``unavailable`` error for ``what`` found no answer: nothing reached at all, or a
+        network reached on which nobody answers."""
+        if not self.connected():
+            return PickgraphError(
+                "unavailable",
+                f"nothing listens at {self.endpoints()}: no zenoh peer or router reached "
+                "(is the service or router started there?)",
+            )
+        return PickgraphError("unavailable", f"{what} (via {self.endpoints()})")
 
     def instances(self) -> list[str]:
         """The instances of the fleet that are alive now (by their liveliness tokens)."""
@@ -269,9 +303,7 @@ class PickgraphClient:
             if live:
                 return live[0]
             if time.monotonic() >= give_up:
-                raise PickgraphError(
-                    "unavailable", f"no live instance in fleet {self.keys.fleet!r} (via {self.endpoints()})"
-                )
+                raise self.nobody(f"no live instance in fleet {self.keys.fleet!r}")
             time.sleep(_NO_REPLY_BACKOFF_S)
 
     def _choose(self, suspects: set[str]) -> str | None:
@@ -295,7 +327,7 @@ class PickgraphClient:
             target = pinned or self._choose(suspects)
             key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
             outcome, body = self._get(session, key, payload, encoding)
-            if outcome == "ok":
+            if outcome is Outcome.OK:
                 try:
                     reply = reply_model.model_validate_json(body)
                 except ValidationError as exc:
@@ -304,7 +336,7 @@ class PickgraphClient:
                     ) from None
                 self._last_replier = getattr(reply, "instance", target)
                 return reply
-            if outcome == "error":
+            if outcome is Outcome.REFUSED:
                 error = m.ErrorReply.model_validate_json(body)
                 if error.code not in RETRY_ELSEWHERE or pinned:
                     raise PickgraphError.of(error)
@@ -312,22 +344,29 @@ class PickgraphClient:
                 if not self._choose(suspects):
                     raise PickgraphError.of(error)
                 continue
-            if outcome == "timeout":
+            if outcome is Outcome.TIMEOUT:
                 timeouts += 1
                 if timeouts > self.retries:
-                    raise PickgraphError("timeout", f"no reply on {key} within {self.timeout} s")
+                    raise self._too_late(key, timeouts)
             # Timeout or no reply: the target (or whoever answered the shared key last) is suspect.
             suspect = target or self._last_replier
             if suspect is not None and suspect not in suspects:
                 suspects.add(suspect)
                 continue
             if time.monotonic() >= give_up:
-                raise PickgraphError("unavailable", f"no instance answers {key} (via {self.endpoints()})")
+                # An instance that took the request and was slow is not an absent one.
+                raise self._too_late(key, timeouts) if timeouts else self.nobody(f"no instance answers {key}")
             suspects.clear()  # everyone was tried: start again from the shared key
             time.sleep(_NO_REPLY_BACKOFF_S)
 
-    def _get(self, session: zenoh.Session, key: str, payload: bytes, encoding: str) -> tuple[str, bytes]:
-        """One query: ("ok", body), ("error", ErrorReply JSON), ("timeout", b"") or ("none", b"")."""
+    def _too_late(self, key: str, attempts: int) -> PickgraphError:
+        tries = f"{attempts} attempt{'' if attempts == 1 else 's'}"
+        return PickgraphError(
+            "timeout", f"an instance took {key} but did not answer within {self.timeout} s ({tries})"
+        )
+
+    def _get(self, session: zenoh.Session, key: str, payload: bytes, encoding: str) -> tuple[Outcome, bytes]:
+        """One query: how it ended, and the body of its reply (empty for TIMEOUT and NO_REPLY)."""
         # One instance answers and the first reply is the answer: no consolidation, so zenoh hands it
         # over as it arrives rather than after the query's end (~0.03 ms a request here).
         for reply in session.get(
@@ -339,10 +378,10 @@ class PickgraphClient:
             consolidation=zenoh.ConsolidationMode.NONE,
         ):
             if reply.ok is not None:
-                return "ok", reply.ok.payload.to_bytes()
+                return Outcome.OK, reply.ok.payload.to_bytes()
             assert reply.err is not None  # a reply is either ok or err
             body = reply.err.payload.to_bytes()
             if body.startswith(b"{"):
-                return "error", body
-            return "timeout", body  # zenoh's own error reply: b"Timeout"
-        return "none", b""
+                return Outcome.REFUSED, body
+            return Outcome.TIMEOUT, b""  # zenoh's own error reply: b"Timeout"
+        return Outcome.NO_REPLY, b""

@@ -17,25 +17,31 @@ from pickgraph.proto.messages import CameraInfo, SceneGraph
 
 
 class InputError(ValueError):
-    """An input file that cannot be used; the message names the file."""
+    """An input file that cannot be used; the message names the file (after its flag, if given)."""
 
 
-def load_scene(path: str | Path) -> SceneGraph:
-    """A scene graph file, or what ``pickgraph perceive --json`` printed (its ``scene`` is taken)."""
+FRAME_FLAGS = ("--colour", "--depth", "--camera")
+"""The flags ``perceive`` and ``calibrate`` read a frame from; ``decide`` names its own."""
+
+
+def load_scene(path: str | Path, flag: str | None = None) -> SceneGraph:
+    """A scene graph file, or what ``pickgraph perceive --json`` printed (its ``scene`` is taken);
+    ``flag``: the command-line flag that gave ``path``, named in the InputError."""
+    shown = f"{flag} {path}" if flag else str(path)
     try:
         text = Path(path).read_bytes()
         raw = json.loads(text)
     except OSError as exc:
-        raise InputError(f"{path}: {exc.strerror}") from None
+        raise InputError(f"{shown}: {exc.strerror}") from None
     except ValueError as exc:
-        raise InputError(f"{path} is not JSON: {exc}") from None
+        raise InputError(f"{shown} is not JSON: {exc}") from None
     if isinstance(raw, dict) and isinstance(raw.get("scene"), dict) and "entities" not in raw:
         text = json.dumps(raw["scene"]).encode()  # a PerceiveReply
     try:
         return SceneGraph.model_validate_json(text)
     except ValidationError as exc:
         raise InputError(
-            f"{path} is not a scene graph: {_first_error(exc)}; give a scene graph "
+            f"{shown} is not a scene graph: {_first_error(exc)}; give a scene graph "
             "(pickgraph/examples/*.json) or the output of `pickgraph perceive --json`"
         ) from None
 
@@ -48,28 +54,35 @@ def _first_error(exc: ValidationError) -> str:
     return f"{where}: {first['msg']}{more}"
 
 
-def _read_image(path: Path, flags: int) -> np.ndarray:
+def _read_image(path: Path, mode: int, flag: str) -> np.ndarray:
     import cv2  # only the RGB-D inputs need opencv
 
-    image = cv2.imread(str(path), flags)
+    if not path.is_file():  # opencv says nothing useful about a missing file or a directory
+        raise InputError(f"{flag} {path}: {'is a directory' if path.is_dir() else 'no such file'}")
+    image = cv2.imread(str(path), mode)
     if image is None:
-        raise InputError(f"{path}: not a readable image")
+        raise InputError(f"{flag} {path}: not a readable image")
     return image
 
 
-def load_frame(colour: str | Path, depth: str | Path, camera: str | Path) -> RgbdFrame:
-    """A frame from a colour image (PNG, JPEG...), a depth image (16-bit PNG, or NPY) and a camera."""
+def load_frame(
+    colour: str | Path, depth: str | Path, camera: str | Path, flags: tuple[str, str, str] = FRAME_FLAGS
+) -> RgbdFrame:
+    """A frame from a colour image (PNG, JPEG...), a depth image (16-bit PNG, or NPY) and a camera;
+    an InputError names the file and its flag (``flags``: colour's, depth's, camera's)."""
     import cv2
 
-    colour_bgr = _read_image(Path(colour), cv2.IMREAD_COLOR)
+    colour_flag, depth_flag, camera_flag = flags
+    colour_bgr = _read_image(Path(colour), cv2.IMREAD_COLOR, colour_flag)
     depth_path = Path(depth)
     if depth_path.suffix == ".npy":
         try:
             depth_array = np.load(depth_path, allow_pickle=False)
         except (OSError, ValueError) as exc:
-            raise InputError(f"{depth_path}: not a readable NPY array: {exc}") from None
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise InputError(f"{depth_flag} {depth_path}: not a readable NPY array: {reason}") from None
     else:
-        depth_array = _read_image(depth_path, cv2.IMREAD_UNCHANGED)
+        depth_array = _read_image(depth_path, cv2.IMREAD_UNCHANGED, depth_flag)
     if depth_array.dtype not in (np.uint16, np.float32):
         depth_array = (
             depth_array.astype(np.float32) if depth_array.dtype.kind == "f" else depth_array.astype(np.uint16)
@@ -81,10 +94,14 @@ def load_frame(colour: str | Path, depth: str | Path, camera: str | Path) -> Rgb
         unit = float(raw.pop("depth_unit_m", 0.001 if depth_array.dtype == np.uint16 else 1.0))
         info = CameraInfo.model_validate(raw)
     except ValidationError as exc:
-        raise InputError(f"{camera} is not a camera file: {_first_error(exc)}") from None
-    except (OSError, ValueError, TypeError) as exc:
-        raise InputError(f"{camera} is not a camera file: {exc}") from None
+        raise InputError(f"{camera_flag} {camera} is not a camera file: {_first_error(exc)}") from None
+    except OSError as exc:
+        raise InputError(f"{camera_flag} {camera}: {exc.strerror or exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{camera_flag} {camera} is not a camera file: {exc}") from None
     try:
         return RgbdFrame(cv2.cvtColor(colour_bgr, cv2.COLOR_BGR2RGB), depth_array, info, unit)
     except ValueError as exc:
-        raise InputError(f"{colour} and {depth} do not make one frame: {exc}") from None
+        raise InputError(
+            f"{colour_flag} {colour} and {depth_flag} {depth} do not make one frame: {exc}"
+        ) from None

@@ -35,15 +35,17 @@ def run(args: argparse.Namespace) -> int:
     from pickgraph.clients.inputs import InputError, load_frame, load_scene
     from pickgraph.plugins.perception.calibrate import learn_palette
     from pickgraph.proto.cell import CellDescription, CellError, load_cell, save_cell
+    from pickgraph.proto.flags import FlagError, writable
 
     try:
+        writable(args.out, "--out")
         base = load_cell(args.cell) if args.cell else CellDescription.default()
         frame = load_frame(args.colour, args.depth, args.camera)
-        cubes = load_scene(args.cubes)
+        cubes = load_scene(args.cubes, "--cubes")
         names = [n.strip() for n in args.names.split(",")] if args.names else None
         cell = learn_palette(frame, cubes, base, names)
         save_cell(cell, args.out)
-    except (InputError, CellError) as exc:
+    except (InputError, CellError, FlagError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for colour in cell.palette:

@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 # name -> module that defines ``add_arguments(parser)`` and ``run(args) -> int``.
 COMMANDS = {
@@ -22,14 +23,25 @@ COMMANDS = {
     "rollout": "pickgraph.clients.commands.rollout",
     "calibrate": "pickgraph.calibrate",
     "hardware": "pickgraph.hardware",
+    "plugin": "pickgraph.plugin_check",
+    "ros2": "pickgraph.clients.commands.ros2",
+    "replay": "pickgraph.clients.commands.replay",
 }
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its mistakes on one line: the usage of a command with thirty flags hides the
+    one line that says what was wrong (``--help`` prints it)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """Every subcommand, with the arguments of ``command`` only when one is named (the others'
     add_arguments may import heavy libraries: the train flags read their defaults from torch-side
     configs, and a client command should not wait seconds for torch)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pickgraph",
         description="Task planning for robot pick-and-place: a two-GNN policy that says which cube "
         "to pick and in which goal to place it.",
@@ -63,6 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser(command if command in COMMANDS else None).parse_args(given)
     from pickgraph.clients.inputs import InputError
     from pickgraph.proto.errors import ProtocolError
+    from pickgraph.proto.flags import FlagError
 
     try:
         return int(args._module.run(args) or 0)
@@ -73,6 +86,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ProtocolError as exc:
         print(f"pickgraph {args.command}: error {exc.code}: {exc.message}", file=sys.stderr)
         return 1
-    except InputError as exc:
+    except (InputError, FlagError) as exc:
         print(f"pickgraph {args.command}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path the user gave that cannot be read or written: never a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"pickgraph {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        # A model file or cell file that does not load, raised where the command did not expect it.
+        if not _is_input_error(exc):
+            raise
+        print(f"pickgraph {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+def _is_input_error(exc: BaseException) -> bool:
+    """A model or cell file that cannot be used: the errors of modules that are loaded already
+    (importing the checkpoint module here would load torch for every client command)."""
+    kinds = [
+        getattr(sys.modules.get(module), name, None)
+        for module, name in (
+            ("pickgraph.policy.checkpoint", "ModelFileError"),
+            ("pickgraph.proto.cell", "CellError"),
+            ("pickgraph.plugins.registry", "PluginError"),
+        )
+    ]
+    return any(isinstance(exc, kind) for kind in kinds if isinstance(kind, type))

@@ -14,7 +14,8 @@ placements alone can finish, is the network's own pair a valid move? A wrong one
 guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without an invalid
 pair), strict accuracy (the pair must also keep the task finishable), and episodes completed with
 nothing knocked (the cell reports every cube that moved without being picked). Results go to
-OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/.
+OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/; OUT is runs/hardware
+unless given (the committed results are rewritten only with --out docs/results/hardware).
 
     pickgraph hardware                      # 30 episodes (wall time: docs/results.md)
     pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
@@ -32,7 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pickgraph.proto.cell import CellDescription, parse_cell
-from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
 
 PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
 """The paper's figures for its hardware runs (30 episodes)."""
@@ -52,7 +53,10 @@ class HardwareSettings(BaseModel):
     cube_edge_m: float = Field(0.025, gt=0.0, le=0.05, description="cube edge (m): the paper's 2.5 cm")
     min_objects: int = Field(3, ge=1, description="fewest cubes in an episode")
     max_objects: int = Field(12, ge=1, le=12, description="most cubes in an episode (the model's 12)")
-    out: Path = Field(Path("docs/results/hardware"), description="results directory")
+    out: Path = Field(
+        Path("runs/hardware"),
+        description="results directory; docs/results/hardware holds the committed ones",
+    )
     quiet: bool = Field(False, description="no progress bar")
 
 
@@ -88,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    try:
+        writable(settings.out, "--out", folder=True)  # before the first episode, not after the last
+    except FlagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     from tqdm import tqdm
 
     from pickgraph.demo import DemoSettings, SetUpError, play
@@ -99,7 +108,11 @@ def run(args: argparse.Namespace) -> int:
     configure_threads(1)
     description = wrist_cell(settings.cube_edge_m)
     model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
-    planner = Planner.load(model, table=table_of(description))
+    try:
+        planner = Planner.load(model, table=table_of(description))
+    except checkpoint.ModelFileError as exc:
+        print(f"error: --model {model}: {exc}", file=sys.stderr)
+        return 2
     logs = settings.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -140,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         f"accuracy with replay {summary['accuracy_replay']:.3f} (paper 1.0), end-of-episode "
         f"{summary['accuracy_end_of_episode']:.3f} (paper 1.0), completed with nothing knocked "
         f"{summary['completed_nothing_knocked']} of {len(rows)} (paper 30 of 30); "
-        f"written to {settings.out}/hardware.md"
+        f"written to {settings.out}/hardware.md, {settings.out}/results.json and {settings.out}/logs/"
     )
     return 0
 

@@ -28,8 +28,13 @@ import secrets
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from pickgraph.proto.flags import parse_endpoint, writable
 from pickgraph.proto.transport import DEFAULT_NAMESPACE, DEFAULT_PORT, Keys
+
+if TYPE_CHECKING:
+    from pickgraph.service.settings import ServiceSettings
 
 DEFAULT_ROUTER_ENDPOINT = f"tls/localhost:{DEFAULT_PORT}"
 CERT_DAYS = 825
@@ -63,10 +68,13 @@ def _hosts_of(endpoints: list[str]) -> list[str]:
     """The host part of ``tls/HOST:PORT`` endpoints (``[v6]`` brackets removed)."""
     hosts = []
     for ep in endpoints:
-        protocol, _, address = ep.partition("/")
-        if protocol != "tls" or ":" not in address:
-            raise ValueError(f"router endpoint {ep!r} must be tls/HOST:PORT")
-        hosts.append(address.rsplit(":", 1)[0].strip("[]"))
+        try:
+            endpoint = parse_endpoint(ep)
+        except ValueError as exc:
+            raise ValueError(f"--router-endpoint {exc}") from None
+        if endpoint.protocol != "tls" or endpoint.host is None:
+            raise ValueError(f"--router-endpoint {ep!r} must be tls/HOST:PORT (the routers take TLS only)")
+        hosts.append(endpoint.host)
     return hosts
 
 
@@ -264,6 +272,12 @@ def write_security(
 
 def init_security(directory: Path, router_endpoints: list[str] | None, namespace: str) -> int:
     """``pickgraph serve --init-security DIR``: write the files, say how to use them; an exit code."""
+    try:  # the flags, before any file is written
+        _hosts_of(list(router_endpoints or [DEFAULT_ROUTER_ENDPOINT]))
+        writable(directory, "--init-security", folder=True)
+    except ValueError as exc:  # a FlagError too
+        print(f"pickgraph serve: {exc}", file=sys.stderr)
+        return 2
     try:
         files = write_security(directory, router_endpoints, namespace)
     except (OSError, ValueError) as exc:
@@ -279,3 +293,43 @@ def init_security(directory: Path, router_endpoints: list[str] | None, namespace
         f"Copy each config with ca.pem to its machine only; {d / 'ca.key'} stays off the fleet."
     )
     return 0
+
+
+def open_to_model_pushes(settings: ServiceSettings) -> str | None:
+    """Why an instance with ``accept_models`` must not start as configured, or None.
+
+    Whoever reaches an accepting instance can replace its model. Loopback reaches this machine
+    only; any other listener (an address, 0.0.0.0, [::], a host name, or zenoh's own default of
+    every interface when a config file names none) is open to the network unless the session's
+    zenoh config enforces access control. A client-mode instance listens on nothing: its routers'
+    access control (``--init-security``) decides who may push."""
+    import zenoh
+
+    from pickgraph.service.zenoh_adapter import zenoh_config
+
+    try:
+        config = zenoh_config(settings)
+    except (zenoh.ZError, OSError, ValueError):
+        return None  # a config zenoh refuses: the session's own opening says why
+    if json.loads(config.get_json("access_control")).get("enabled") is True:
+        return None
+    mode = json.loads(config.get_json("mode")) or "peer"
+    listen = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(listen, dict):  # zenoh's default: one list per mode
+        listen = listen.get(mode, [])
+    exposed = [str(ep) for ep in listen if not _loopback(str(ep))]
+    if not exposed:
+        return None
+    return (
+        f"--accept-models on {', '.join(exposed)} (not loopback) without access control lets anyone "
+        "who reaches it replace the model: write TLS, passwords and access control with "
+        "--init-security DIR and start with --zenoh-config DIR/instance.json5, listen on loopback "
+        "(--listen tcp/127.0.0.1:PORT), or give --insecure-accept-models to take that risk"
+    )
+
+
+def _loopback(endpoint: str) -> bool:
+    try:
+        return parse_endpoint(endpoint, listen=True).loopback
+    except ValueError:  # a locator pickgraph does not read: count it as open
+        return False

@@ -127,14 +127,134 @@ def test_a_router_down_or_no_instance_is_one_line(tmp_path):
         assert_one_line_error(cli(*args, *through_router), 1, "unavailable", router)
     model = str(REPO / "pickgraph" / "models" / "default")
     assert_one_line_error(cli("rollout", "--model", model, *through_router), 1, "unavailable", router)
-    # A peer finds nobody at the endpoint: it says where it looked.
+    # A peer with nothing at the endpoint says that nothing is there, not that no instance answers.
     as_peer = ("--connect", router, "--timeout", "0.5")
-    assert_one_line_error(cli("decide", "--scene", SCENE, *as_peer), 1, "no instance answers", router)
-    assert_one_line_error(cli("info", "--all", *as_peer), 1, "no live instance", router)
+    for args in (("decide", "--scene", SCENE), ("info",), ("info", "--all")):
+        assert_one_line_error(cli(*args, *as_peer), 1, "unavailable", f"nothing listens at {router}")
+
+
+def test_slow_no_instance_and_nothing_listening_are_three_outcomes(service_factory, frames):
+    """A perception plugin slower than --timeout is ``timeout`` (it was ``unavailable``, as a dead
+    instance); a network where no instance of the fleet answers is ``no instance answers``."""
+    import time
+
+    class Slow:
+        def perceive(self, frame):
+            time.sleep(2.5)
+            raise AssertionError("too late to matter")
+
+    slow = service_factory(perception=Slow(), instance="slow")
+    where = ("--connect", slow.settings.listen[0])
+    frame = ("--colour", frames["goal_colour"], "--depth", frames["goal_depth"], "--camera", frames["camera"])
+    late = cli("perceive", *frame, *where, "--fleet", slow.settings.fleet, "--timeout", "1")
+    assert_one_line_error(late, 1, "error timeout", "did not answer within 1.0 s", "raise --timeout")
+    elsewhere = cli("decide", "--scene", SCENE, *where, "--fleet", "nosuchfleet", "--timeout", "0.5")
+    assert_one_line_error(
+        elsewhere, 1, "error unavailable", "no instance answers pickgraph/nosuchfleet/decide"
+    )
+
+
+def test_a_no_goals_reply_is_one_line_and_exit_code_2(capsys):
+    """What the service answers (r5) for a scene without goals that the CLI could not count itself
+    (frames): one line on stderr and the exit code of an input to fix."""
+    import argparse
+
+    from pickgraph.clients.commands import decide
+    from pickgraph.clients.commands.common import run_request
+
+    reply = m.DecideReply(status="no_goals", model_id="pg-x", instance="a")
+    args = argparse.Namespace(command="decide", json=False)
+    assert run_request(args, lambda: reply, decide._describe, refused=decide._refused) == 2
+    printed = capsys.readouterr()
+    assert printed.out == "" and printed.err.count("\n") == 1 and "no_goals" in printed.err
+    args.json = True
+    assert run_request(args, lambda: reply, decide._describe, refused=decide._refused) == 2
+    assert json.loads(capsys.readouterr().out)["status"] == "no_goals"
+
+
+def test_a_scene_without_goals_is_refused_before_it_is_sent():
+    """A goal configuration given as --scene used to answer ``done: every goal is filled``, exit 0."""
+    goal_configuration = str(EXAMPLES / "goal_configuration_4.json")
+    nowhere = ("--connect", endpoint(free_port()))
+    assert_one_line_error(
+        cli("decide", "--scene", goal_configuration, *nowhere),
+        2,
+        "no_goals",
+        "4 objects and no goals",
+        "--goal",
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "listen", "problem"),
+    [
+        ("127.0.0.1:7447", False, "write tcp/127.0.0.1:7447"),
+        ("tcp/127.0.0.1:74470", False, "port 74470"),
+        ("tcp/127.0.0.1:0", False, "port 0"),
+        ("tcp/127.0.0.1", False, "no port"),
+        ("tcp/:7447", False, "no host"),
+        ("tcp/::1:7447", False, "brackets"),
+        ("tcp/[zz]:7447", False, "no IPv6 address"),
+        ("serial//dev/ttyS0", False, "unknown protocol"),
+        ("unixsock-stream/", True, "no socket path"),
+    ],
+)
+def test_bad_endpoints_say_what_is_wrong(text, listen, problem):
+    from pickgraph.proto.flags import parse_endpoint
+
+    with pytest.raises(ValueError, match=problem):
+        parse_endpoint(text, listen=listen)
+
+
+def test_good_endpoints_and_which_are_loopback():
+    from pickgraph.proto.flags import parse_endpoint
+
+    loopback = {
+        "tcp/127.0.0.1:7447": True, "tcp/127.3.4.5:1": True, "tls/[::1]:7447": True,
+        "tcp/localhost:7447#iface=lo": True, "unixsock-stream//tmp/pg.sock": True,
+        "tcp/0.0.0.0:7447": False, "tcp/[::]:7447": False, "tls/hostA:7447": False,
+        "udp/192.168.1.5:7447?prio=1": False, "quic/10.0.0.1:65535": False, "ws/[fe80::1]:80": False,
+    }  # fmt: skip
+    for text, expected in loopback.items():
+        assert parse_endpoint(text).loopback is expected, text
+    assert parse_endpoint("tcp/127.0.0.1:0", listen=True).port == 0
+
+
+def test_accepting_models_on_the_network_needs_access_control(tmp_path):
+    from pickgraph.service.security import open_to_model_pushes, write_security
+    from pickgraph.service.settings import ServiceSettings
+
+    def refusal(**settings: object) -> str | None:
+        return open_to_model_pushes(ServiceSettings(accept_models=True, **settings))  # type: ignore[arg-type]
+
+    assert refusal() is None  # the embedded default: loopback
+    assert refusal(listen=("tcp/127.0.0.1:7447", "tcp/[::1]:7448")) is None
+    assert refusal(mode="client", connect=("tcp/10.0.0.1:7447",)) is None  # listens on nothing
+    said = refusal(listen=("tcp/0.0.0.0:7447",))
+    assert said is not None and "--init-security" in said and "--insecure-accept-models" in said
+    no_listen = tmp_path / "peer.json5"
+    no_listen.write_text('{ mode: "peer" }')  # zenoh's own default: every interface
+    assert "tcp/[::]:0" in (refusal(zenoh_config=no_listen) or "")
+    guarded = tmp_path / "guarded.json5"
+    guarded.write_text(
+        '{ mode: "peer", listen: { endpoints: ["tcp/0.0.0.0:7447"] }, '
+        'access_control: { enabled: true, default_permission: "deny" } }'
+    )
+    assert refusal(zenoh_config=guarded) is None
+    files = write_security(tmp_path / "sec")  # the instance's config: client mode, through routers
+    assert refusal(zenoh_config=files.instance_config) is None
+
+
+def test_serve_takes_models_on_the_network_only_when_told_it_is_insecure(serve_process):
+    port = free_port()
+    open_listener = ("--listen", f"tcp/0.0.0.0:{port}", "--fleet", "insecure", "--instance", "x")
+    assert_one_line_error(cli("serve", *open_listener, "--accept-models"), 2, "--init-security")
+    process = serve_process(*open_listener, "--insecure-accept-models")
+    process.wait_ready()
 
 
 def test_router_mistakes_are_one_line(tmp_path):
-    assert_one_line_error(cli("router", "--listen", "nosuch/127.0.0.1:1"), 1, "cannot open the router")
+    assert_one_line_error(cli("router", "--listen", "nosuch/127.0.0.1:1"), 2, "--listen", "unknown protocol")
     assert_one_line_error(cli("router", "--lease-ms", "0"), 2, "--lease-ms")
     bad_config = tmp_path / "router.json5"
     bad_config.write_text('{ mode: "nosuch" }')

@@ -112,9 +112,7 @@ def _fleet(args: argparse.Namespace) -> FleetReport:
                 return FleetMember(instance=name, health=health, error=exc.message)
 
         if not names:
-            raise PickgraphError(
-                "unavailable", f"no live instance in fleet {args.fleet!r} (via {client.endpoints()})"
-            )
+            raise client.nobody(f"no live instance in fleet {args.fleet!r}")
         # One thread per instance: a hung one costs its timeout once, not once per instance after it.
         with ThreadPoolExecutor(max_workers=min(16, len(names))) as pool:
             members = list(pool.map(ask, sorted(names)))

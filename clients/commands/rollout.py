@@ -22,8 +22,9 @@ from pathlib import Path
 
 from pydantic import TypeAdapter, ValidationError
 
-from pickgraph.clients.commands.common import add_connection_arguments, client_of
-from pickgraph.proto.messages import SceneGraph
+from pickgraph.clients.commands.common import add_connection_arguments, client_of, instance_name
+from pickgraph.proto.flags import fraction, wait_seconds
+from pickgraph.proto.messages import SceneGraph, model_files
 
 DEFAULT_PROBES = Path(str(files("pickgraph") / "examples" / "probes" / "scenes.json"))
 PROBE_FILE = TypeAdapter(list[SceneGraph])
@@ -35,9 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     what.add_argument("--model", type=Path, help="the model (stem, .safetensors or .json)")
     what.add_argument("--rollback", action="store_true", help="send each instance back to its previous model")
     parser.add_argument(
-        "--to", action="append", metavar="INSTANCE", help="instances to update, in order (default: all live)"
+        "--to",
+        action="append",
+        type=instance_name,
+        metavar="INSTANCE",
+        help="instances to update, in order (default: all live)",
     )
-    parser.add_argument("--wait", type=float, default=5.0, help="seconds to wait for live instances")
+    parser.add_argument(
+        "--wait", type=wait_seconds, default=5.0, metavar="S", help="seconds to wait for live instances"
+    )
     canary = parser.add_argument_group("canary")
     canary.add_argument(
         "--probes",
@@ -47,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     canary.add_argument(
         "--max-worse",
-        type=float,
+        type=fraction,
         default=0.05,
         help="how much more often (fraction of the probes) the new model may need the guard (default 0.05)",
     )
@@ -122,17 +129,32 @@ def _canary_verdict(before: ProbeRun, after: ProbeRun, max_worse: float) -> tupl
 def _load_probes(path: Path) -> list[SceneGraph]:
     try:
         scenes = PROBE_FILE.validate_json(path.read_bytes())
-    except (OSError, ValidationError) as exc:
-        raise ValueError(f"cannot read the probes at {path}: {str(exc).splitlines()[0]}") from None
+    except OSError as exc:
+        raise ValueError(f"--probes {path}: {exc.strerror or exc}") from None
+    except ValidationError as exc:
+        raise ValueError(
+            f"--probes {path} is not a JSON array of scene graphs: {str(exc).splitlines()[0]}"
+        ) from None
     if not scenes:
-        raise ValueError(f"the probe file {path} holds no scene")
+        raise ValueError(f"--probes {path} holds no scene")
     return scenes
+
+
+def _check_model(path: Path) -> None:
+    """The model's two files exist: a typo is one line before the fleet is asked anything."""
+    for part in model_files(path):
+        if not part.is_file():
+            raise ValueError(
+                f"--model {path}: {part} does not exist (a model is NAME.safetensors and NAME.json)"
+            )
 
 
 def run(args: argparse.Namespace) -> int:
     from pickgraph.clients.client import PickgraphError
 
     try:
+        if args.model is not None:
+            _check_model(args.model)
         probes = [] if args.rollback or args.no_canary else _load_probes(args.probes)
     except ValueError as exc:
         print(f"pickgraph rollout: {exc}", file=sys.stderr)
@@ -140,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
     with client_of(args) as client:
         targets = args.to or _live_fleet(client, args.wait)
         if not targets:
-            print(f"pickgraph rollout: no live instance in fleet {args.fleet!r}", file=sys.stderr)
+            nobody = client.nobody(f"no live instance in fleet {args.fleet!r}")
+            print(f"pickgraph rollout: error {nobody.code}: {nobody.message}", file=sys.stderr)
             return 1
         for done, name in enumerate(targets):
             try:

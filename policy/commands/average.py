@@ -11,6 +11,7 @@ a steadier one than any of them: three relational models fine-tuned one epoch ea
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
@@ -24,12 +25,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pickgraph.policy import checkpoint
     from pickgraph.policy.network import average
+    from pickgraph.proto.flags import writable
 
-    models = [checkpoint.load(path) for path in args.models]
+    models = []
+    for path in args.models:
+        try:
+            models.append(checkpoint.load(path))
+        except checkpoint.ModelFileError as exc:
+            print(f"pickgraph average: MODEL {path}: {exc}", file=sys.stderr)
+            return 2
+    for part in checkpoint.model_files(args.out):
+        writable(part, "--out")  # a FlagError: one line from the dispatcher
     try:
         policy = average([m.policy for m in models])
     except ValueError as error:
-        raise SystemExit(f"pickgraph average: {error}") from None
+        print(f"pickgraph average: {error}", file=sys.stderr)
+        return 2
     card = {"averaged": [{"model_id": m.model_id, "train": m.card.get("train")} for m in models]}
     weights = checkpoint.save(args.out, policy, card)
     print(f"wrote {weights} ({checkpoint.load(weights).model_id}, the mean of {len(models)} models)")

@@ -13,6 +13,10 @@ set-asides per task against the optimum (an exact search per task).
 
     pickgraph eval --scenario table1 --runs 300
     pickgraph eval --scenario fig4 --runs 300 --plot fig4.png --json fig4.json
+
+It writes only where it is told: --json FILE, --plot PNG, and with --record the card of the model
+given with --model (the shipped models' cards are part of the installed package, so --record
+without --model is refused).
 """
 
 from __future__ import annotations
@@ -23,9 +27,9 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.world import CUBE_EDGE_M
 
 
@@ -36,7 +40,7 @@ class EvalSettings(BaseModel):
 
     model: Path | None = Field(None, description="model path (default: the shipped model)")
     scenario: tuple[str, ...] = Field(min_length=1, description="test scenario; repeat for several")
-    runs: int = Field(300, ge=1, description="test tasks per point")
+    runs: int = Field(300, ge=1, le=100_000, description="test tasks per point")
     filtered: bool = Field(
         False,
         description="only the paper's filtered draws (tasks direct moves can finish); no unfiltered columns",
@@ -47,8 +51,21 @@ class EvalSettings(BaseModel):
     seed: int = Field(12345, description="seed of the test tasks")
     json_out: Path | None = Field(None, description="also write the results as JSON here")
     plot: Path | None = Field(None, description="write a Fig.-4-style PNG of a sweep")
-    threads: int = Field(1, ge=1, description="torch and BLAS threads")
-    record: bool = Field(False, description="store the results in the model's card")
+    threads: int = Field(1, ge=1, le=1024, description="torch and BLAS threads")
+    record: bool = Field(
+        False,
+        description="store the results in the card of the model given with --model (refused without "
+        "--model: the shipped model's card is part of the installed package)",
+    )
+
+    @model_validator(mode="after")
+    def _record_needs_a_model(self) -> EvalSettings:
+        if self.record and self.model is None:
+            raise ValueError(
+                "--record writes into the model's card: give --model PATH (the shipped model's card "
+                "is part of the installed package; --json FILE keeps the results anywhere)"
+            )
+        return self
 
     @field_validator("scenario")
     @classmethod
@@ -100,6 +117,13 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
         return 2
+    try:  # outputs are checked before the evaluation (and before torch loads), not after it
+        for flag, path in (("--json", settings.json_out), ("--plot", settings.plot)):
+            if path is not None:
+                writable(path, flag)
+    except FlagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     import numpy as np
     from tqdm import tqdm
 
@@ -117,8 +141,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         configure_threads(settings.threads)
         planner = Planner.load(settings.model)
-    except ModelFileError as exc:
+        if settings.record and settings.model is not None:
+            from pickgraph.proto.messages import model_files
+
+            writable(model_files(settings.model)[1], "--record (the card of --model)")
+    except FlagError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except ModelFileError as exc:
+        print(
+            f"error: --model {settings.model}: {exc}" if settings.model else f"error: {exc}", file=sys.stderr
+        )
         return 2
     report: dict[str, object] = {"model_id": planner.model_id, "runs": settings.runs, "seed": settings.seed}
     for name in settings.scenario:

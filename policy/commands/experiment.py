@@ -5,8 +5,10 @@ shipped models on harder tasks than the paper's; evaluation only). Each is resum
 model or an evaluation is stored under a key spelled out of its configuration (models in --models,
 evaluations in OUT/evals) and never made twice, so an interrupted run goes on where it stopped and
 fig4 and ablations reuse table1's models. Results go to OUT/NAME/ (OUT/NAME-quick/ with --quick):
-results.json, NAME.md (our values beside the paper's) and the plots. Before it starts, the command
-prints an estimate of the time it will take, from a training step it measures on this machine.
+results.json, NAME.md (our values beside the paper's) and the plots. OUT is runs/experiments unless
+given: the committed results are rewritten only with --out docs/results/experiments. Before it
+starts, the command prints an estimate of the time it will take, from a training step it measures
+on this machine.
 
     pickgraph experiment --list
     pickgraph experiment table1 --plan          # what it would train and evaluate, and how long
@@ -34,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out",
         type=Path,
-        default=Path("docs/results/experiments"),
-        help="results directory (default docs/results/experiments)",
+        default=Path("runs/experiments"),
+        help="results directory (default runs/experiments; the committed ones: docs/results/experiments)",
     )
     parser.add_argument(
         "--models",
@@ -51,22 +53,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="train nothing: only evaluate models that are already there (the rest stays partial)",
     )
-    parser.add_argument("--threads", type=int, default=1, help="torch and BLAS threads (default 1)")
+    parser.add_argument(
+        "--threads", type=int, default=1, metavar="N", help="torch and BLAS threads (default 1)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    from pickgraph.policy.experiments import DESCRIPTIONS, experiment, output_dir, write_report
-    from pickgraph.policy.experiments_runner import Store, estimate, run_plan
-    from pickgraph.policy.threads import configure_threads
-
     if args.list:
+        from pickgraph.policy.experiments import DESCRIPTIONS
+
         for name in NAMES:
             print(f"{name:10s} {DESCRIPTIONS[name]}")
         return 0
     if args.name is None:
         print("error: name an experiment (or --list)", file=sys.stderr)
         return 2
+    if not 1 <= args.threads <= 1024:
+        print(f"error: --threads: give 1 to 1024 threads, not {args.threads}", file=sys.stderr)
+        return 2
+    if not args.plan:  # what it writes is checked before it trains
+        from pickgraph.proto.flags import FlagError, writable
+
+        try:
+            writable(args.out, "--out", folder=True)
+            writable(args.models, "--models", folder=True)
+        except FlagError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    from pickgraph.policy.experiments import experiment, output_dir, write_report
+    from pickgraph.policy.experiments_runner import Store, estimate, run_plan
+    from pickgraph.policy.threads import configure_threads
+
     configure_threads(args.threads)
     exp = experiment(args.name, quick=args.quick)
     store = Store(args.out, args.models)

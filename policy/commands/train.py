@@ -13,7 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 from pathlib import Path
+
+FIELD_FLAGS = {
+    "n_types": "--types", "max_types": "--types", "learning_rate": "--lr", "random_yaw": "--no-yaw",
+    "validation_objects": "--val-objects", "validation_fraction": "--val-fraction",
+    "min_objects": "--min-objects", "max_objects": "--max-objects",
+}  # fmt: skip
+"""Config field -> flag where the flag is not --field-name, and the fields that the checks across
+fields name in their messages (the configs' errors name fields, the user typed flags)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +32,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.proto.flags import add_flag
 
     parser.add_argument(
-        "--out", type=Path, required=True, help="output path stem (OUT.safetensors, OUT.json)"
+        "--out",
+        type=Path,
+        required=True,
+        help="output path stem: writes OUT.safetensors, OUT.json and OUT.historyN.json (checked "
+        "writable before training starts)",
     )
     # Defaults and help come from the configs that the run records in the model card.
     add_flag(parser, "--types", PolicyConfig, "n_types", dest="types")
@@ -68,15 +82,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _second_stage_error(args: argparse.Namespace) -> str | None:
+    """The --grow-* flags checked (they are not fields of the configs)."""
+    if args.grow_objects is not None and args.grow_objects < 1:
+        return f"--grow-objects: give 1 or more objects, not {args.grow_objects}"
+    if args.grow_epochs < 1:
+        return f"--grow-epochs: give 1 or more epochs, not {args.grow_epochs}"
+    if not (math.isfinite(args.grow_lr) and args.grow_lr > 0):
+        return f"--grow-lr: give a learning rate above 0, not {args.grow_lr}"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+    from pydantic import ValidationError
 
+    from pickgraph.proto.flags import flag_error, writable
+
+    try:
+        config = _config(args)
+    except ValidationError as exc:
+        print(f"pickgraph train: {flag_error(exc, FIELD_FLAGS)}", file=sys.stderr)
+        return 2
+    if (mistake := _second_stage_error(args)) is not None:
+        print(f"pickgraph train: {mistake}", file=sys.stderr)
+        return 2
     from pickgraph.policy import checkpoint
-    from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.threads import configure_threads
-    from pickgraph.policy.training import DataConfig, TrainConfig, train
 
-    config = TrainConfig(
+    # Everything the run reads or writes is checked now, not after the hours it trains.
+    for flag, path in (("--init", config.init), ("--visits", config.data.visits)):
+        if path is not None:
+            try:
+                checkpoint.load(path)
+            except checkpoint.ModelFileError as exc:
+                print(f"pickgraph train: {flag} {path}: {exc}", file=sys.stderr)
+                return 2
+    for part in checkpoint.model_files(args.out):
+        writable(part, "--out")
+    return _train(args, config)
+
+
+def _config(args: argparse.Namespace):  # -> TrainConfig (torch loads in run())
+    from pickgraph.policy.network import PolicyConfig
+    from pickgraph.policy.training import DataConfig, TrainConfig
+
+    return TrainConfig(
         policy=PolicyConfig(n_types=args.types, conv=args.conv, layers=args.layers, hidden=args.hidden),
         data=DataConfig(
             demos=args.demos,
@@ -109,6 +158,15 @@ def run(args: argparse.Namespace) -> int:
         keep=args.keep,
         loss=args.loss,
     )
+
+
+def _train(args: argparse.Namespace, config) -> int:  # type: ignore[no-untyped-def]
+    from tqdm import tqdm
+
+    from pickgraph.policy import checkpoint
+    from pickgraph.policy.threads import configure_threads
+    from pickgraph.policy.training import train
+
     configure_threads(config.threads)
     stages = [config]
     if args.grow_objects:
@@ -149,5 +207,8 @@ def run(args: argparse.Namespace) -> int:
         )
     assert policy is not None
     weights = checkpoint.save(args.out, policy, {"train": plan, "training": summary})
-    print(f"wrote {weights}")
+    histories = ", ".join(
+        str(Path(args.out).with_suffix(f".history{n}.json")) for n in range(1, len(stages) + 1)
+    )
+    print(f"wrote {weights}, its card {weights.with_suffix('.json')} and {histories}")
     return 0

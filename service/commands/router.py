@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.flags import add_flag, connect_endpoint, flag_error, listen_endpoint, values
 from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_PORT, zenoh_reason
 from pickgraph.service.settings import ServiceSettings
 
@@ -37,11 +37,16 @@ _ROUTER_HELP = {
 }
 """What each setting means for a router, where an instance's help would mislead."""
 _METAVARS = {"listen": "ENDPOINT", "connect": "ENDPOINT", "zenoh_config": "FILE", "lease_ms": "MS"}
+ENDPOINT_TYPES = {"listen": listen_endpoint, "connect": connect_endpoint}
+"""Endpoints are checked as they are parsed (PROTOCOL/HOST:PORT), before zenoh sees them."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     for flag, field in _FLAGS.items():
-        add_flag(parser, flag, ServiceSettings, field, help=_ROUTER_HELP[field], metavar=_METAVARS[field])
+        extra = {"type": ENDPOINT_TYPES[field]} if field in ENDPOINT_TYPES else {}
+        add_flag(
+            parser, flag, ServiceSettings, field, help=_ROUTER_HELP[field], metavar=_METAVARS[field], **extra
+        )
 
 
 def router_config(
@@ -98,10 +103,15 @@ def run(args: argparse.Namespace) -> int:
         return 2
     listen = list(settings.listen) if settings.listen is not None else None
     connect = list(settings.connect) if settings.connect is not None else None
+    if settings.zenoh_config is not None and not settings.zenoh_config.is_file():
+        problem = "is a directory" if settings.zenoh_config.is_dir() else "no such file"
+        print(f"pickgraph router: --zenoh-config {settings.zenoh_config}: {problem}", file=sys.stderr)
+        return 2
     try:
         config = router_config(listen, connect, settings.zenoh_config, settings.lease_ms)
     except (zenoh.ZError, OSError, ValueError) as exc:
-        print(f"pickgraph router: bad configuration: {zenoh_reason(exc)}", file=sys.stderr)
+        where = f" (--zenoh-config {settings.zenoh_config})" if settings.zenoh_config else ""
+        print(f"pickgraph router: bad configuration{where}: {zenoh_reason(exc)}", file=sys.stderr)
         return 2
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):

@@ -6,6 +6,11 @@ so clients on the same machine connect to it directly. Across machines use --lis
 authentication, access control); --lease-ms bounds how long peers keep routing to a hung instance.
 --metrics-port serves Prometheus metrics; --model-store DIR keeps pushed models across restarts.
 SIGTERM or SIGINT stops it within 2 s.
+
+--accept-models lets whoever reaches the instance replace its model. On loopback (the default)
+that is this machine only; on any other listener (tcp/0.0.0.0:7447, a host's address, or a
+--zenoh-config that listens on every interface) serve refuses to start unless the zenoh config
+enforces access control (write one with --init-security DIR) or --insecure-accept-models is given.
 """
 
 from __future__ import annotations
@@ -17,13 +22,15 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pickgraph.proto.flags import add_flag, flag_error, values
+from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.transport import DEFAULT_NAMESPACE
+from pickgraph.service.commands.router import ENDPOINT_TYPES
 from pickgraph.service.settings import ServiceSettings
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
@@ -74,8 +81,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     metavars = {"listen": "ENDPOINT", "connect": "ENDPOINT", "zenoh_config": "FILE", "model_store": "DIR"}
     for name, flags in _FLAGS.items():
         for flag, field in flags:
-            extra = {"metavar": metavars[field]} if field in metavars else {}
+            extra: dict[str, Any] = {"metavar": metavars[field]} if field in metavars else {}
+            if field in ENDPOINT_TYPES:
+                extra["type"] = ENDPOINT_TYPES[field]
             add_flag(groups[name], flag, ServiceSettings, field, default=None, **extra)
+    groups["policy"].add_argument(
+        "--insecure-accept-models",
+        action="store_true",
+        help="take pushed models as --accept-models does, also on a listener that is not loopback "
+        "and without access control: anyone who reaches it may replace the model (--accept-models "
+        "alone refuses to start so)",
+    )
     add_flag(groups["policy"], "--model", ServeOptions, "model", metavar="PATH")
     add_flag(groups["policy"], "--no-guard", ServeOptions, "guard", negate=True)
     perception = parser.add_argument_group("perception")
@@ -111,6 +127,21 @@ def _options(pairs: tuple[str, ...]) -> dict[str, Any]:
     return options
 
 
+T = TypeVar("T")
+
+
+def _named(flag: str, given: object, load: Callable[[], T]) -> T:
+    """``load()``, its failure (a bad file, an unknown plugin) as a FlagError naming ``flag`` when
+    the user gave it (``given``), as it is otherwise (the shipped default failed)."""
+    try:
+        return load()
+    except (ValueError, OSError) as exc:
+        if given is None or isinstance(exc, FlagError):
+            raise
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise FlagError(f"{flag} {given}: {reason}") from None
+
+
 def _exit_now(code: int) -> None:
     """Leave without the interpreter's teardown (2.5-2.8 s under load: torch, zenoh's threads): the
     service is closed and every output flushed, so nothing is left for it to do."""
@@ -126,12 +157,19 @@ def run(args: argparse.Namespace) -> int:
 
         return init_security(args.init_security, args.router_endpoint, args.namespace or DEFAULT_NAMESPACE)
     flags = {field: flag for group in _FLAGS.values() for flag, field in group}
+    given = values(args, ServiceSettings) | ({"accept_models": True} if args.insecure_accept_models else {})
     try:
-        settings = ServiceSettings(**values(args, ServiceSettings))
+        settings = ServiceSettings(**given)
         options = ServeOptions(**values(args, ServeOptions))
     except ValidationError as exc:
         print(f"pickgraph serve: {flag_error(exc, flags)}", file=sys.stderr)
         return 2
+    if settings.accept_models and not args.insecure_accept_models:
+        from pickgraph.service.security import open_to_model_pushes
+
+        if (refusal := open_to_model_pushes(settings)) is not None:
+            print(f"pickgraph serve: {refusal}", file=sys.stderr)
+            return 2
     logging.basicConfig(level=options.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from pickgraph.plugins import registry
     from pickgraph.policy.checkpoint import DEFAULT_MODEL, ModelFileError
@@ -146,18 +184,27 @@ def run(args: argparse.Namespace) -> int:
     try:
         model = options.model or DEFAULT_MODEL
         if settings.model_store is not None:
+            writable(settings.model_store, "--model-store", folder=True)
             store = ModelStore(settings.model_store)
             store.adopt(model)
             model = store.stem("current")  # the last model pushed here, or the one given
         plugin_options = _options(options.perception_option)
         if plugin_options and not options.perception:
             raise ValueError("--perception-option needs --perception NAME")
-        cell = load_cell(options.cell) if options.cell else CellDescription.default()
-        planner = Planner.load(model, guard=options.guard, table=table_of(cell))
+        cell = _named("--cell", options.cell, lambda: load_cell(options.cell) if options.cell else None)
+        cell = cell or CellDescription.default()
+        given_model = options.model if settings.model_store is None else None  # else the store's model
+        planner = _named(
+            "--model", given_model, lambda: Planner.load(model, guard=options.guard, table=table_of(cell))
+        )
         perception = None
         if options.perception:
             context = {"cell": cell, "n_types": planner.n_types}
-            perception = registry.load("perception", options.perception, context, **plugin_options)
+            perception = _named(
+                "--perception",
+                options.perception,
+                lambda: registry.load("perception", options.perception, context, **plugin_options),
+            )
     except (ValueError, OSError, ModelFileError, registry.PluginError) as exc:
         print(f"pickgraph serve: {exc}", file=sys.stderr)
         return 2
