@@ -27,6 +27,7 @@ COPY proto proto
 COPY service service
 COPY clients clients
 COPY plugins plugins
+COPY ros2 ros2
 # sapien pulls the GUI opencv-python; the service wants the headless build to provide cv2 (as ./dev).
 RUN pip install . \
     && if pip show -q opencv-python 2>/dev/null; then \

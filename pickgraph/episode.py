@@ -342,7 +342,7 @@ class Episode:
             context = {"cell": self.description, "n_types": self.planner.n_types}
             return registry.load(kind, name, context, **options)
         except (registry.PluginError, ValueError) as exc:
-            raise SetUpError(str(exc)) from None
+            raise SetUpError(f"--{'cell' if kind == 'sim' else kind} {name}: {exc}") from None
 
     def _set_up(self, stack: ExitStack) -> None:
         """The plugins, the task, the cell reset with it, and a service with a client."""

@@ -1,0 +1,4 @@
+# The policy's score of one node of the scene graph.
+
+string id
+float64 score
