@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 from pydantic_core import PydanticCustomError
 
 from pickgraph.pickable import Pickable, Unpickable, blocked, short_types, without
+from pickgraph.proto import messages as m
 from pickgraph.proto.messages import AvoidMove, DecideReply, Pose, SceneGraph
 from pickgraph.proto.motion import FailureCode, JointTrajectory, MotionRefusal, MotionRequest
 from pickgraph.proto.plugins import InjectsFaults, ReachCheck, RendersPictures, StatesHandRoom
@@ -141,6 +142,12 @@ class DemoSettings(BaseModel):
         "exit code 3)",
     )
     fault_step: int = Field(3, description="the step --fault happens at")
+    record: Path | None = Field(
+        None,
+        description="write the episode to this new folder as a rosbag2 bag (MCAP storage): camera frames, "
+        "cube and goal poses (/tf, markers), each decision with its scores, the trajectories and joint "
+        "states, stamped with the cell's time (pickgraph replay FILE asks every decision again)",
+    )
 
     @field_validator("types")
     @classmethod
@@ -331,6 +338,10 @@ class Episode:
         self.held_back = HeldBack()
         self.visited: list[SceneGraph] = []  # the cubes at the start of each step
         self.placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
+        self.recorder: Any | None = None  # an EpisodeRecorder with --record
+        self.clock = 0.0
+        """The cell's time (s): the robot time of the moves executed, and a little between events."""
+        self._request: m.DecideRequest | None = None  # the last one asked on scene graphs
 
     # --- set up ---------------------------------------------------------------------------------
 
@@ -397,9 +408,26 @@ class Episode:
         self.say(
             f"service on {endpoint} with model {self.planner.model_id}; cell {o.cell!r}, motion {o.motion!r}"
         )
+        if o.record is not None:
+            self.recorder = stack.enter_context(self._recorder(o.record))
         guarded("sim", o.cell, "reset", cell.reset, graph_of(self.task))
         if o.render:
             self.say(f"pictures drawn by: {cell.renderer}")
+
+    def _recorder(self, path: Path) -> Any:
+        try:
+            from pickgraph.clients.ros2.recording import EpisodeRecorder, RecordingError
+        except ImportError as exc:  # the ros2 extra is not installed
+            raise SetUpError(f"--record needs rosbags: pip install 'pickgraph[ros2]' ({exc})") from None
+        try:
+            return EpisodeRecorder(path, cell=self.description)
+        except (RecordingError, OSError) as exc:
+            raise SetUpError(f"--record {path}: {exc}") from None
+
+    def _tick(self) -> float:
+        """The cell's time for the next event recorded (a millisecond after the last)."""
+        self.clock += 1e-3
+        return self.clock
 
     def _close_cell(self, cell: Any) -> None:
         try:
@@ -485,6 +513,8 @@ class Episode:
                 self.say(f"  inferred: a type-{cube.type} cube at {cube.position} (put there, unseen)")
             around = around.model_copy(update={"entities": [*around.entities, *implied]})
             current = around if sight.looked_again or implied else sight.frame
+            if self.recorder is not None:
+                self.recorder.frame(self._tick(), sight.frame, self._first_camera())
         out = self.pickable.left_out(around)
         kept = without(around, out)
         self._note_beside(kept)
@@ -492,6 +522,10 @@ class Episode:
             current = kept  # the motion still keeps clear of them: they are there
             self._leave_out(out, short_types(kept, self.expected))
         return Observation(current, around, kept)
+
+    def _first_camera(self) -> str:
+        cameras = self.description.fixed_cameras() or self.description.wrist_cameras()
+        return cameras[0].name
 
     def _moves_to_avoid(self, seen: Observation) -> list[AvoidMove]:
         """What the holds and the standing refusals rule out; ends the loop when it goes round."""
@@ -507,15 +541,24 @@ class Episode:
     def _ask(self, seen: Observation, avoid: list[AvoidMove]) -> DecideReply:
         from pickgraph.clients.client import PickgraphError
 
+        current = seen.current
+        if self.recorder is not None and not isinstance(current, SceneGraph):
+            current = self._perceive(current)  # the service's reading: the recorded request asks again
+        options = m.DecideOptions(
+            guard=self.options.guard, scores=self.recorder is not None, avoid=avoid,
+            build_order="low_first",  # the hand needs room
+            clear_for=self.held_back.waiting(seen.around, self.edge),
+        )  # fmt: skip
         t0 = time.perf_counter()
         try:
             reply = self.client.decide(
-                goal=self.shown, current=seen.current, guard=self.options.guard, scores=False,
-                avoid=avoid, build_order="low_first",  # the hand needs room
-                clear_for=self.held_back.waiting(seen.around, self.edge),
+                goal=self.shown, current=current, guard=options.guard, scores=options.scores,
+                avoid=options.avoid, build_order=options.build_order, clear_for=options.clear_for,
             )  # fmt: skip
         except PickgraphError as error:  # e.g. a camera that cannot see a cube behind a stack
             raise self._service_stop(error) from None
+        if isinstance(current, SceneGraph):
+            self._request = m.DecideRequest(goal=self.shown, current=current, options=options)
         self.report.decide_ms.append((time.perf_counter() - t0) * 1e3)
         if self.report.planned_set_asides is None and reply.outlook is not None:
             outlook = reply.outlook
@@ -588,7 +631,11 @@ class Episode:
     ) -> None:
         assert reply.object is not None and reply.target is not None
         self.standing.add(avoid, seen.around)  # before the move: where the cubes were when refused
+        self._record_motion(trajectory)
         done = guarded("sim", self.options.cell, "execute", self.plugins.cell.execute, trajectory)
+        if self.recorder is not None:  # where the cell says the arm ended
+            names, joints = trajectory.joint_names, self.plugins.cell.joint_positions
+            self.recorder.joint_state(self._tick(), names, joints)
         if reply.action == "place":
             self.placed.append((reply.object.type, reply.target.position))
         else:
@@ -606,10 +653,30 @@ class Episode:
             f"{'  ' + done.message if done.message else ''}{note if reply.corrected else ''}"
         )
 
+    def _record_decision(self, seen: Observation, reply: DecideReply) -> None:
+        """The step's scene (the cubes as the client knows them, and the goals) and its decision."""
+        if self.recorder is None or self._request is None:
+            return
+        goals = [
+            e.model_copy(update={"kind": "goal", "id": m.GOAL_ID_PREFIX + e.id}) for e in self.shown.entities
+        ]
+        self.recorder.scene(self._tick(), SceneGraph(entities=[*seen.around.entities, *goals]))
+        self.recorder.decision(self._tick(), self._request, reply)
+
+    def _record_motion(self, trajectory: JointTrajectory) -> None:
+        """The trajectory, and its joint states as played, from now; the clock then at its end."""
+        if self.recorder is None:
+            return
+        start = self._tick()
+        self.recorder.trajectory(start, trajectory)
+        self.recorder.joint_states(start, trajectory)
+        self.clock = start + trajectory.duration
+
     def _step(self, step: int) -> bool:
         """One step; False when the service has no move left (done, deadlock, no goals)."""
         seen = self._observe(step)
         reply, trajectory, avoid = self._decide_and_plan(seen)
+        self._record_decision(seen, reply)
         if trajectory is None:
             self.say(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
             if reply.status == "deadlock" and (

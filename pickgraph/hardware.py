@@ -58,12 +58,17 @@ class HardwareSettings(BaseModel):
         description="results directory; docs/results/hardware holds the committed ones",
     )
     quiet: bool = Field(False, description="no progress bar")
+    record: Path | None = Field(
+        None,
+        description="record each episode as a rosbag2 bag (MCAP) in this new folder: FOLDER/episodeNN "
+        "(see pickgraph demo --record)",
+    )
 
 
 _FLAGS = {
     "--episodes": "episodes", "--seed": "seed", "--cell": "cell", "--model": "model",
     "--cube-edge": "cube_edge_m", "--min-objects": "min_objects", "--max-objects": "max_objects",
-    "--out": "out", "--quiet": "quiet",
+    "--out": "out", "--quiet": "quiet", "--record": "record",
 }  # fmt: skip
 
 
@@ -115,6 +120,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     logs = settings.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
+    if settings.record is not None:
+        try:
+            settings.record.mkdir(parents=True)  # a new folder: no bag of an earlier run is mixed in
+        except OSError as exc:
+            print(f"error: --record {settings.record}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     rows = []
     started = time.perf_counter()
     for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
@@ -124,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
         options = DemoSettings(
             objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
-            model=model,
+            model=model, record=settings.record / f"episode{k:02d}" if settings.record else None,
         )  # fmt: skip
         lines: list[str] = []
         try:
