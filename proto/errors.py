@@ -47,6 +47,13 @@ def _code_of(error: Any) -> str:
         return "too_many_entities"
     if kind == "finite_number":
         return "non_finite"
+    # A frame's bounds have the codes of the checks on its arrays (pickgraph.proto.frames).
+    if kind == "greater_than" and "intrinsics" in loc:
+        return "bad_intrinsics"
+    if kind == "greater_than" and loc and loc[-1] == "depth_unit_m":
+        return "bad_depth"
+    if kind == "less_than_equal" and loc and loc[-1] in ("width", "height"):
+        return "image_too_large"
     return kind if kind in ERROR_CODES else "invalid_request"
 
 
@@ -73,7 +80,12 @@ def from_validation_error(exc: ValidationError, raw_json: bytes | str | None = N
     first = errors[ranked[0]]
     code = codes[ranked[0]]
     # Union members are tagged in locations ("goal", "graph", ...): keep the path readable.
-    loc = tuple(step for step in first["loc"] if step not in ("graph", "frame"))
+    steps = first["loc"]
+    loc = tuple(
+        step
+        for k, step in enumerate(steps)
+        if not (k > 0 and steps[k - 1] in ("goal", "current") and step in ("graph", "frame", "frames"))
+    )
     field = ".".join(str(step) for step in loc) or None
     if code == "malformed_json":
         return ProtocolError(code, f"the payload is not valid JSON: {first['msg']}")

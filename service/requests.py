@@ -132,7 +132,7 @@ class RequestPreparer:
     ) -> m.SceneGraph:
         if frames is None:
             raise ProtocolError("bad_frame", f"a frame needs the encoding {FRAMES_ENCODING}", field)
-        frame = frames.frame(header, field, self.cell)
+        frame = frames.scene_frame(header, field, self.cell)  # what no table scene can be: refused
         if self.perception is None:
             installed = ", ".join(self.available) or "none installed"
             raise ProtocolError(
@@ -185,7 +185,7 @@ class RequestPreparer:
             name = header.camera_name or where
             if any(name == other for other, _ in named):  # one wrist camera at several poses
                 name = f"{name}@{k}"
-            named.append((name, frames.frame(header, where, self.cell)))
+            named.append((name, frames.scene_frame(header, where, self.cell)))
         if self.perception is None:
             raise ProtocolError("no_perception_plugin", "this instance has no perception plugin", field)
         fuse = getattr(self.perception, "perceive_views", None)

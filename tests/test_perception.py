@@ -790,3 +790,21 @@ def test_cube_pixels_of_no_type_the_model_knows_are_no_cube():
     """Saturated pixels above the table whose hue is no known type's: an empty scene, not an error."""
     frame = NOISY.render(m.SceneGraph(entities=[cube("a", 4, 0.5, 0.0), cube("b", 3, 0.45, 0.05)]))
     assert HsvDepthPerception(n_types=2).perceive(frame).entities == []
+
+
+def test_kept_readings_do_not_keep_the_frames():
+    """A service's frame is a view of its request's payload: the readings hsv keeps must not hold
+    it (16 kept requests of 128 MiB would be 2 GiB); a frame still held is read once."""
+    import gc
+    import weakref
+
+    perception = HsvDepthPerception()
+    frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
+    first = perception.read(frame)
+    assert perception.read(frame) is first  # held by the caller: the kept reading
+    copy = RgbdFrame(frame.colour.copy(), frame.depth.copy(), frame.camera)
+    gone = weakref.ref(copy)
+    perception.read(copy)
+    del copy
+    gc.collect()
+    assert gone() is None

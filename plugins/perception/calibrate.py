@@ -44,7 +44,9 @@ def learn_palette(
 ) -> CellDescription:
     """``cell`` with the palette and table colour measured in ``frame`` of the known ``cubes``
     (types 0..n-1, each at least once). ``names`` name the types (default: the cell's palette
-    names, then ``type<k>``). CellError (``bad_cell``) names what cannot be calibrated."""
+    names, then ``type<k>``). CellError (``bad_cell``) names what cannot be calibrated. Depth
+    outside ``MIN_DEPTH_M``..``MAX_DEPTH_M`` is no measurement (``hsv.BackProjection``) and no
+    array is sized by the depths' range: memory proportional to the frame's pixels."""
     types = sorted({e.type for e in cubes.entities})
     if not types:
         raise CellError("the known cubes are none", "cubes")

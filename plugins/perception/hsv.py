@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import cv2
@@ -124,6 +125,7 @@ class Reading:
 RECENT_READINGS = 16
 """Frames whose readings ``read`` keeps (a look-again round fuses at most nine)."""
 
+
 @dataclass
 class HsvDepthPerception:
     """Options (all keyword): ``cell`` (the cell description; default today's world), ``n_types``
@@ -142,7 +144,9 @@ class HsvDepthPerception:
     min_pixels: int = 12
     table_z: float | None = None
     white_balance: bool = True
-    _recent: dict[int, tuple[RgbdFrame, Reading]] = field(default_factory=dict, init=False, repr=False)
+    _recent: dict[int, tuple[weakref.ref[RgbdFrame], Reading]] = field(
+        default_factory=dict, init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         if self.types is not None and self.n_types is not None and self.types != self.n_types:
@@ -189,13 +193,17 @@ class HsvDepthPerception:
         """Every cube the frame shows, the cut ones apart. ValueError for a frame with no table in
         view, or past the budgets (``MAX_CUBES``, ``MAX_MERGE_CHECKS``). Memory: at most
         ``MEMORY_BYTES_PER_PIXEL`` bytes per pixel and a few MiB; time O(P log P) in the pixels P
-        and the budgets. The readings of the last ``RECENT_READINGS`` frame objects are kept: a
-        camera that looks again fuses the same frames anew with each new one."""
+        and the budgets. The readings of the last ``RECENT_READINGS`` frame objects are kept, not
+        the frames (a reading is found again while its caller holds the frame): a camera that
+        looks again fuses the same frames anew with each new one."""
         key = id(frame)
-        if key in self._recent and self._recent[key][0] is frame:
-            return self._recent[key][1]
+        kept = self._recent.get(key)
+        if kept is not None and kept[0]() is frame:
+            return kept[1]
         reading = self._read(frame)
-        self._recent[key] = (frame, reading)  # the frame held: its id is not reused while kept
+        # A weak reference, not the frame: a service's frame is a view of its request's payload
+        # (up to 128 MiB), which must not outlive the request; a dead one never matches a new id.
+        self._recent[key] = (weakref.ref(frame), reading)
         while len(self._recent) > RECENT_READINGS:
             self._recent.pop(next(iter(self._recent)))
         return reading
@@ -702,7 +710,14 @@ def _line_yaw(xy: np.ndarray, yaw: float, step: float) -> float:
 
 def _fullest(bins: np.ndarray) -> tuple[float, int]:
     """The most common of ``bins`` (floored values; the lowest of equally common ones) and its
-    count, by sorting: no histogram as wide as the values' range."""
+    count: by a histogram where it is at most a few times as wide as there are values, else by
+    sorting (no array as wide as the values' range)."""
+    low = float(bins.min())
+    width = float(bins.max()) - low + 1
+    if width <= 4 * len(bins) + 1024:
+        counts = np.bincount((bins - low).astype(np.int64))
+        k = int(np.argmax(counts))
+        return low + k, int(counts[k])
     values, counts = np.unique(bins, return_counts=True)
     k = int(np.argmax(counts))
     return float(values[k]), int(counts[k])
