@@ -76,12 +76,13 @@ _FLAGS = {
     "--motion-option": "motion_option", "--perception": "perception",
     "--perception-option": "perception_option",
     "--model": "model", "--no-guard": "guard", "--rgbd": "rgbd", "--render": "render", "--fault": "fault",
-    "--fault-step": "fault_step", "--record": "record",
+    "--fault-step": "fault_step", "--record": "record", "--view": "view", "--gif": "gif", "--still": "still",
 }  # fmt: skip
 """Flag -> DemoSettings field: defaults and help come from the field."""
 _METAVARS = {
     "cell": "NAME", "cell_file": "FILE", "motion": "NAME", "perception": "NAME", "model": "PATH",
-    "record": "FOLDER", "cell_option": "KEY=VALUE", "motion_option": "KEY=VALUE", "perception_option": "KEY=VALUE",
+    "record": "FOLDER", "view": "FILE.rrd", "gif": "FILE.gif", "still": "FILE.png",
+    "cell_option": "KEY=VALUE", "motion_option": "KEY=VALUE", "perception_option": "KEY=VALUE",
 }  # fmt: skip
 
 

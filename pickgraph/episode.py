@@ -148,6 +148,18 @@ class DemoSettings(BaseModel):
         "cube and goal poses (/tf, markers), each decision with its scores, the trajectories and joint "
         "states, stamped with the cell's time (pickgraph replay FILE asks every decision again)",
     )
+    view: Path | None = Field(
+        None,
+        description="log every step to this rerun recording (.rrd; open it with `rerun FILE`): cubes, goals, "
+        "each node's scores, the chosen move, the fingertip path and, with --rgbd, the camera's picture "
+        "with the cubes read from it (needs pickgraph[view])",
+    )
+    gif: Path | None = Field(
+        None,
+        description="draw every step into this GIF: the camera's picture (ray-cast without --rgbd) with the "
+        "cubes outlined and the move drawn, beside a top view with the scores",
+    )
+    still: Path | None = Field(None, description="draw the first step, as --gif does, into this PNG")
 
     @field_validator("types")
     @classmethod
@@ -339,6 +351,7 @@ class Episode:
         self.visited: list[SceneGraph] = []  # the cubes at the start of each step
         self.placed: list[tuple[int, tuple[float, float, float]]] = []  # where cubes were put, by type
         self.recorder: Any | None = None  # an EpisodeRecorder with --record
+        self.viewer: Any | None = None  # pickgraph.viewing.Views with --view, --gif or --still
         self.clock = 0.0
         """The cell's time (s): the robot time of the moves executed, and a little between events."""
         self._request: m.DecideRequest | None = None  # the last one asked on scene graphs
@@ -410,6 +423,14 @@ class Episode:
         )
         if o.record is not None:
             self.recorder = stack.enter_context(self._recorder(o.record))
+        if o.view is not None or o.gif is not None or o.still is not None:
+            from pickgraph.viewing import ViewError, open_views
+
+            try:
+                views = open_views(self.description, view=o.view, gif=o.gif, still=o.still)
+            except ViewError as exc:
+                raise SetUpError(str(exc)) from None
+            self.viewer = stack.enter_context(views)
         guarded("sim", o.cell, "reset", cell.reset, graph_of(self.task))
         if o.render:
             self.say(f"pictures drawn by: {cell.renderer}")
@@ -515,6 +536,8 @@ class Episode:
             current = around if sight.looked_again or implied else sight.frame
             if self.recorder is not None:
                 self.recorder.frame(self._tick(), sight.frame, self._first_camera())
+            if self.viewer is not None:
+                self.viewer.frame(step, sight.frame, self._first_camera(), sight.result.graph)
         out = self.pickable.left_out(around)
         kept = without(around, out)
         self._note_beside(kept)
@@ -545,7 +568,8 @@ class Episode:
         if self.recorder is not None and not isinstance(current, SceneGraph):
             current = self._perceive(current)  # the service's reading: the recorded request asks again
         options = m.DecideOptions(
-            guard=self.options.guard, scores=self.recorder is not None, avoid=avoid,
+            guard=self.options.guard, avoid=avoid,
+            scores=self.recorder is not None or self.viewer is not None,  # recorded and viewed with them
             build_order="low_first",  # the hand needs room
             clear_for=self.held_back.waiting(seen.around, self.edge),
         )  # fmt: skip
@@ -677,6 +701,11 @@ class Episode:
         seen = self._observe(step)
         reply, trajectory, avoid = self._decide_and_plan(seen)
         self._record_decision(seen, reply)
+        if self.viewer is not None:
+            self.viewer.scene(step, seen.around, self.shown)
+            self.viewer.decision(step, reply)
+            if trajectory is not None:
+                self.viewer.trajectory(step, trajectory)
         if trajectory is None:
             self.say(f"  service: {reply.status}{': ' + reply.correction if reply.correction else ''}")
             if reply.status == "deadlock" and (
