@@ -329,6 +329,8 @@ def _check_depth(frame: RgbdFrame, field: str) -> None:
         units = f"{DEPTH_UNITS_M[0]:g}-{DEPTH_UNITS_M[1]:g} m"
         raise ProtocolError("bad_depth", f"{where} is {unit}: no depth camera counts in it ({units})", where)
     # The range in the frame's own unit: compared in place, no copy of the picture in metres.
+    low: np.generic
+    high: np.generic
     if depth.dtype.kind == "u":
         low = np.uint16(math.ceil(MIN_DEPTH_M / unit))  # at most 50000 (DEPTH_UNITS_M)
         high = np.uint16(min(math.floor(MAX_DEPTH_M / unit), 65535))
