@@ -6,7 +6,13 @@ fresh zenoh session, as a new CLI process would) one after another until one dec
 time from the kill to that first decision, the failed attempts before it, and how long until the
 fleet listing held every live instance again; then restart the member. Figures, no pass/fail.
 
+With --spread: one router, three instances and --clients clients (threads, each its own session)
+deciding in a loop with each --balance policy: the share of the decisions each instance answered,
+then one instance SIGKILLed: how long each client waited for its first decision after the kill, how
+many requests failed, and the survivors' shares.
+
     .venv/bin/python benchmarks/bench_fleet.py [--rounds 3]
+    .venv/bin/python benchmarks/bench_fleet.py --spread [--clients 12] [--balance round_robin least_loaded]
 """
 
 from __future__ import annotations
@@ -16,7 +22,10 @@ import socket
 import statistics
 import subprocess
 import sys
+import threading
 import time
+from collections import Counter
+from contextlib import ExitStack
 from pathlib import Path
 
 from tqdm import tqdm
@@ -48,12 +57,88 @@ def start(*args: str, ready: str) -> subprocess.Popen:
     raise RuntimeError(f"pickgraph {args[0]} exited before it was ready")
 
 
+def spread(n_clients: int, balance: str, decisions: int) -> None:
+    """Shares per instance, then one instance killed: the clients' wait for their next decision."""
+    router, fleet, names = free_endpoint(), f"spread{int(time.time())}", ("alpha", "beta", "gamma")
+    members = [start("router", "--listen", router, ready="pickgraph router: ready")]
+    serve = ("serve", "--mode", "client", "--connect", router, "--fleet", fleet)
+    instances = {name: start(*serve, "--instance", name, ready="pickgraph serve: ready") for name in names}
+    members += instances.values()
+    log: list[tuple[int, float, float, str]] = []  # client, started, ended, instance or error code
+    stop = threading.Event()
+
+    def loop(k: int, client: PickgraphClient) -> None:
+        while not stop.is_set():
+            started = time.monotonic()
+            try:
+                outcome = client.decide(SCENE, scores=False).instance
+            except PickgraphError as exc:
+                outcome = f"error {exc.code}"
+            log.append((k, started, time.monotonic(), outcome))  # list.append is atomic
+
+    try:
+        with ExitStack() as stack:
+            clients = [
+                stack.enter_context(
+                    PickgraphClient(fleet=fleet, mode="client", connect=[router], balance=balance)  # type: ignore[arg-type]
+                )
+                for _ in range(n_clients)
+            ]
+            while any(c.instances() != list(names) for c in clients):
+                time.sleep(0.05)
+            threads = [threading.Thread(target=loop, args=kc, daemon=True) for kc in enumerate(clients)]
+            began = time.monotonic()
+            for thread in threads:
+                thread.start()
+            while len(log) < decisions:
+                time.sleep(0.02)
+            instances["gamma"].kill()
+            killed = time.monotonic()
+            while len(log) < 2 * decisions or time.monotonic() < killed + 1.5:
+                time.sleep(0.02)
+            stop.set()
+            for thread in threads:
+                thread.join()
+    finally:
+        for process in members:
+            process.kill()
+            process.wait()
+
+    def shares(entries: list[tuple[int, float, float, str]]) -> str:
+        counts = Counter(outcome for *_, outcome in entries)
+        return ", ".join(f"{name} {100 * n / len(entries):.1f} %" for name, n in sorted(counts.items()))
+
+    before = [e for e in log if e[2] < killed]
+    after = [e for e in log if e[1] >= killed + 1.0]
+    waits = [min(e[2] for e in log if e[0] == k and e[2] > killed) - killed for k in range(n_clients)]
+    errors = Counter(e[3] for e in log if e[3].startswith("error"))
+    rate = len(before) / (killed - began)
+    print(f"\n{balance}: {n_clients} clients, 3 instances, {len(before)} decisions ({rate:.0f}/s)")
+    print(f"  shares: {shares(before)}")
+    print(
+        f"  gamma SIGKILLed: first decision after it per client: median "
+        f"{1e3 * statistics.median(waits):.1f} ms, max {1e3 * max(waits):.1f} ms; "
+        f"failed requests: {dict(errors) or 0}"
+    )
+    print(f"  shares from 1 s after the kill ({len(after)} decisions): {shares(after)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--rounds", type=int, default=3, help="kills of each member (default %(default)s)")
+    parser.add_argument("--spread", action="store_true", help="shares per instance and a kill under load")
+    parser.add_argument("--clients", type=int, default=12, help="--spread: client sessions (default 12)")
+    parser.add_argument(
+        "--balance", nargs="+", default=["round_robin", "least_loaded"], help="--spread: policies to run"
+    )
+    parser.add_argument("--decisions", type=int, default=600, help="--spread: decisions before the kill")
     args = parser.parse_args()
+    if args.spread:
+        for balance in args.balance:
+            spread(args.clients, balance, args.decisions)
+        return
     routers = [free_endpoint(), free_endpoint()]
     fleet = f"bench{int(time.time())}"
 

@@ -4,15 +4,20 @@
         reply = client.decide(scene)            # a SceneGraph
         reply = client.decide(goal=goal_graph, current=frame)   # the one-shot form, frames allowed
 
-Requests go to the fleet's shared key (exactly one live instance answers). When that instance
-vanishes, times out or refuses with ``overloaded``/``shutting_down``, the client retries on another
-live instance, found through the instances' liveliness tokens, by its own key.
+Each request goes to one live instance, found through the instances' liveliness tokens, on that
+instance's own key: the next one in turn (``balance="round_robin"``, the default), one drawn at
+random with less weight the busier its load reports say it is (``"least_loaded"``), or the fleet's
+shared key, where zenoh picks the same instance while it lives (``"shared"``: active/standby).
+When the chosen instance vanishes, times out or refuses with ``overloaded``/``shutting_down``, the
+client retries on another live instance by its own key. A session that has not yet learnt any
+token asks the shared key.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import random
 import threading
 import time
 from enum import Enum
@@ -41,6 +46,12 @@ R = TypeVar("R", bound=BaseModel)
 
 RETRY_ELSEWHERE = frozenset({"overloaded", "shutting_down"})
 _NO_REPLY_BACKOFF_S = 0.02
+
+Balance = Literal["round_robin", "least_loaded", "shared"]
+BALANCES: tuple[Balance, ...] = ("round_robin", "least_loaded", "shared")
+"""How a request that is not pinned picks its instance (proto/PROTOCOL.md, "Spreading the load")."""
+_STALE_REPORTS = 3
+"""A load report older than this many of its intervals is not believed (the instance is hung or cut off)."""
 
 
 class PickgraphError(ProtocolError, RuntimeError):
@@ -95,24 +106,38 @@ class PickgraphClient:
         timeout: float = 2.0,
         retries: int = 2,
         wait: float = 2.0,
+        balance: Balance = "round_robin",
     ):
         """``instance`` pins every request to one instance (no failover). ``timeout`` bounds one
         attempt, ``retries`` the attempts after a timeout, ``wait`` how long to wait for an instance
-        to appear when none answers. Without ``zenoh_config`` the client is a peer that connects to
-        the embedded default (tcp/127.0.0.1:7447) with multicast scouting off."""
+        to appear when none answers. ``balance`` picks the instance of each other request (module
+        docstring). Without ``zenoh_config`` the client is a peer that connects to the embedded
+        default (tcp/127.0.0.1:7447) with multicast scouting off."""
         if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
             raise ValueError(f"timeout must be a positive number of seconds, not {timeout!r}")
+        if balance not in BALANCES:
+            raise ValueError(f"balance must be one of {', '.join(BALANCES)}, not {balance!r}")
         self.keys = Keys(namespace, fleet)
         self.instance = instance
         self.timeout = timeout
         self.retries = retries
         self.wait = wait
+        self.balance = balance
         self._config = self._zenoh_config(mode, connect, listen, zenoh_config)
         self._session: zenoh.Session | None = None
         self._watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
+        self._load_watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
         self._live: set[str] = set()
         self._live_lock = threading.Lock()
         self._last_replier: str | None = None
+        self._random = random.Random()
+        self._turn = self._random.randrange(1 << 16)
+        """Round-robin position; a random start, so that clients started together do not all begin
+        on the same instance."""
+        self._loads: dict[str, tuple[float, float]] = {}
+        """instance -> (reported queued + busy, monotonic time after which the report is stale)"""
+        self._in_flight: dict[str, int] = {}
+        """This client's own requests under way per instance: load its reports do not show yet."""
 
     @staticmethod
     def _zenoh_config(
@@ -142,6 +167,10 @@ class PickgraphClient:
                 self._watcher = self._session.liveliness().declare_subscriber(
                     self.keys.alive_pattern, self._on_liveliness, history=True
                 )
+                if self.balance == "least_loaded":  # only then: each report reaches every subscriber
+                    self._load_watcher = self._session.declare_subscriber(
+                        f"{self.keys.prefix}/*/load", self._on_load
+                    )
             except BaseException:
                 self.close()
                 raise
@@ -149,9 +178,10 @@ class PickgraphClient:
 
     def close(self) -> None:
         if self._session is not None:
-            if self._watcher is not None:
-                self._watcher.undeclare()
-                self._watcher = None
+            for watcher in (self._watcher, self._load_watcher):
+                if watcher is not None:
+                    watcher.undeclare()
+            self._watcher = self._load_watcher = None
             self._session.close()
             self._session = None
 
@@ -175,8 +205,29 @@ class PickgraphClient:
         with self._live_lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self._live.discard(name)
+                self._loads.pop(name, None)
             else:
                 self._live.add(name)
+
+    def _on_load(self, sample: zenoh.Sample) -> None:
+        """A load report (``{"queued": N, "busy": F, "interval_ms": T, ...}``); a malformed one is ignored."""
+        key = str(sample.key_expr)
+        # <prefix>/<instance>/load: named as its liveliness key would be, with the same checks.
+        name = (
+            self.keys.instance_of_alive(key.removesuffix("/load") + "/alive")
+            if key.endswith("/load")
+            else None
+        )
+        try:
+            fields = json.loads(sample.payload.to_bytes())
+            load = float(fields["queued"]) + float(fields["busy"])
+            interval_s = float(fields["interval_ms"]) / 1e3
+        except (ValueError, KeyError, TypeError):
+            return
+        if name is None or not (math.isfinite(load) and math.isfinite(interval_s)):
+            return
+        with self._live_lock:
+            self._loads[name] = (load, time.monotonic() + _STALE_REPORTS * interval_s)
 
     def connected(self) -> bool:
         """Whether the session reached any zenoh peer or router (a peer whose connect endpoints have
@@ -307,11 +358,36 @@ class PickgraphClient:
             time.sleep(_NO_REPLY_BACKOFF_S)
 
     def _choose(self, suspects: set[str]) -> str | None:
-        """The next target: the shared key first (None), then live instances not yet suspected."""
-        if not suspects:
+        """The next target among the live instances not yet suspected, by the balance policy; None:
+        the shared key (policy ``shared`` before any failure; else no live instance known to try)."""
+        if self.balance == "shared" and not suspects:
             return None
         candidates = [name for name in self.instances() if name not in suspects]
-        return candidates[0] if candidates else None
+        if not candidates:
+            return None
+        if self.balance == "round_robin":
+            with self._live_lock:
+                self._turn += 1
+                return candidates[self._turn % len(candidates)]
+        if self.balance == "least_loaded" and len(candidates) > 1:
+            # Drawn with weight 1 / (1 + load)^2, not the least loaded of all: a report is up to an
+            # interval old, and every client would pile onto the same instance until the next one.
+            weights = [1.0 / (1.0 + self._load_of(name)) ** 2 for name in candidates]
+            return self._random.choices(candidates, weights)[0]
+        return candidates[0]
+
+    def load_of(self, instance: str) -> float | None:
+        """The instance's last reported load (queued requests + busy fraction), None when unknown or
+        stale; only a ``least_loaded`` client hears reports."""
+        with self._live_lock:
+            load, stale_at = self._loads.get(instance, (0.0, 0.0))
+        return load if time.monotonic() < stale_at else None
+
+    def _load_of(self, instance: str) -> float:
+        """What ``least_loaded`` weighs: the report (0 when none) plus this client's requests under way."""
+        with self._live_lock:
+            mine = self._in_flight.get(instance, 0)
+        return (self.load_of(instance) or 0.0) + mine
 
     def _call(
         self, endpoint: str, payload: bytes, encoding: str, reply_model: type[R], pinned: str | None = None
@@ -326,7 +402,7 @@ class PickgraphClient:
         while True:
             target = pinned or self._choose(suspects)
             key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
-            outcome, body = self._get(session, key, payload, encoding)
+            outcome, body = self._get(session, key, payload, encoding, target)
             if outcome is Outcome.OK:
                 try:
                     reply = reply_model.model_validate_json(body)
@@ -365,8 +441,24 @@ class PickgraphClient:
             "timeout", f"an instance took {key} but did not answer within {self.timeout} s ({tries})"
         )
 
-    def _get(self, session: zenoh.Session, key: str, payload: bytes, encoding: str) -> tuple[Outcome, bytes]:
-        """One query: how it ended, and the body of its reply (empty for TIMEOUT and NO_REPLY)."""
+    def _get(
+        self, session: zenoh.Session, key: str, payload: bytes, encoding: str, target: str | None = None
+    ) -> tuple[Outcome, bytes]:
+        """One query: how it ended, and the body of its reply (empty for TIMEOUT and NO_REPLY);
+        ``target``, the instance asked, counts it as under way there meanwhile."""
+        if target is None or self.balance != "least_loaded":
+            return self._query(session, key, payload, encoding)
+        with self._live_lock:
+            self._in_flight[target] = self._in_flight.get(target, 0) + 1
+        try:
+            return self._query(session, key, payload, encoding)
+        finally:
+            with self._live_lock:
+                self._in_flight[target] -= 1
+
+    def _query(
+        self, session: zenoh.Session, key: str, payload: bytes, encoding: str
+    ) -> tuple[Outcome, bytes]:
         # One instance answers and the first reply is the answer: no consolidation, so zenoh hands it
         # over as it arrives rather than after the query's end (~0.03 ms a request here).
         for reply in session.get(

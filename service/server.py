@@ -9,7 +9,8 @@ Threads: zenoh delivers queries to callbacks that only enqueue them (bounded que
 answered ``overloaded`` at once, never a hang). One decide worker runs one ``decide_batch`` per
 batch; one perception worker decodes frames and runs the plugin, then hands decide requests on to
 the decide queue. ``info`` and ``metrics`` are answered from the callback; a model push loads on a
-thread of its own and swaps in between two batches.
+thread of its own and swaps in between two batches. One more thread publishes the instance's load
+report (service.load) twice a second, for clients that balance on load.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from pickgraph.service import metrics
 from pickgraph.service.batching import Batcher
 from pickgraph.service.convert import avoid_of, inferred_ids, reply_of
 from pickgraph.service.jobs import Job
+from pickgraph.service.load import LOAD_INTERVAL_S, BusyMeter, LoadReport
 from pickgraph.service.memory import LARGE_PAYLOAD_BYTES, TRIM_INTERVAL_S, release_freed_memory
 from pickgraph.service.models import ModelStore, check_compatible, write_model
 from pickgraph.service.requests import RequestPreparer, check_envelope, decode, is_frames
@@ -77,6 +79,8 @@ class PlannerService:
         self.settings = settings or ServiceSettings()
         self.perception_name = perception_name or (type(perception).__name__ if perception else None)
         self.stats = ServiceStats()
+        self.load = BusyMeter()
+        """The decide worker's busy time, for the load reports."""
         self._available = registry.available("perception")
         self._prepare = RequestPreparer(
             perception, self.perception_name, self._available, self.settings.instance, cell
@@ -123,6 +127,12 @@ class PlannerService:
                 "metrics": self._on_metrics,
             }
             self._transport = ZenohTransport(self.settings, handlers)
+            publish = self._transport.publisher(self.settings.keys.instance(self.settings.instance, "load"))
+            reporter = threading.Thread(
+                target=self._report_load, args=(publish,), name="pickgraph-load", daemon=True
+            )
+            reporter.start()
+            self._workers.append(reporter)
         except BaseException:
             self.close()
             raise
@@ -263,6 +273,7 @@ class PlannerService:
                     release_freed_memory()
                     last_trim = now
                 continue
+            self.load.begin()
             try:
                 self._decide_batch(batch)
             except Exception as exc:  # a bug must cost this batch, not the service
@@ -270,6 +281,8 @@ class PlannerService:
                 for job in batch:
                     if not job.answered:
                         self._fail(job, ProtocolError("internal", f"decide failed: {exc}"))
+            finally:
+                self.load.end(len(batch))
 
     def _expired(self, job: Job) -> bool:
         """Refuse a job whose sender stopped waiting: its work would be thrown away."""
@@ -351,6 +364,26 @@ class PlannerService:
             avoid = [avoid_of(job.request.options) for job in valid]  # type: ignore[union-attr]
             decisions = planner.decide_batch([job.scene for job in valid], guard, avoid) if valid else []  # type: ignore[misc]
             return valid, decisions
+
+    # Load reports -------------------------------------------------------------------------------------
+
+    def load_report(self) -> LoadReport:
+        """How busy this instance is now (what ``least_loaded`` clients read); resets the interval."""
+        busy, rate = self.load.take()
+        return LoadReport(
+            instance=self.settings.instance,
+            queued=self._decide_queue.qsize() + self._perceive_queue.qsize(),
+            busy=busy,
+            decide_per_s=rate,
+            interval_ms=LOAD_INTERVAL_S * 1e3,
+        )
+
+    def _report_load(self, publish: Callable[[bytes], None]) -> None:
+        while not self._stopping.wait(LOAD_INTERVAL_S):
+            try:
+                publish(self.load_report().model_dump_json().encode())
+            except Exception:  # the session is closing: no one to tell
+                log.debug("load report failed", exc_info=True)
 
     # Perception -----------------------------------------------------------------------------------------
 
@@ -460,6 +493,7 @@ class PlannerService:
         endpoint_keys = {f"{e}": keys.instance(settings.instance, e) for e in ENDPOINTS}
         endpoint_keys |= {f"{e}_shared": keys.shared(e) for e in SHARED_ENDPOINTS}
         endpoint_keys["alive"] = keys.alive(settings.instance)
+        endpoint_keys["load"] = keys.instance(settings.instance, "load")
         return m.InfoReply(
             instance=settings.instance,
             fleet=settings.fleet,

@@ -3,7 +3,8 @@
 It opens the session (with zenoh's own message-size bound from the settings), declares a queryable
 per endpoint (the instance's key, and the fleet's shared key for shared endpoints), turns every
 query into a service.jobs.Job and hands it to the endpoint's handler; the liveliness token comes
-last, so a client that sees it finds every queryable already there.
+last, so a client that sees it finds every queryable already there. ``publisher`` declares a put
+key (the load report).
 """
 
 from __future__ import annotations
@@ -98,6 +99,15 @@ class ZenohTransport:
             handler(_job_of(endpoint, key, query))
 
         self._declared.append(self._session.declare_queryable(key, on_query, complete=True))
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        """A put on ``key`` (JSON), undeclared with the queryables; best effort: a report that is late
+        is worth less than the next one, so it is dropped rather than queued when the link is full."""
+        publisher = self._session.declare_publisher(
+            key, encoding=zenoh.Encoding(JSON_ENCODING), congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._declared.append(publisher)
+        return lambda payload: publisher.put(payload)
 
     def stop_answering(self) -> None:
         """Undeclare the token and the queryables: no new request arrives after this."""

@@ -13,7 +13,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator
+from contextlib import ExitStack
 
 import pytest
 
@@ -223,3 +225,174 @@ def test_serve_in_client_mode_says_what_to_start():
         assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
         (line,) = result.stderr.splitlines()
         assert line.startswith("pickgraph serve: cannot open the zenoh session: ") and hint in line
+
+
+# --- spreading the load ------------------------------------------------------------------------------
+
+
+class DecisionLog:
+    """Every request of a set of client threads: (client, started, ended, instance or error code)."""
+
+    def __init__(self) -> None:
+        self.entries: list[tuple[int, float, float, str]] = []
+        self._lock = threading.Lock()
+
+    def add(self, client: int, started: float, outcome: str) -> None:
+        with self._lock:
+            self.entries.append((client, started, time.monotonic(), outcome))
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self.entries)
+
+    def between(self, start: float, end: float) -> list[tuple[int, float, float, str]]:
+        """The requests that started at or after ``start`` and ended before ``end``."""
+        with self._lock:
+            return [e for e in self.entries if e[1] >= start and e[2] < end]
+
+
+def shares(entries: list[tuple[int, float, float, str]]) -> dict[str, float]:
+    answered = Counter(outcome for *_, outcome in entries)
+    return {name: count / len(entries) for name, count in sorted(answered.items())}
+
+
+def run_clients(clients: list, stop: threading.Event, log: DecisionLog) -> list[threading.Thread]:
+    """One thread per client deciding in a loop until ``stop``; a failed request is logged by its code."""
+    from pickgraph.clients.client import PickgraphError
+
+    scene = m.SceneGraph.model_validate_json((EXAMPLES / "stacks_18.json").read_bytes())
+
+    def loop(k: int, client) -> None:
+        while not stop.is_set():
+            started = time.monotonic()
+            try:
+                outcome = client.decide(scene, scores=False).instance
+            except PickgraphError as exc:
+                outcome = f"error {exc.code}"
+            log.add(k, started, outcome)
+
+    threads = [threading.Thread(target=loop, args=(k, c), daemon=True) for k, c in enumerate(clients)]
+    for thread in threads:
+        thread.start()
+    return threads
+
+
+def test_load_spreads_over_three_instances_and_leaves_a_killed_one_within_a_second(
+    router_process, serve_process
+):
+    """12 clients (round robin, the default) on 3 instances: each instance answers 25-42 % of the
+    decisions; one SIGKILLed, its share moves to the other two within 1 s and no request fails."""
+    from pickgraph.clients.client import PickgraphClient
+
+    router, fleet, names = endpoint(free_port()), unique_fleet(), ("alpha", "beta", "gamma")
+    router_process("--listen", router).wait_ready()
+    processes = {
+        name: serve_process("--mode", "client", "--connect", router, "--fleet", fleet, "--instance", name)
+        for name in names
+    }
+    for process in processes.values():
+        process.wait_ready()
+    with ExitStack() as stack:
+        clients = [
+            stack.enter_context(PickgraphClient(fleet=fleet, mode="client", connect=[router], wait=3.0))
+            for _ in range(12)
+        ]
+        give_up = time.monotonic() + 10
+        while any(c.instances() != list(names) for c in clients):
+            assert time.monotonic() < give_up, [c.instances() for c in clients]
+            time.sleep(0.05)
+        stop, log = threading.Event(), DecisionLog()
+        threads = run_clients(clients, stop, log)
+        try:
+            started = time.monotonic()
+            while log.count() < 480:
+                assert time.monotonic() - started < 60, f"only {log.count()} decisions in 60 s"
+                time.sleep(0.05)
+            processes["gamma"].process.kill()  # SIGKILL: no goodbye
+            killed = time.monotonic()
+            while log.count() < 960 or time.monotonic() < killed + 1.5:
+                assert time.monotonic() - killed < 60, f"only {log.count()} decisions"
+                time.sleep(0.05)
+        finally:
+            stop.set()
+            for thread in threads:
+                thread.join(timeout=10)
+    before = shares(log.between(0.0, killed))
+    assert set(before) == set(names) and all(0.25 <= s <= 0.42 for s in before.values()), before
+    # From 1 s after the kill on, the two survivors answer everything, about evenly.
+    after = shares(log.between(killed + 1.0, float("inf")))
+    assert set(after) == {"alpha", "beta"} and all(0.35 <= s <= 0.65 for s in after.values()), after
+    # Nothing failed, and no client waited over 1 s for its first decision after the kill.
+    assert not [e for e in log.entries if e[3].startswith("error")]
+    for k in range(len(clients)):
+        first_after = min(e[2] for e in log.entries if e[0] == k and e[2] > killed)
+        assert first_after - killed < 1.0, (k, first_after - killed)
+
+
+@pytest.fixture
+def pair(service_factory):
+    """Two in-process instances of one fleet, the second linked to the first: the fleet, the first's
+    endpoint, the two services."""
+    fleet, first = unique_fleet(), endpoint(free_port())
+    alpha = service_factory(fleet=fleet, instance="alpha", listen=(first,))
+    beta = service_factory(fleet=fleet, instance="beta", listen=(endpoint(free_port()),), connect=(first,))
+    return fleet, first, (alpha, beta)
+
+
+def _open_on(fleet: str, where: str, **options):
+    from pickgraph.clients.client import PickgraphClient
+
+    client = PickgraphClient(fleet=fleet, connect=[where], **options).open()
+    give_up = time.monotonic() + 10
+    while client.instances() != ["alpha", "beta"]:
+        assert time.monotonic() < give_up, client.instances()
+        time.sleep(0.05)
+    return client
+
+
+def test_each_balance_policy_spreads_as_it_says(pair):
+    """round_robin alternates; shared keeps to the one instance zenoh picks; least_loaded uses both."""
+    fleet, where, _ = pair
+    scene = m.SceneGraph.model_validate_json((EXAMPLES / "stacks_18.json").read_bytes())
+    answered = {}
+    for balance in ("round_robin", "shared", "least_loaded"):
+        client = _open_on(fleet, where, balance=balance)
+        try:
+            answered[balance] = Counter(client.decide(scene, scores=False).instance for _ in range(40))
+        finally:
+            client.close()
+    assert answered["round_robin"] == {"alpha": 20, "beta": 20}
+    assert len(answered["shared"]) == 1
+    assert set(answered["least_loaded"]) == {"alpha", "beta"}
+
+
+def test_least_loaded_hears_the_reports_and_weighs_by_them(pair):
+    """Each instance publishes a LoadReport twice a second; a least_loaded client hears it, and sends
+    a busy instance (9 requests queued) about 1 % of its requests, an idle one the rest."""
+    from pickgraph.clients.client import PickgraphClient
+    from pickgraph.service.load import LOAD_INTERVAL_S, LoadReport
+
+    fleet, where, (alpha, _) = pair
+    client = _open_on(fleet, where, balance="least_loaded")
+    try:
+        give_up = time.monotonic() + 5 * LOAD_INTERVAL_S + 2
+        while client.load_of("alpha") is None or client.load_of("beta") is None:
+            assert time.monotonic() < give_up, "no load report heard"
+            time.sleep(0.05)
+        assert 0.0 <= client.load_of("alpha") <= 1.0  # idle: nothing queued, a little busy
+        stale_at = time.monotonic() + 60
+        client._loads = {"alpha": (0.0, stale_at), "beta": (9.0, stale_at)}  # as if beta had reported
+        chosen = Counter(client._choose(set()) for _ in range(4000))
+        assert chosen["beta"] < 0.03 * 4000, chosen
+        client._loads = {"alpha": (0.5, stale_at), "beta": (0.5, stale_at)}
+        chosen = Counter(client._choose(set()) for _ in range(4000))
+        assert 0.45 * 4000 < chosen["beta"] < 0.55 * 4000, chosen
+    finally:
+        client.close()
+    report = alpha.load_report()
+    assert isinstance(report, LoadReport) and report.instance == "alpha" and report.queued == 0
+    assert 0.0 <= report.busy <= 1.0 and report.interval_ms == LOAD_INTERVAL_S * 1e3
+    assert alpha.info().keys["load"] == f"pickgraph/{fleet}/alpha/load"
+    # A round robin client never subscribes: at 10,000 robots every report would reach every client.
+    with PickgraphClient(fleet=fleet, connect=[where]) as plain:
+        assert plain._load_watcher is None and plain.load_of("alpha") is None

@@ -67,6 +67,14 @@ def add_connection_arguments(parser: argparse.ArgumentParser, *, bare_fleet_list
         "--instance", type=instance_name, help="ask this instance only (default: any live one, with failover)"
     )
     group.add_argument(
+        "--balance",
+        choices=("round_robin", "least_loaded", "shared"),  # clients.client.BALANCES (zenoh loads late)
+        default="round_robin",
+        help="which live instance takes each request: the next in turn (default), one drawn at random "
+        "with less weight the busier its load reports say it is, or the fleet's shared key (one "
+        "instance while it lives); the others take over when it fails",
+    )
+    group.add_argument(
         "--mode", choices=("peer", "client"), help="zenoh mode (default peer; client: through routers)"
     )
     group.add_argument(
@@ -105,6 +113,7 @@ def client_of(args: argparse.Namespace, **overrides: Any):  # -> PickgraphClient
         "connect": args.connect,
         "zenoh_config": args.zenoh_config,
         "timeout": args.timeout,
+        "balance": args.balance,
     }
     if args.zenoh_config is not None and not args.zenoh_config.is_file():
         problem = "is a directory" if args.zenoh_config.is_dir() else "no such file"
