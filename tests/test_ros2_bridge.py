@@ -355,3 +355,20 @@ def test_pairing_by_stamp_and_the_camera_of_the_frames():
     posed = Bridge(node, planner, BridgeSettings(camera_pose=DOWNWARD_CAMERA.pose))  # type: ignore[arg-type]
     assert posed.frame(pair).camera == DOWNWARD_CAMERA
     assert len(posed.perceive(pair).entities) == 3 and planner.calls[-1][0] == "perceive"
+
+
+def test_the_bridge_records_its_decisions(ros, tmp_path):
+    from pickgraph.clients.ros2.recording import EpisodeRecorder, recorded_decisions
+
+    bridge = ros["bridge"]
+    with EpisodeRecorder(tmp_path / "bag") as recorder:
+        bridge.recorder = recorder
+        try:
+            replies = [
+                bridge.decide_request(m.DecideRequest(goal=GOAL, current=CURRENT), t) for t in (1.0, 2.0)
+            ]
+        finally:
+            bridge.recorder = None
+    recorded = list(recorded_decisions(tmp_path / "bag"))
+    assert [r.reply for r in recorded] == replies
+    assert all(r.request.current == CURRENT for r in recorded)

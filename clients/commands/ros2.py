@@ -32,7 +32,9 @@ import signal
 import sys
 import threading
 import time
+from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of
 from pickgraph.proto.flags import FlagError, connect_endpoint, listen_endpoint, seconds, wait_seconds
@@ -174,6 +176,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration", type=seconds, metavar="S", help="stop after S seconds (default: at SIGINT/SIGTERM)"
     )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        metavar="FOLDER",
+        help="record every frame pair decided on, its scene and its decision as a rosbag2 bag (MCAP) "
+        "in this new folder (pickgraph replay FOLDER asks them again)",
+    )
     add_connection_arguments(parser)
 
 
@@ -187,6 +196,12 @@ def _domain_of(args: argparse.Namespace) -> int:
         return _domain(text)
     except argparse.ArgumentTypeError as exc:
         raise FlagError(f"ROS_DOMAIN_ID: {exc}") from None
+
+
+def _recorder(path: Path) -> Any:
+    from pickgraph.clients.ros2.recording import EpisodeRecorder
+
+    return EpisodeRecorder(path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -209,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
         guard=args.guard,
         set_aside=not args.place_only,
     )
+    if args.record is not None and args.record.exists():
+        raise FlagError(f"--record {args.record}: it exists; a bag is written to a new folder")
     if args.ros_zenoh_config is not None and not args.ros_zenoh_config.is_file():
         raise FlagError(f"--ros-zenoh-config {args.ros_zenoh_config}: no such file")
     try:
@@ -239,7 +256,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"pickgraph ros2: cannot join the ROS network: {zenoh_reason(exc)}", file=sys.stderr)
             return 1
         try:
-            with Bridge(node, client, settings) as bridge:
+            with ExitStack() as stack:
+                recorder = stack.enter_context(_recorder(args.record)) if args.record else None
+                bridge = stack.enter_context(Bridge(node, client, settings, recorder=recorder))
                 prefix = node.resolve("~")
                 print(
                     f"pickgraph ros2: ready as node {prefix} on domain {node.domain} ({args.distro}); "

@@ -104,8 +104,11 @@ class Bridge:
         planner: Planner,
         settings: BridgeSettings | None = None,
         cell: CellDescription | None = None,
+        recorder: Any | None = None,
     ):
         self.node = node
+        self.recorder = recorder
+        """An open ``EpisodeRecorder``: every frame pair decided on, its scene and its decision."""
         self.planner = planner
         self.settings = settings or BridgeSettings()
         self.cell = cell or CellDescription.default()
@@ -235,20 +238,36 @@ class Bridge:
             )
         current = self.perceive(pair)
         goal = self.goal
+        options = m.DecideOptions(guard=self.settings.guard, set_aside=self.settings.set_aside)
         with self._planner_lock:
             reply = self.planner.decide(
-                goal=goal, current=current, guard=self.settings.guard, set_aside=self.settings.set_aside
+                goal=goal, current=current, guard=options.guard, set_aside=options.set_aside
             )
-        scene = convert.combined(goal, current)
+            scene = convert.combined(goal, current)
+            if self.recorder is not None:
+                self.recorder.frame(pair.seconds, self.frame(pair), self.settings.camera_name or "camera")
+                self._record(
+                    pair.seconds, scene, m.DecideRequest(goal=goal, current=current, options=options), reply
+                )
         self.publish_decision(reply, scene, pair.seconds)
         return reply, scene
 
+    def _record(
+        self, seconds: float, scene: m.SceneGraph, request: m.DecideRequest, reply: m.DecideReply
+    ) -> None:
+        """The scene and the decision, a microsecond apart (a topic's stamps may not go back)."""
+        assert self.recorder is not None
+        self.recorder.scene(seconds, scene)
+        self.recorder.decision(seconds + 1e-6, request, reply)
+
     def decide_request(self, request: m.DecideRequest, seconds: float) -> m.DecideReply:
         """Decide on a request of scene graphs and publish the decision."""
-        with self._planner_lock:
-            reply = self.planner.decide(**convert.decide_kwargs(request))
         goal, current = request.goal, request.current
         scene = request.scene if request.scene is not None else convert.combined(goal, current)  # type: ignore[arg-type]
+        with self._planner_lock:
+            reply = self.planner.decide(**convert.decide_kwargs(request))
+            if self.recorder is not None:
+                self._record(seconds, scene, request, reply)
         self.publish_decision(reply, scene, seconds)
         return reply
 
