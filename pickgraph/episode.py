@@ -538,6 +538,8 @@ class Episode:
                 self.recorder.frame(self._tick(), sight.frame, self._first_camera())
             if self.viewer is not None:
                 self.viewer.frame(step, sight.frame, self._first_camera(), sight.result.graph)
+        elif self.recorder is not None:  # a bag holds the camera's picture even without --rgbd
+            self.recorder.frame(self._tick(), self._ray_cast(current), self._first_camera())
         out = self.pickable.left_out(around)
         kept = without(around, out)
         self._note_beside(kept)
@@ -545,6 +547,16 @@ class Episode:
             current = kept  # the motion still keeps clear of them: they are there
             self._leave_out(out, short_types(kept, self.expected))
         return Observation(current, around, kept)
+
+    def _ray_cast(self, cubes: SceneGraph) -> RgbdFrame:
+        """The first camera's picture of ``cubes``, ray-cast (a fixed camera's; a wrist camera's
+        from its survey pose)."""
+        from pickgraph.looking import survey_pose
+        from pickgraph.plugins.sim.camera import RayCastCamera
+
+        name = self._first_camera()
+        link = None if self.description.fixed_cameras() else survey_pose(self.description, name)
+        return RayCastCamera.of(self.description, name, link).render(cubes)
 
     def _first_camera(self) -> str:
         cameras = self.description.fixed_cameras() or self.description.wrist_cameras()

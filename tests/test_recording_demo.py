@@ -63,9 +63,9 @@ def test_a_recorded_episode_opens_in_both_readers_and_replays(template, planner,
         "/pickgraph/trajectory": "trajectory_msgs/msg/JointTrajectory",
         "/joint_states": "sensor_msgs/msg/JointState",
     }
-    if rgbd:
-        wanted["/pickgraph/cameras/fixed/color/image_raw"] = "sensor_msgs/msg/Image"
-        wanted["/pickgraph/cameras/fixed/color/camera_info"] = "sensor_msgs/msg/CameraInfo"
+    wanted["/pickgraph/cameras/fixed/color/image_raw"] = "sensor_msgs/msg/Image"  # ray-cast without rgbd
+    wanted["/pickgraph/cameras/fixed/depth/image_raw"] = "sensor_msgs/msg/Image"
+    wanted["/pickgraph/cameras/fixed/color/camera_info"] = "sensor_msgs/msg/CameraInfo"
     assert wanted.items() <= topics.items(), topics
     assert all(s == sorted(s) for s in stamps.values())
     assert len(stamps["/pickgraph/decision"]) == steps, lines
