@@ -742,8 +742,8 @@ def test_depth_that_cannot_show_a_table_scene_is_refused_naming_the_field(depth,
 @pytest.mark.parametrize(
     ("changes", "code", "field"),
     [
-        ({"camera__intrinsics__fx": 0.0}, "bad_intrinsics", "camera.intrinsics.fx"),
-        ({"camera__intrinsics__fy": -600.0}, "bad_intrinsics", "camera.intrinsics.fy"),
+        ({"camera__intrinsics__fx": 0.0}, "bad_intrinsics", "frame.camera.intrinsics.fx"),
+        ({"camera__intrinsics__fy": -600.0}, "bad_intrinsics", "frame.camera.intrinsics.fy"),
         ({"camera__intrinsics__cx": -1.0}, "bad_intrinsics", "frame.camera.intrinsics.cx"),
         ({"camera__intrinsics__cy": 481.0}, "bad_intrinsics", "frame.camera.intrinsics.cy"),
         ({"camera__intrinsics__fx": 1.0}, "bad_intrinsics", "frame.camera.intrinsics.fx"),  # 179 degrees
@@ -757,7 +757,7 @@ def test_depth_that_cannot_show_a_table_scene_is_refused_naming_the_field(depth,
             "bad_orientation",
             "frame.camera.pose.orientation",
         ),
-        ({"width": 5000}, "image_too_large", "width"),
+        ({"width": 5000}, "image_too_large", "frame.width"),
         ({"colour__length": 7}, "bad_frame", "frame.colour"),
     ],
 )

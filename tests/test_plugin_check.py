@@ -113,21 +113,13 @@ def status(report: CheckReport, name: str) -> list[str]:
 # --- the shipped plugins ------------------------------------------------------------------------
 
 
-SAPIEN_KNOCK = pytest.mark.xfail(
-    reason="sapien_cell._on_a_cube counts a cube as on another only above table + 1.5 edges, the very "
-    "height of a 2-cube stack's top: knock() finds no stack top (see the plugin-check report)",
-    raises=AssertionError,
-    strict=False,  # physics rounding decides which side of the threshold the top cube settles
-)
-
-
 @pytest.mark.parametrize(
     ("kind", "name"),
     [
         ("perception", "hsv"),
         ("motion", "panda"),
         ("sim", "kinematic"),
-        pytest.param("sim", "sapien", marks=SAPIEN_KNOCK),
+        ("sim", "sapien"),
     ],
 )
 def test_the_shipped_plugins_keep_the_contract(kind: str, name: str) -> None:
