@@ -170,7 +170,11 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
     instances = {name: serve_process(*common, "--instance", name) for name in ("alpha", "beta")}
     for process in instances.values():
         process.wait_ready()
-    with PickgraphClient(fleet=fleet, mode="client", connect=[router], timeout=timeout_s, wait=5.0) as client:
+    # The shared key (active/standby): the hung instance is the one it keeps reaching.
+    shared = PickgraphClient(
+        fleet=fleet, mode="client", connect=[router], timeout=timeout_s, wait=5.0, balance="shared"
+    )
+    with shared as client:
         hung = client.decide(example_scene()).instance
         deadline = time.monotonic() + 5
         while len(client.instances()) < 2 and time.monotonic() < deadline:
