@@ -1,13 +1,22 @@
-"""The Panda pick-and-place planner: planning time, limit use, clearance and robot time.
+"""The Panda pick-and-place planner: its timings side by side, planning time, limit use,
+clearance and robot time.
 
     python benchmarks/bench_motion.py                     # all three parts, as ./dev bench runs it
     python benchmarks/bench_motion.py --plans 200 --crowded 1000 --tasks 4
 
-1. Planning time (``--plans`` random requests): the top cube of a 1-4 cube stack to a 0-3 cube
-   stack at random places and yaws in the paper's workspace (x 0.3-0.7 m, y -0.2-0.2 m, table top
-   z = 0.2 m), from the ready pose, other stacks around as the demo's tasks have them; ``plan``
-   timed with the ``JointTrajectory`` message; p50 against the 50 ms target, and the worst use of
-   the velocity, acceleration and jerk limits.
+1. Timings side by side (``--plans`` random requests): the top cube of a 1-4 cube stack to a 0-3
+   cube stack at random places and yaws in the paper's workspace (x 0.3-0.7 m, y -0.2-0.2 m,
+   table top z = 0.2 m), from the ready pose, other stacks around as the demo's tasks have them.
+   Each request is planned (a) with the shipped timing (``timing="toppra"``: TOPP-RA through the
+   via points, jerk bounded by averaging the time law) and (b) with the double-S
+   (``timing="double_s"``: every segment from rest to rest), both sampled at 1 kHz; (c) is the
+   time-optimal lower bound of (a)'s own joint paths under the velocity and acceleration limits
+   alone (toppra, no jerk limit, no margin, a 1000-interval grid; the same waits). Per timing:
+   robot time per pick-and-place (motion and waits) against the 2.3 s target, the worst use of
+   the velocity, acceleration and jerk limits on the 1 kHz samples (for (c), its constant
+   accelerations sampled at 1 kHz, the jerk as their differences: unbounded in principle) and
+   planning time, p50 against the 50 ms target; then each segment's mean time in each, (c) being
+   the time the bound law of the segment's motion spends in it.
 2. Keeping clear (``--crowded`` requests): neighbouring stacks (up to 4 high) 5-8 cm from the pick
    and the place; each plan is checked independently against Franka's capsules (exact
    capsule-box distances, not the planner's sphere cover, on the 250 Hz samples with the motion
@@ -27,6 +36,7 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +45,9 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.clearance_check
 
 from pickgraph.plugins.motion import MotionError, PandaPickAndPlace, check_trajectory
-from pickgraph.plugins.motion.kinematics import READY
+from pickgraph.plugins.motion.kinematics import LIMITS, READY
+from pickgraph.plugins.motion.panda import SampledTrajectory
+from pickgraph.plugins.motion.timing import TimedPath, time_optimal_bound
 from pickgraph.proto.geometry import yaw_quaternion
 from pickgraph.proto.messages import Pose
 from pickgraph.proto.motion import MotionRequest
@@ -43,8 +55,11 @@ from tests.clearance_check import crowded_request, settled_clearance
 
 TARGET_MS = 50.0
 TARGET_ROBOT_S = 3.0
+TARGET_PICK_AND_PLACE_S = 2.3
 TABLE_Z = 0.2
 CUBE = 0.02
+SEGMENTS = ("pre_grasp", "descend", "close", "lift", "transfer", "descend_place", "open", "retreat")
+WAITS = ("close", "open")
 
 
 def random_request(rng: np.random.Generator) -> MotionRequest:
@@ -68,44 +83,142 @@ def random_request(rng: np.random.Generator) -> MotionRequest:
     )
 
 
-def planning(args: argparse.Namespace) -> None:
-    rng = np.random.default_rng(args.seed)
-    planner = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE, sample_rate_hz=args.rate)
-    planner.plan(random_request(rng))  # warm-up: imports, caches
-    times_ms: list[float] = []
-    cpu_ms: list[float] = []
-    refusals: dict[str, int] = {}
+@dataclass
+class _Tally:
+    """One timing's figures over the requests that every timing planned."""
+
+    robot_s: list[float] = field(default_factory=list)
+    waits_s: list[float] = field(default_factory=list)
+    plan_ms: list[float] = field(default_factory=list)
+    ratios: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    segments: dict[str, list[float]] = field(default_factory=lambda: {name: [] for name in SEGMENTS})
+
+    def add(self, robot: float, waits: float, plan_ms: float, ratios: tuple[float, ...], spans: dict) -> None:
+        self.robot_s.append(robot)
+        self.waits_s.append(waits)
+        self.plan_ms.append(plan_ms)
+        self.ratios = np.maximum(self.ratios, ratios)
+        for name in SEGMENTS:
+            self.segments[name].append(spans.get(name, math.nan))
+
+
+def _spans(samples: SampledTrajectory) -> dict[str, float]:
+    return {segment.name: segment.t_end - segment.t_start for segment in samples.segments}
+
+
+def _bound(samples: SampledTrajectory) -> tuple[float, float, float, tuple[float, float, float], dict]:
+    """(c) for a TOPP-RA plan: robot time, waits, the bound's own planning time (ms), its limit
+    use at 1 kHz and its segment times."""
+    start = time.perf_counter()
+    robot = waits = 0.0
+    spans = {name: duration for name, duration in _spans(samples).items() if name in WAITS}
     ratios = np.zeros(3)
-    durations = []
-    for _ in tqdm(range(args.plans), desc="planning", unit="plan", leave=False):
+    for piece in samples.pieces:
+        if not isinstance(piece, TimedPath):
+            robot += piece.duration
+            waits += piece.duration if piece.name in WAITS else 0.0
+            if piece.name not in WAITS:  # the wait for the fingers to open, before a motion
+                spans[piece.name] = spans.get(piece.name, 0.0) + piece.duration
+            continue
+        law = time_optimal_bound(piece.path, LIMITS)
+        robot += law.duration
+        begin = 0.0
+        for name, end, _ in piece.path.marks:
+            t_end = float(np.interp(end, law.s, law.t))
+            spans[name] = spans.get(name, 0.0) + t_end - begin
+            begin = t_end
+        t = np.append(np.arange(0.0, law.duration, 1e-3), law.duration)
+        _, _, s, sd, sdd = law.evaluate(t)
+        velocity = piece.path(s, 1) * sd[:, None]
+        acceleration = piece.path(s, 2) * (sd**2)[:, None] + piece.path(s, 1) * sdd[:, None]
+        jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None]
+        ratios = np.maximum(
+            ratios,
+            [
+                np.max(np.abs(velocity) / LIMITS.velocity),
+                np.max(np.abs(acceleration) / LIMITS.acceleration),
+                np.max(np.abs(jerk) / LIMITS.jerk),
+            ],
+        )
+    use = (float(ratios[0]), float(ratios[1]), float(ratios[2]))
+    return robot, waits, 1e3 * (time.perf_counter() - start), use, spans
+
+
+def timings(args: argparse.Namespace) -> None:
+    rng = np.random.default_rng(args.seed)
+    options = {"table_z": TABLE_Z, "cube_size": CUBE, "sample_rate_hz": 1000.0}
+    if args.gripper_time is not None:
+        options["gripper_time"] = args.gripper_time
+    planners = {
+        "(a) toppra (shipped)": PandaPickAndPlace(timing="toppra", **options),
+        "(b) double-S": PandaPickAndPlace(timing="double_s", **options),
+    }
+    for planner in planners.values():
+        planner.plan(random_request(rng))  # warm-up: imports, caches
+    tallies = {name: _Tally() for name in [*planners, "(c) time-optimal bound of (a)'s paths"]}
+    refusals: dict[str, int] = {}
+    all_ok = True
+    unbounded = 0
+    for _ in tqdm(range(args.plans), desc="timings", unit="request", leave=False):
         request = random_request(rng)
-        start, start_cpu = time.perf_counter(), time.process_time()
+        planned = {}
         try:
-            trajectory = planner.plan(request)
+            for name, planner in planners.items():
+                start = time.perf_counter()
+                samples = planner.plan_samples(request)
+                planned[name] = (samples, 1e3 * (time.perf_counter() - start))
         except MotionError as refusal:
             refusals[refusal.code] = refusals.get(refusal.code, 0) + 1
             continue
-        times_ms.append(1e3 * (time.perf_counter() - start))
-        cpu_ms.append(1e3 * (time.process_time() - start_cpu))
-        report = check_trajectory(trajectory, TABLE_Z)
-        ratios = np.maximum(ratios, [report.velocity_ratio, report.acceleration_ratio, report.jerk_ratio])
-        durations.append(trajectory.duration)
-    if not times_ms:
-        print(f"all {args.plans} plans refused: {refusals}")
-        return
-    p50, p99, worst = np.percentile(times_ms, [50, 99, 100])
-    print(f"plans: {len(times_ms)} planned, refused: {refusals or 'none'} (sample rate {args.rate:g} Hz)")
+        for name, (samples, plan_ms) in planned.items():
+            report = check_trajectory(samples.to_message(), TABLE_Z)
+            all_ok &= report.ok
+            spans = _spans(samples)
+            waits = sum(spans.get(wait, 0.0) for wait in WAITS)
+            ratios = (report.velocity_ratio, report.acceleration_ratio, report.jerk_ratio)
+            tallies[name].add(float(samples.times[-1]), waits, plan_ms, ratios, spans)
+        try:
+            robot, waits, bound_ms, ratios, spans = _bound(planned["(a) toppra (shipped)"][0])
+        except RuntimeError:  # toppra's solver failed on every grid of the bound
+            unbounded += 1
+            robot, waits, bound_ms, ratios, spans = math.nan, math.nan, math.nan, (0.0, 0.0, 0.0), {}
+        tallies["(c) time-optimal bound of (a)'s paths"].add(robot, waits, bound_ms, ratios, spans)
+    count = len(tallies["(b) double-S"].robot_s)
     print(
-        f"planning time ms: p50 {p50:.1f}  p99 {p99:.1f}  max {worst:.1f}"
-        f"  (p50/target {p50 / TARGET_MS:.2f}, p99/target {p99 / TARGET_MS:.2f}, target {TARGET_MS:g} ms)"
+        f"timings: {args.plans} random requests from the ready pose, {count} planned by both, refused: "
+        f"{refusals or 'none'}; trajectories sampled at 1 kHz"
+        + (f"; gripper_time {args.gripper_time:g} s" if args.gripper_time is not None else "")
     )
-    cpu_p50 = float(np.median(cpu_ms))
     print(
-        f"planning CPU time ms (this process, less sensitive to a loaded machine): p50 {cpu_p50:.1f}"
-        f"  (p50/target {cpu_p50 / TARGET_MS:.2f})"
+        f"{'timing':40s} {'robot s':>8s} {'motion s':>9s} {'waits s':>8s} {'max s':>6s}"
+        f" {'|v|/lim':>8s} {'|a|/lim':>8s} {'|j|/lim':>8s} {'plan p50 ms':>12s} {'p99 ms':>7s}"
     )
-    print(f"max |v|/limit {ratios[0]:.4f}   max |a|/limit {ratios[1]:.4f}   max |j|/limit {ratios[2]:.4f}")
-    print(f"trajectory duration s: mean {np.mean(durations):.2f}  max {np.max(durations):.2f}")
+    for name, tally in tallies.items():
+        robot, waits = float(np.nanmean(tally.robot_s)), float(np.nanmean(tally.waits_s))
+        p50, p99 = np.nanpercentile(tally.plan_ms, [50, 99])
+        v, a, j = tally.ratios
+        jerk = f"{j:8.2f}" if j < 100 else f"{j:8.0f}"
+        print(
+            f"{name:40s} {robot:8.3f} {robot - waits:9.3f} {waits:8.3f} {np.nanmax(tally.robot_s):6.2f}"
+            f" {v:8.4f} {a:8.4f} {jerk} {p50:12.1f} {p99:7.1f}"
+        )
+    if unbounded:
+        print(f"(c) left out for {unbounded} requests: toppra's solver failed on every grid of the bound")
+    shipped = float(np.mean(tallies["(a) toppra (shipped)"].robot_s))
+    print(
+        f"shipped robot time per pick-and-place {shipped:.3f} s"
+        f" against the target {TARGET_PICK_AND_PLACE_S:g} s"
+        f" ({'met' if shipped <= TARGET_PICK_AND_PLACE_S else 'not met'}); every limit met on every"
+        f" 1 kHz sample of (a) and (b): {'yes' if all_ok else 'NO'}"
+    )
+    print("planning time of (c): the bound's own TOPP-RA runs, given (a)'s paths")
+    bound = tallies["(c) time-optimal bound of (a)'s paths"]
+    print(f"{'segment, mean s':16s} {'(a)':>7s} {'(b)':>7s} {'(c)':>7s} {'(a)/(c)':>8s} {'(b)/(c)':>8s}")
+    for segment in SEGMENTS:
+        a = float(np.nanmean(tallies["(a) toppra (shipped)"].segments[segment]))
+        b = float(np.nanmean(tallies["(b) double-S"].segments[segment]))
+        c = float(np.nanmean(bound.segments[segment]))
+        print(f"{segment:16s} {a:7.3f} {b:7.3f} {c:7.3f} {a / c:8.2f} {b / c:8.2f}")
 
 
 def keeping_clear(args: argparse.Namespace) -> None:
@@ -194,16 +307,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--plans", type=int, default=200, help="random requests timed (200)")
+    parser.add_argument(
+        "--plans", type=int, default=200, help="random requests planned with each timing (200)"
+    )
+    parser.add_argument(
+        "--gripper-time", type=float, default=None, help="the planners' gripper_time, s (theirs: 0.3)"
+    )
     parser.add_argument(
         "--crowded", type=int, default=1000, help="crowded requests checked for clearance (1000)"
     )
     parser.add_argument("--tasks", type=int, default=4, help="demo tasks run in the sapien cell (4)")
-    parser.add_argument("--rate", type=float, default=250.0, help="trajectory sample rate in Hz (250)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
     args = parser.parse_args()
     if args.plans:
-        planning(args)
+        timings(args)
     if args.crowded:
         keeping_clear(args)
     if args.tasks:

@@ -264,14 +264,14 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
     # Velocities integrate to the positions (the whole way, so errors would accumulate).
     integrated = positions[0] + np.cumsum(0.5 * dt * (velocities[1:] + velocities[:-1]), axis=0)
     np.testing.assert_allclose(integrated, positions[1:], atol=1e-4)
-    # Accelerations integrate to the velocities step by step. The profile's jerk is piecewise
-    # constant: a jump inside a step costs the trapezoid rule up to dt²/8 · |jump| (doubled here
-    # for the path's curvature terms), and nothing more.
+    # Accelerations integrate to the velocities step by step: a jerk jump inside a step costs the
+    # trapezoid rule up to dt²/8 · |jump| (doubled here for the path's curvature terms), and the
+    # jerk's change between jumps dt³/12 · |snap|, well under 0.1 mrad/s a step at 1 kHz.
     jumps = np.abs(np.diff(np.asarray(trajectory.jerks), axis=0))
     trapezoid_error = np.abs(
         velocities[1:] - velocities[:-1] - 0.5 * dt * (accelerations[1:] + accelerations[:-1])
     )
-    assert np.all(trapezoid_error <= 0.25 * dt**2 * jumps + 1e-6)
+    assert np.all(trapezoid_error <= 0.25 * dt**2 * jumps + 1e-4)
     np.testing.assert_allclose(forward_kinematics(positions)[:, :3, 3], trajectory.tcp_positions, atol=1e-9)
     assert check_trajectory(trajectory, TABLE_Z).ok
 
@@ -290,13 +290,19 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
     close = [command for command in trajectory.gripper if command.force is not None]
     opens = [command for command in trajectory.gripper if command.force is None]
     assert len(close) == 1 and close[0].width <= CUBE
-    assert close[0].t == pytest.approx(trajectory.segment("close").t_start)
+    # The fingers start closing as the hand arrives: within grasp_lead above the grasp, on the
+    # last stretch of the descent, and the arm holds still gripper_time from then.
+    arrival = trajectory.segment("close").t_start
+    assert trajectory.segment("descend").t_start < close[0].t <= arrival
+    height = tcp_at(close[0].t)[0][2] - tcp_at(arrival)[0][2]
+    assert 0.0 <= height <= planner.grasp_lead + 2e-4
+    assert trajectory.segment("close").t_end - close[0].t == pytest.approx(planner.gripper_time, abs=2e-3)
     assert opens[0].t == 0.0 and opens[0].width > CUBE  # open before reaching the cube
     release = [command for command in opens if command.t > close[0].t]
     assert len(release) == 1 and release[0].t == pytest.approx(trajectory.segment("open").t_start)
 
     for t, pose, yaw, drop in (
-        (close[0].t, request.pick, 0.7, 0.0),
+        (arrival, request.pick, 0.7, 0.0),
         (release[0].t, request.place, -2.2, RELEASE_DROP),
     ):
         position, rotation = tcp_at(t)
@@ -313,10 +319,14 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
 
 
 def test_cartesian_segments_are_straight(planner: PandaPickAndPlace) -> None:
+    """The descents, the lift, the retreat and the transfer are straight lines, top-down; where a
+    TOPP-RA motion goes on without stopping (the tops of the lift and of the descent onto the goal)
+    the corner is rounded inside it: within ``blend`` of the corner, never above the transfer."""
     rng = np.random.default_rng(5)
     for _ in range(20):
         request = random_request(rng).model_copy(update={"obstacles": []})
         samples = planner.plan_samples(request)
+        transfer_z = tcp_during(samples, "transfer")[0, 2, 3]
         for name, pose in (
             ("descend", request.pick),
             ("lift", request.pick),
@@ -324,9 +334,10 @@ def test_cartesian_segments_are_straight(planner: PandaPickAndPlace) -> None:
             ("retreat", request.place),
         ):
             path = tcp_during(samples, name)
-            np.testing.assert_allclose(
-                path[:, :2, 3], np.broadcast_to(pose.position[:2], (len(path), 2)), atol=1e-3
-            )
+            offset = np.linalg.norm(path[:, :2, 3] - np.asarray(pose.position[:2]), axis=1)
+            straight = path[:, 2, 3] < transfer_z - planner.blend - 1e-3
+            assert np.all(offset[straight] < 1e-3), name
+            assert np.all(offset <= planner.blend + 1e-3) and np.all(path[:, 2, 3] <= transfer_z + 1e-3), name
             np.testing.assert_allclose(
                 path[:, :3, 2], np.broadcast_to([0.0, 0.0, -1.0], (len(path), 3)), atol=1e-3
             )
@@ -379,20 +390,30 @@ def test_a_moved_robot_base_still_grasps_in_the_world_frame() -> None:
 
 
 def test_the_slow_segments_are_slower() -> None:
+    """A segment at speed ``k`` keeps within ``k`` of the velocity limits, ``k²`` of the
+    acceleration limits and ``k³`` of the jerk limits, and so takes longer; with the double-S
+    (every segment from rest to rest) a quarter of the speed plays it exactly four times slower."""
     request = MotionRequest(
         pick={"position": (0.5, 0.0, stack_z(0))},
         place={"position": (0.4, 0.1, stack_z(0))},
         joint_positions=READY.tolist(),
         gripper_width=0.08,
     )
-    slow = PandaPickAndPlace(speed={"descend": 0.25, "lift": 0.25}).plan_samples(request)
-    fast = PandaPickAndPlace(speed={"descend": 1.0}).plan_samples(request)
-    for name in ("descend", "lift"):
-        slow_span, fast_span = slow.segment(name), fast.segment(name)
-        # A quarter of the speed plays the segment four times slower.
-        assert slow_span.t_end - slow_span.t_start == pytest.approx(
-            4.0 * (fast_span.t_end - fast_span.t_start), rel=1e-6
-        )
+    for timing in ("toppra", "double_s"):
+        options = {"timing": timing, "sample_rate_hz": 1000.0}
+        slow = PandaPickAndPlace(speed={"descend": 0.25, "lift": 0.25}, **options).plan_samples(request)
+        fast = PandaPickAndPlace(speed={"descend": 1.0}, **options).plan_samples(request)
+        for name in ("descend", "lift"):
+            slow_span, fast_span = slow.segment(name), fast.segment(name)
+            ratio = (slow_span.t_end - slow_span.t_start) / (fast_span.t_end - fast_span.t_start)
+            if timing == "double_s":
+                assert ratio == pytest.approx(4.0, rel=1e-6)
+            else:
+                assert ratio > 3.0, (name, ratio)
+            inside = slow.during(name)
+            assert np.max(np.abs(slow.velocities[inside]) / VELOCITY_LIMITS) <= 0.25 + 1e-6
+            assert np.max(np.abs(slow.accelerations[inside]) / ACCELERATION_LIMITS) <= 0.25**2 + 1e-6
+            assert np.max(np.abs(slow.jerks[inside]) / JERK_LIMITS) <= 0.25**3 + 1e-6
 
 
 @pytest.mark.parametrize(
@@ -426,12 +447,13 @@ def test_check_trajectory_notices_a_violation(planner: PandaPickAndPlace) -> Non
         update={"velocities": (np.asarray(trajectory.velocities) * 1.1).tolist()}
     )
     assert not check_trajectory(too_fast).ok
-    jerky = trajectory.model_copy(update={"jerks": (np.asarray(trajectory.jerks) * 1.1).tolist()})
+    over = 1.01 / check_trajectory(trajectory).jerk_ratio  # just past the limit
+    jerky = trajectory.model_copy(update={"jerks": (np.asarray(trajectory.jerks) * over).tolist()})
     assert not check_trajectory(jerky).ok
-    # Without jerks in the message, the check differentiates the accelerations (an average over
-    # each sample step, so never more than the planned jerk).
+    # Without jerks in the message, the check differentiates the accelerations: an average of the
+    # jerk over each sample step, so within the limit wherever the jerk is.
     differenced = check_trajectory(trajectory.model_copy(update={"jerks": []})).jerk_ratio
-    assert 0.5 < differenced <= check_trajectory(trajectory).jerk_ratio + 1e-9
+    assert 0.2 < differenced <= 1.0 + 1e-9
     stepped = np.asarray(trajectory.accelerations)
     stepped[len(stepped) // 2 :] += 1.0  # an acceleration step: unbounded jerk
     assert not check_trajectory(
@@ -760,3 +782,71 @@ def test_a_cube_dropped_beside_a_stack_does_not_pin_its_top() -> None:
         planner.plan(request("dropped"))
     assert refusal.value.code == "no_clearance" and refusal.value.entity == "top"
     assert settled_clearance(request("top"), planner) >= 0.0
+
+
+# --- TOPP-RA timing ---------------------------------------------------------------------------------
+
+
+def test_toppra_motions_are_close_to_their_time_optimal_bound() -> None:
+    """Each TOPP-RA motion of a plan takes at most 12% longer than the time-optimal bound of its own
+    joint path under the velocity and acceleration limits alone (what the jerk bound's two
+    averaging windows, the 2% margin and the slow descent's limits applied a window early cost), and
+    never less."""
+    from pickgraph.plugins.motion.kinematics import LIMITS
+    from pickgraph.plugins.motion.timing import TimedPath, time_optimal_bound
+
+    planner = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE)
+    rng = np.random.default_rng(11)
+    motions = 0
+    for _ in range(8):
+        samples = planner.plan_samples(random_request(rng).model_copy(update={"obstacles": []}))
+        for piece in samples.pieces:
+            if isinstance(piece, TimedPath):
+                bound = time_optimal_bound(piece.path, LIMITS).duration
+                assert bound <= piece.duration <= 1.12 * bound, (piece.name, piece.duration, bound)
+                motions += 1
+    assert motions >= 24
+
+
+def test_toppra_is_faster_than_the_double_s_and_passes_through_the_via_points() -> None:
+    """The shipped timing takes less robot time than the double-S on the same requests, and it
+    does not stop where a straight line meets the next (the top of the descent, of the lift and
+    of the descent onto the goal); ``blend=0`` stops there, like the double-S."""
+    rng = np.random.default_rng(12)
+    requests = [random_request(rng).model_copy(update={"obstacles": []}) for _ in range(6)]
+    fast = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE, sample_rate_hz=1000.0)
+    stopping = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE, sample_rate_hz=1000.0, blend=0.0)
+    slow = PandaPickAndPlace(table_z=TABLE_Z, cube_size=CUBE, sample_rate_hz=1000.0, timing="double_s")
+    for request in requests:
+        plans = [planner.plan_samples(request) for planner in (fast, stopping, slow)]
+        assert plans[0].times[-1] < plans[1].times[-1] < plans[2].times[-1]
+        for plan, moving in zip(plans, (True, False, False), strict=True):
+            for name in ("descend", "transfer", "descend_place"):
+                at = np.argmin(np.abs(plan.times - plan.segment(name).t_start))
+                speed = float(np.max(np.abs(plan.velocities[at])))
+                assert (speed > 0.05) if moving else (speed < 1e-3), (name, speed)
+            assert_within_limits(plan)
+
+
+def test_the_averaged_time_law_is_consistent_and_bounds_jerk() -> None:
+    """``timing``'s averaged law: its velocity, acceleration and jerk are the derivatives of its
+    position (finite differences), it starts and ends at rest, and its jerk is within the bound
+    the first window promises, ``(max s̈ - min s̈) / τ``, and continuous."""
+    from pickgraph.plugins.motion.timing import AveragedLaw, ConstAccelLaw
+
+    rng = np.random.default_rng(13)
+    grid = np.linspace(0.0, 1.0, 41)
+    velocity = np.concatenate([[0.0], rng.uniform(0.5, 2.0, 39), [0.0]])
+    law = AveragedLaw(ConstAccelLaw.of(grid, velocity), tau=0.004, tau2=0.004)
+    t = np.linspace(0.0, law.duration, 20001)
+    state = law.evaluate(t)
+    dt = t[1] - t[0]
+    for order in range(3):  # each derivative integrates to the one before it (the jerk is continuous)
+        integral = state[0, order] + np.concatenate(
+            [[0.0], np.cumsum(0.5 * dt * (state[1:, order + 1] + state[:-1, order + 1]))]
+        )
+        np.testing.assert_allclose(integral, state[:, order], atol=1e-4 * np.abs(state[:, order]).max())
+    np.testing.assert_allclose(state[[0, -1], 0], [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(state[[0, -1], 1:3], 0.0, atol=1e-9)
+    spread = law.law.u.max() - law.law.u.min()
+    assert np.max(np.abs(state[:, 3])) <= spread / law.tau + 1e-6

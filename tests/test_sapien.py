@@ -209,8 +209,10 @@ def test_the_wrist_camera_rides_on_the_hand(rendering_cell):
 
 
 def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
-    """Faults on request (seeded): a stack is knocked over before the third move and the fourth
-    move's cube is dropped on the way; the loop looks again each step and still fills every goal."""
+    """Faults on request (seeded): a stack is knocked over before the third move and the fifth
+    move's cube is dropped on the way; the loop looks again each step and still fills every goal.
+    (The fourth move's, dropped halfway between grasp and release, falls onto its own goal: the
+    cell counts it carried.)"""
     from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
     from pickgraph.policy.planner import Planner
     from pickgraph.proto.messages import Pose
@@ -227,7 +229,7 @@ def test_the_loop_re_perceives_after_a_knock_and_a_drop_and_completes():
     for step in range(30):
         if step == 2:
             knocked = cell.knock()
-        if step == 3:
+        if step == 4:
             cell.drop_next()
         current = cell.observe()
         decision = policy.decide(scene_of_goal(goal, current))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,6 +124,30 @@ FINGERTIP_REACH = float(
 """How far below the tool centre point the fingers' sphere cover reaches (the boxes: 9.5 mm)."""
 
 
+class CoveredRobot(Protocol):
+    """A robot whose bodies are covered by spheres: what ``pieces_clearance`` needs of it."""
+
+    link_names: tuple[str, ...]
+    finger_links: frozenset[int]
+    cover: SphereCover
+
+    def link_frames(self, q: FloatArray, finger_width: float) -> FloatArray: ...
+
+
+class _PandaBodies:
+    link_names: tuple[str, ...] = LINK_NAMES
+    finger_links: frozenset[int] = frozenset(
+        k for k, name in enumerate(LINK_NAMES) if name.startswith("panda_finger")
+    )
+    cover: SphereCover = PANDA_COVER
+
+    def link_frames(self, q: FloatArray, finger_width: float) -> FloatArray:
+        return link_frames(q, finger_width)
+
+
+PANDA_BODIES = _PandaBodies()
+
+
 @dataclass(frozen=True)
 class Cubes:
     """The cubes to keep clear of: centres ``(k, 3)``, yaws ``(k,)`` (NaN: unknown), their edge,
@@ -216,6 +241,7 @@ def pieces_clearance(
     held: SphereCover | None = None,
     arm: bool = True,
     box_margin: float = 0.0,
+    robot: CoveredRobot = PANDA_BODIES,
 ) -> list[Clearance]:
     """The worst clearance margin of the Panda (and of ``held``, spheres fixed to the hand) over
     each path of joint samples ``(n_i, 7)`` in ``pieces`` (``arm=False``: of ``held`` alone), the
@@ -226,15 +252,16 @@ def pieces_clearance(
     Links whose bounding sphere stays farther from the cubes' bounding box than any requirement are
     skipped without computing their spheres: near the table only the hand and the fingers are.
     ``box_margin`` is required beyond the cubes' clearance of the boxes only (the fingers, and the
-    held cube): their covers are grids of spheres, the capsules' are exact.
+    held cube): their covers are grids of spheres, the capsules' are exact. ``robot``: whose
+    bodies (the Panda's by default).
     """
     if len(cubes) == 0 or (held is None and not arm) or not any(len(piece) for piece in pieces):
         return [CLEAR] * len(pieces)
     q = np.concatenate([piece for piece in pieces if len(piece)])
     owner = np.concatenate([np.full(len(piece), k) for k, piece in enumerate(pieces)])
     same_piece = owner[1:] == owner[:-1]
-    frames = link_frames(q, finger_width)
-    covers = ([PANDA_COVER] if arm else []) + ([held] if held is not None else [])
+    frames = robot.link_frames(q, finger_width)
+    covers = ([robot.cover] if arm else []) + ([held] if held is not None else [])
     grow = 0.5 * cubes.edge * math.sqrt(3.0) + float(cubes.required.max())
     low, high = cubes.centres.min(axis=0) - grow, cubes.centres.max(axis=0) + grow
     rotations, origins = frames[..., :3, :3], frames[..., :3, 3]  # (n, links, ...)
@@ -246,7 +273,7 @@ def pieces_clearance(
     worst_link = np.full(len(q), -1)
     for cover in covers:
         for link, local, radii, lever in cover.by_link:
-            boxed = cover is held or LINK_NAMES[link].startswith("panda_finger")
+            boxed = cover is held or link in robot.finger_links
             extra = box_margin if boxed else 0.0
             steps = shifts[:, link] + lever * turns[:, link]
             padding = np.zeros(len(q))
@@ -287,7 +314,10 @@ def pieces_clearance(
         at = int(mine[np.argmin(worst[mine])])
         results.append(
             Clearance(
-                float(worst[at]), int(worst_cube[at]), at - int(mine[0]), LINK_NAMES[int(worst_link[at])]
+                float(worst[at]),
+                int(worst_cube[at]),
+                at - int(mine[0]),
+                robot.link_names[int(worst_link[at])],
             )
         )
     return results
@@ -314,11 +344,17 @@ def _join(a: SphereCover, b: SphereCover) -> SphereCover:
     )
 
 
-def held_cube_cover(edge: float, centre_below_tcp: float) -> SphereCover:
-    """A held cube as spheres fixed to the hand: its centre ``centre_below_tcp`` below the tool
-    centre point, on the finger axis (hand frame: z towards the fingertips)."""
+def held_cube_cover(
+    edge: float, centre_below_tcp: float, hand: int = HAND, tcp_in_hand: FloatArray | None = None
+) -> SphereCover:
+    """A held cube as spheres fixed to the body ``hand``: its centre ``centre_below_tcp`` below the
+    tool centre point, on the finger axis (the TCP's z axis, towards the fingertips), faces along
+    the TCP's axes. ``tcp_in_hand``: the TCP's pose in the body's frame (the Panda's hand: its z
+    axis, ``HAND_TCP_D`` along)."""
+    if tcp_in_hand is None:
+        tcp_in_hand = np.eye(4)
+        tcp_in_hand[2, 3] = HAND_TCP_D
     half = 0.5 * edge
-    points, radii = box_spheres(
-        np.array([0.0, 0.0, HAND_TCP_D + centre_below_tcp]), np.full(3, half), cell=edge / 2
-    )
-    return SphereCover(np.full(len(points), HAND), points, radii)
+    points, radii = box_spheres(np.array([0.0, 0.0, centre_below_tcp]), np.full(3, half), cell=edge / 2)
+    points = points @ tcp_in_hand[:3, :3].T + tcp_in_hand[:3, 3]
+    return SphereCover(np.full(len(points), hand), points, radii)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from pickgraph.plugins.motion.limits import Limits
 from pickgraph.proto.motion import MotionRefusal
 
 FloatArray = NDArray[np.float64]
@@ -50,6 +51,8 @@ VELOCITY_LIMITS = np.array([2.175] * 4 + [2.61] * 3)
 ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
 """Franka's documented joint jerk limits, rad/s³."""
+LIMITS = Limits(VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS)
+"""The three as the timing takes them."""
 GRIPPER_MAX_WIDTH = 0.08
 
 LINK_NAMES = (*(f"panda_link{i}" for i in range(8)), "panda_hand", "panda_finger_left", "panda_finger_right")
@@ -255,32 +258,12 @@ def ik_batch(
     rotation-vector errors, the step capped at ``max_step`` and the joints clamped into their limits
     after each step. Starting from the seed keeps the answer on the seed's branch, so a sequence of
     nearby targets gives a continuous joint path. Every row has its own target and seed; returns the
-    solutions and which rows converged.
+    solutions and which rows converged. (``arm.ik_batch`` for the Panda.)
     """
-    q = np.array(seed, dtype=float)
-    target = np.asarray(target, dtype=float)
-    damping = settings.damping**2 * np.eye(6)
-    converged = np.zeros(q.shape[:-1], dtype=bool)
-    for _ in range(settings.max_iterations):
-        tcp, jac = jacobian(q)
-        position_error = target[..., :3, 3] - tcp[..., :3, 3]
-        orientation_error = rotation_error(target[..., :3, :3], tcp[..., :3, :3])
-        converged = (np.linalg.norm(position_error, axis=-1) < settings.position_tolerance) & (
-            np.linalg.norm(orientation_error, axis=-1) < settings.orientation_tolerance
-        )
-        if np.all(converged):
-            break
-        error = np.concatenate([position_error, orientation_error], axis=-1)
-        jjt = jac @ np.swapaxes(jac, -1, -2) + damping
-        step = (np.swapaxes(jac, -1, -2) @ np.linalg.solve(jjt, error[..., None]))[..., 0]
-        norm = np.linalg.norm(step, axis=-1, keepdims=True)
-        step = np.where(
-            converged[..., None], 0.0, step * np.minimum(1.0, settings.max_step / np.maximum(norm, 1e-12))
-        )
-        q = q + step
-        if respect_limits:
-            q = np.clip(q, Q_MIN, Q_MAX)
-    return q, converged
+    from pickgraph.plugins.motion.arm import PANDA
+    from pickgraph.plugins.motion.arm import ik_batch as any_arm
+
+    return any_arm(PANDA, target, seed, settings, respect_limits)
 
 
 def toward_mid_range(q: FloatArray, gain: float, damping: float = DEFAULT_IK.damping) -> FloatArray:
@@ -289,11 +272,10 @@ def toward_mid_range(q: FloatArray, gain: float, damping: float = DEFAULT_IK.dam
 
     The wrist (joint 7) is left alone: a quarter turn of it is chosen separately.
     """
-    _, jac = jacobian(q)
-    pseudo_inverse = jac.T @ np.linalg.inv(jac @ jac.T + damping**2 * np.eye(6))
-    pull = gain * (0.5 * (Q_MIN + Q_MAX) - q)
-    pull[6] = 0.0
-    return (np.eye(7) - pseudo_inverse @ jac) @ pull
+    from pickgraph.plugins.motion.arm import PANDA
+    from pickgraph.plugins.motion.arm import toward_mid_range as any_arm
+
+    return any_arm(PANDA, q, gain, damping)
 
 
 def solve_ik(target: FloatArray, seed: FloatArray, settings: IKSettings = DEFAULT_IK) -> FloatArray:

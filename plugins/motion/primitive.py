@@ -1,27 +1,21 @@
 """Building blocks of the pick-and-place primitive: poses, straight Cartesian lines tracked by IK,
-jerk-limited time parametrisation, sampling and limit checks. Robot data comes from ``kinematics``.
+corners between them rounded for motions that pass through without stopping, the double-S
+(rest-to-rest, jerk-limited) time parametrisation, sampling and limit checks. Robot data comes from
+``kinematics``; TOPP-RA timing is ``timing``'s.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from pickgraph.plugins.motion.kinematics import (
-    ACCELERATION_LIMITS,
-    JERK_LIMITS,
-    Q_MAX,
-    Q_MIN,
-    VELOCITY_LIMITS,
-    FloatArray,
-    IKSettings,
-    MotionError,
-    ik_batch,
-    toward_mid_range,
-)
+from pickgraph.plugins.motion.arm import PANDA, Arm, ik_batch, toward_mid_range
+from pickgraph.plugins.motion.kinematics import FloatArray, IKSettings, MotionError
+from pickgraph.plugins.motion.limits import Limits
 from pickgraph.proto.geometry import quaternion_to_matrix, wrap_quarter_turn
 
 # Tracking a line: consecutive waypoints are close, so a warm start converges in a few iterations.
@@ -82,7 +76,7 @@ def line_waypoints(start: FloatArray, end: FloatArray, yaw_start: float, yaw_end
     return top_down_poses(positions, yaw_start + fractions * (yaw_end - yaw_start))
 
 
-def track_line(q_start: FloatArray, targets: FloatArray) -> FloatArray:
+def track_line(q_start: FloatArray, targets: FloatArray, arm: Arm = PANDA) -> FloatArray:
     """Joint waypoints following ``targets`` (base frame, ``(n, 4, 4)``; ``targets[0]`` is at ``q_start``).
 
     Each waypoint is solved from the previous one, seeded with a linear extrapolation of the last
@@ -91,19 +85,73 @@ def track_line(q_start: FloatArray, targets: FloatArray) -> FloatArray:
     checks them after choosing the wrist angle. Raises ``MotionError`` if a waypoint does not
     converge or the joints jump (a branch switch the line would not survive).
     """
-    path = np.empty((len(targets), 7))
+    path = np.empty((len(targets), len(q_start)))
     path[0] = q_start
     for i in range(1, len(targets)):
         seed = path[i - 1] if i == 1 else 2 * path[i - 1] - path[i - 2]
-        seed = seed + toward_mid_range(seed, POSTURE_GAIN)
+        seed = seed + toward_mid_range(arm, seed, POSTURE_GAIN)
         # Unclamped: a wrist beyond its limit may be undone by a quarter turn, checked afterwards.
-        solution, converged = ik_batch(targets[i], seed, TRACKING_IK, respect_limits=False)
+        solution, converged = ik_batch(arm, targets[i], seed, TRACKING_IK, respect_limits=False)
         if not converged:
             raise MotionError("unreachable", f"the straight line leaves the reachable workspace at step {i}")
         if np.max(np.abs(solution - path[i - 1])) > MAX_JOINT_JUMP:
             raise MotionError("unreachable", "the straight line passes too close to a singularity")
         path[i] = solution
     return path
+
+
+def joint_line(start: FloatArray, end: FloatArray, step: float) -> FloatArray:
+    """Waypoints on the straight joint-space line ``start -> end``, at most ``step`` rad apart (a
+    spline through them stays on the line away from its ends)."""
+    count = max(2, math.ceil(float(np.max(np.abs(np.asarray(end) - np.asarray(start)))) / step) + 1)
+    return np.asarray(start) + np.linspace(0.0, 1.0, count)[:, None] * (np.asarray(end) - np.asarray(start))
+
+
+def _point_along(path: FloatArray, tcp: FloatArray, reach: float) -> tuple[FloatArray, int]:
+    """The joint point on ``path`` (which starts at the corner) where its TCP, ``tcp`` ``(n, 3)``,
+    has come ``reach`` from the corner along the path (linear between waypoints), and the index of
+    the first waypoint beyond it."""
+    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tcp, axis=0), axis=1))])
+    index = int(np.clip(np.searchsorted(travelled, reach, side="right"), 1, len(path) - 1))
+    fraction = (reach - travelled[index - 1]) / max(travelled[index] - travelled[index - 1], 1e-12)
+    return path[index - 1] + min(fraction, 1.0) * (path[index] - path[index - 1]), index
+
+
+BLEND_POINTS = 8
+"""Waypoints inside a rounded corner."""
+
+
+def round_corner(
+    before: FloatArray, after: FloatArray, reach: float, tcp_of: Callable[[FloatArray], FloatArray]
+) -> tuple[FloatArray, int, int]:
+    """``before`` then ``after`` (joint waypoints; ``before[-1]`` is ``after[0]``, the corner) with the
+    corner rounded, so that a C² spline through the result need not stop there.
+
+    The corner is cut from where the TCP is ``reach`` (m, along the path; at most 40% of either
+    side) before it to ``reach`` after it, by a quadratic Bézier in joint space whose control point
+    is the corner: the TCP leaves each line there and stays near the triangle they span (inside the
+    corner, never past it). ``tcp_of`` maps joint positions ``(n, dof)`` to TCP positions ``(n, 3)``.
+    Returns the waypoints and the indices where the rounded corner starts and ends.
+    """
+    tcp_before, tcp_after = tcp_of(before[::-1]), tcp_of(after)
+    length = min(
+        float(np.linalg.norm(np.diff(tcp_before, axis=0), axis=1).sum()),
+        float(np.linalg.norm(np.diff(tcp_after, axis=0), axis=1).sum()),
+    )
+    reach = min(reach, 0.4 * length)
+    start, back = _point_along(before[::-1], tcp_before, reach)
+    end, ahead = _point_along(after, tcp_after, reach)
+    u = np.linspace(0.0, 1.0, BLEND_POINTS + 2)[:, None]
+    corner = (1 - u) ** 2 * start + 2 * u * (1 - u) * after[0] + u**2 * end
+    head, tail = before[: len(before) - back], after[ahead:]
+    # A waypoint much nearer a corner's end than the corner's own points are to each other makes
+    # a short spline interval, where the path's third derivative (a term of the jerk) spikes.
+    near = 0.5 * float(np.linalg.norm(np.diff(corner, axis=0), axis=1).mean())
+    if len(head) > 1 and np.linalg.norm(head[-1] - start) < near:
+        head = head[:-1]
+    if len(tail) > 1 and np.linalg.norm(tail[0] - end) < near:
+        tail = tail[1:]
+    return np.vstack([head, corner, tail]), len(head), len(head) + len(corner) - 1
 
 
 # --- time parametrisation ------------------------------------------------------------------------
@@ -199,11 +247,12 @@ class TimedSegment:
         return self.dwell_time if self.profile is None else self.profile.duration * self.stretch
 
     def evaluate(self, times: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Positions, velocities, accelerations and jerks ``(n, 7)`` at times from the segment's start."""
+        """Positions, velocities, accelerations and jerks ``(n, dof)`` at times from the segment's start."""
         times = np.asarray(times, dtype=float)
         if self.path is None or self.profile is None:
-            zeros = np.zeros((len(times), 7))
-            return np.broadcast_to(self.hold, (len(times), 7)).copy(), zeros, zeros.copy(), zeros.copy()
+            zeros = np.zeros((len(times), len(self.hold)))
+            hold = np.broadcast_to(self.hold, (len(times), len(self.hold))).copy()
+            return hold, zeros, zeros.copy(), zeros.copy()
         local = times / self.stretch
         if self.reverse:
             local = self.profile.duration - local
@@ -217,6 +266,11 @@ class TimedSegment:
         jerks = d3 * (s_d**3)[:, None] + 3 * d2 * (s_d * s_dd)[:, None] + d1 * s_ddd[:, None]
         k = self.stretch
         return self.path(s), velocities / k, accelerations / k**2, jerks / k**3
+
+    @property
+    def spans(self) -> list[tuple[str, float, float]]:
+        """The one named segment this is: ``(name, 0, duration)``."""
+        return [(self.name, 0.0, self.duration)]
 
     def stretched(self, factor: float) -> TimedSegment:
         return replace(self, stretch=self.stretch * factor)
@@ -233,9 +287,11 @@ PROFILE_GRID = 200
 """Points along a path (and in time) where its derivatives are sampled to fit the profile."""
 
 
-def time_parametrize(name: str, waypoints: FloatArray, speed: float, limit_margin: float) -> TimedSegment:
+def time_parametrize(
+    name: str, waypoints: FloatArray, speed: float, limit_margin: float, joint_limits: Limits = PANDA.limits
+) -> TimedSegment:
     """Jerk-limited timing of the joint path through ``waypoints`` under ``limit_margin`` of the
-    Panda's velocity, acceleration and jerk limits, played ``1 / speed`` times slower.
+    velocity, acceleration and jerk limits (the Panda's by default), played ``1 / speed`` times slower.
 
     The double-S's limits in path length are the tightest joint's ``limit / |q'(s)|`` along the
     path; the curvature terms (``q'' ṡ²`` and the like) are then measured on the played profile and
@@ -255,7 +311,7 @@ def time_parametrize(name: str, waypoints: FloatArray, speed: float, limit_margi
     # ``speed`` plays the segment 1/speed times slower: velocity, acceleration and jerk scale by it,
     # its square and its cube.
     scales = limit_margin * np.array([speed, speed**2, speed**3])[:, None]
-    limits = scales * np.stack([VELOCITY_LIMITS, ACCELERATION_LIMITS, JERK_LIMITS])
+    limits = scales * np.stack([joint_limits.velocity, joint_limits.acceleration, joint_limits.jerk])
     slope = np.abs(path(np.linspace(0.0, length, PROFILE_GRID), 1)).max(axis=0)  # (7,)
     bounds = (limits / np.maximum(slope, 1e-9)).min(axis=1) / length  # in σ per second^k
     segment = TimedSegment(name, path, points[-1], length, DoubleS.fit(*bounds))
@@ -304,14 +360,14 @@ class LimitReport:
 
 
 def limit_ratios(
-    velocities: FloatArray, accelerations: FloatArray, jerks: FloatArray
+    velocities: FloatArray, accelerations: FloatArray, jerks: FloatArray, arm: Arm = PANDA
 ) -> tuple[float, float, float]:
     if len(velocities) == 0:
         return 0.0, 0.0, 0.0
     return (
-        float(np.max(np.abs(velocities) / VELOCITY_LIMITS)),
-        float(np.max(np.abs(accelerations) / ACCELERATION_LIMITS)),
-        float(np.max(np.abs(jerks) / JERK_LIMITS)) if len(jerks) else 0.0,
+        float(np.max(np.abs(velocities) / arm.limits.velocity)),
+        float(np.max(np.abs(accelerations) / arm.limits.acceleration)),
+        float(np.max(np.abs(jerks) / arm.limits.jerk)) if len(jerks) else 0.0,
     )
 
 
@@ -322,19 +378,22 @@ def check_samples(
     jerks: FloatArray,
     tcp_z: FloatArray,
     table_z: float,
+    arm: Arm = PANDA,
 ) -> LimitReport:
-    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks)
+    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks, arm)
     return LimitReport(
         velocity_ratio=velocity_ratio,
         acceleration_ratio=acceleration_ratio,
         jerk_ratio=jerk_ratio,
-        position_excess=float(np.max(np.maximum(Q_MIN - positions, positions - Q_MAX))),
+        position_excess=float(np.max(np.maximum(arm.q_min - positions, positions - arm.q_max))),
         min_tcp_z=float(np.min(tcp_z)),
         table_z=table_z,
     )
 
 
-def enforce_limits(segment: TimedSegment, check_rate_hz: float, ceiling: float = 0.995) -> TimedSegment:
+def enforce_limits(
+    segment: TimedSegment, check_rate_hz: float, ceiling: float = 0.995, arm: Arm = PANDA
+) -> TimedSegment:
     """Slow ``segment`` down, if needed, until ``|q̇|``, ``|q̈|`` and ``|q⃛|`` sampled at
     ``check_rate_hz`` stay below ``ceiling`` of the limits: stretching time by ``k`` divides them by
     ``k``, ``k²`` and ``k³``.
@@ -343,6 +402,6 @@ def enforce_limits(segment: TimedSegment, check_rate_hz: float, ceiling: float =
         return segment
     times = np.arange(0.0, segment.duration, 1.0 / check_rate_hz)
     _, velocities, accelerations, jerks = segment.evaluate(np.append(times, segment.duration))
-    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks)
+    velocity_ratio, acceleration_ratio, jerk_ratio = limit_ratios(velocities, accelerations, jerks, arm)
     factor = max(velocity_ratio, math.sqrt(acceleration_ratio), jerk_ratio ** (1 / 3)) / ceiling
     return segment.stretched(factor) if factor > 1.0 else segment

@@ -22,6 +22,12 @@ back to the ray caster of ``pickgraph.plugins.sim.camera``, logs it and says so 
 The first picture of a process costs 10-20 s (SAPIEN computes a lookup table once per process);
 later ones ~0.1-0.2 s at 640x480.
 
+Other robots (``robot``, a shipped ``plugins.motion.urdf`` description such as ``xarm6``): the
+cell loads the description's URDF with SAPIEN's URDF loader (meshes as their convex hulls, mimic
+joints as SAPIEN builds them), drives its arm joints as the Panda's and each gripper joint to the
+angle of the commanded width (a grasp to the width less twice ``URDF_SQUEEZE_M``), and takes the TCP
+from the description; pictures (``render``) need the Panda's hand for the wrist camera.
+
 Faults, seeded by ``fault_seed``: ``knock()`` pushes the top cube of a stack off it; ``drop_next()``
 makes the next ``execute`` open the fingers halfway through the move between grasp and release.
 Measured working values (friction, masses, drive gains) are those of ../shared/notes/sapien.md.
@@ -31,6 +37,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import tempfile
 import warnings
 from collections.abc import Sequence
@@ -72,6 +79,11 @@ ARM_DRIVE = (1e4, 1e3, 1e3)  # stiffness, damping, force limit
 FINGER_DRIVE = (1e3, 1e2, 100.0)
 SQUEEZE_M = 0.01
 """A grasp drives each finger this far past the cube's faces, so that it keeps pressing."""
+URDF_GRIPPER_DRIVE = (200.0, 10.0, 2.0)
+"""Stiffness (N·m/rad), damping and torque limit (N·m) of a URDF gripper's revolute joints."""
+URDF_SQUEEZE_M = 0.002
+"""A URDF gripper's grasp drives each finger this far past the cube's faces: its linkage swings the
+pads down as it closes, so driven as far as the Panda's (``SQUEEZE_M``) they push the cube out."""
 SETTLE_STEPS = 60
 MOVED_M = 0.003
 """A cube that ends farther than this from where it started was moved."""
@@ -146,6 +158,17 @@ def panda_urdf() -> str:
     return f'<robot name="panda">{"".join(links)}{"".join(joints)}</robot>'
 
 
+def _simulated_urdf(text: str, package_dir: str, visuals: bool) -> str:
+    """A URDF as SAPIEN's loader takes it: ``package://`` paths made absolute (under
+    ``package_dir``), without ``transmission`` elements (controller data, which it parses and can
+    choke on: xArm's gripper gives a mechanical reduction of "reduction"), and without ``visual``
+    elements unless ``visuals`` (a scene without a renderer cannot hold them)."""
+    text = re.sub(r"<transmission\b.*?</transmission>", "", text, flags=re.DOTALL)
+    if not visuals:
+        text = re.sub(r"<visual\b.*?</visual>", "", text, flags=re.DOTALL)
+    return text.replace("package://", str(Path(package_dir)) + "/")
+
+
 def _linear(rgb: tuple[int, int, int]) -> list[float]:
     """sRGB 0..255 to linear 0..1 (the renderer's materials are linear)."""
     encoded = np.asarray(rgb, dtype=float) / 255.0
@@ -157,6 +180,21 @@ def _srgb(linear: np.ndarray) -> np.ndarray:
     linear = np.clip(linear, 0.0, 1.0)
     encoded = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
     return np.round(encoded * 255.0).astype(np.uint8)
+
+
+@dataclass
+class _Rig:
+    """The loaded robot as ``execute`` drives it: its arm joints in the planner's order, and for a
+    width the target of each gripper joint; ``tcp_link`` and ``tcp_offset`` place the TCP."""
+
+    arm: list[Any]
+    gripper: list[Any]
+    targets: Any  # (width m, squeeze: bool) -> one target per gripper joint
+    tcp_link: str
+    tcp_offset: np.ndarray
+
+    def open_targets(self) -> list[float]:
+        return list(self.targets(1.0, False))
 
 
 @dataclass
@@ -177,6 +215,8 @@ class SapienCell:
     start_q: tuple[float, ...] = READY_Q
     render: bool = False
     fault_seed: int = 0
+    robot: str = "panda"
+    """``panda`` (built from ``kinematics``), or a ``plugins.motion.urdf`` description's name."""
     renderer: str = field(default="none", init=False)
     """What draws the pictures: ``sapien``, or ``raycast`` (no renderer asked for, or no Vulkan device)."""
     _scene: Any = None
@@ -186,6 +226,7 @@ class SapienCell:
     _markers: list[Any] = field(default_factory=list)
     _cameras: dict[str, Any] = field(default_factory=dict)
     _drop_next: bool = False
+    _rig: Any = None
     _rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
 
     def __post_init__(self) -> None:
@@ -300,25 +341,82 @@ class SapienCell:
         return cameras
 
     def _load_robot(self, scene: Any) -> Any:
+        """The robot, its links without gravity (the drives hold it) and colliding with the cubes
+        and the table but not with each other; ``self._rig`` says how to drive it."""
         loader = scene.create_urdf_loader()
         loader.fix_root_link = True
         loader.collision_is_visual = self.renderer == "sapien"
-        for side in ("left", "right"):
-            loader.set_link_material(f"panda_finger_{side}", FINGER_FRICTION, FINGER_FRICTION, 0.0)
-        with tempfile.TemporaryDirectory() as scratch:
-            path = Path(scratch) / "panda.urdf"
-            path.write_text(panda_urdf())
-            robot = loader.load(str(path))
+        if self.robot == "panda":
+            for side in ("left", "right"):
+                loader.set_link_material(f"panda_finger_{side}", FINGER_FRICTION, FINGER_FRICTION, 0.0)
+            with tempfile.TemporaryDirectory() as scratch:
+                path = Path(scratch) / "panda.urdf"
+                path.write_text(panda_urdf())
+                robot = loader.load(str(path))
+            start_q: Sequence[float] = self.start_q
+            joints = robot.active_joints
+            self._rig = _Rig(
+                joints[:7],
+                joints[7:],
+                lambda width, squeeze: [min(FINGER_TRAVEL, width / 2) - (SQUEEZE_M if squeeze else 0.0)] * 2,
+                "panda_hand",
+                np.array([0.0, 0.0, HAND_TCP_D]),
+            )
+            gripper_gains = FINGER_DRIVE
+        else:
+            from pickgraph.plugins.motion.urdf import ROBOTS, load_arm
+
+            if self.robot not in ROBOTS:
+                raise ValueError(f"unknown robot {self.robot!r}; known: panda, {', '.join(sorted(ROBOTS))}")
+            description, arm = ROBOTS[self.robot], load_arm(self.robot)
+            for finger in description.gripper.fingers:
+                loader.set_link_material(finger, FINGER_FRICTION, FINGER_FRICTION, 0.0)
+            with tempfile.TemporaryDirectory() as scratch:
+                path = Path(scratch) / f"{self.robot}.urdf"
+                text = description.urdf_path().read_text()
+                path.write_text(
+                    _simulated_urdf(text, description.package_dirs()[0], self.renderer == "sapien")
+                )
+                builders, _, _ = loader.parse(str(path))
+                # Each gripper joint gets its own drive to its mimic's angle: SAPIEN's tendons for
+                # mimic joints, stiff on the gripper's light links, shake the whole arm.
+                robot = builders[0].build(build_mimic_joints=False)
+            start_q = description.ready if tuple(self.start_q) == tuple(READY_Q) else self.start_q
+            by_name = {joint.name: joint for joint in robot.active_joints}
+            names = [name for name, _ in description.gripper.joints]
+
+            def targets(width: float, squeeze: bool) -> list[float]:
+                wanted = min(width, arm.gripper_max_width) - (2 * URDF_SQUEEZE_M if squeeze else 0.0)
+                return [position for _, position in arm.gripper_positions(wanted)]
+
+            self._rig = _Rig(
+                [by_name[name] for name in description.arm_joints],
+                [by_name[name] for name in names],
+                targets,
+                description.gripper.tcp_link,
+                np.asarray(description.gripper.tcp_xyz, dtype=float),
+            )
+            gripper_gains = URDF_GRIPPER_DRIVE
+            for joint in robot.active_joints:
+                # The URDF's joint friction and damping are a real arm's, which its controller
+                # overcomes; here they only make the drives lag (1-3 cm at the wrist).
+                joint.set_friction(0.0)
         for link in robot.links:
             link.disable_gravity = True  # the drives hold the arm; gravity would make it sag
             for shape in link.get_collision_shapes():
                 groups = shape.get_collision_groups()
                 shape.set_collision_groups([groups[0], groups[1], groups[2] | 1, ROBOT_COLLISION_ID])
-        start = [*self.start_q, FINGER_TRAVEL, FINGER_TRAVEL]
-        robot.set_qpos(np.array(start))
-        for joint, target in zip(robot.active_joints, start, strict=True):
-            gains = FINGER_DRIVE if "finger" in joint.name else ARM_DRIVE
-            joint.set_drive_properties(*gains)
+        rig = self._rig
+        qpos = np.zeros(robot.dof)
+        index = {joint.name: k for k, joint in enumerate(robot.active_joints)}
+        for joint, target in (
+            *zip(rig.arm, start_q, strict=True),
+            *zip(rig.gripper, rig.open_targets(), strict=True),
+        ):
+            qpos[index[joint.name]] = target
+        robot.set_qpos(qpos)
+        for joint, target in zip(robot.active_joints, qpos, strict=True):
+            joint.set_drive_properties(*(gripper_gains if joint in rig.gripper else ARM_DRIVE))
             joint.set_drive_target(target)
         return robot
 
@@ -342,7 +440,9 @@ class SapienCell:
 
     @property
     def joint_positions(self) -> list[float]:
-        return [float(q) for q in self._robot.get_qpos()[:7]]
+        qpos = self._robot.get_qpos()
+        index = {joint.name: k for k, joint in enumerate(self._robot.active_joints)}
+        return [float(qpos[index[joint.name]]) for joint in self._rig.arm]
 
     def link_pose(self, name: str) -> Pose:
         """The world pose of one of the robot's links (a wrist camera's mount)."""
@@ -351,8 +451,8 @@ class SapienCell:
         return Pose(position=tuple(float(v) for v in pose.p), orientation=tuple(float(v) for v in pose.q))  # type: ignore[arg-type]
 
     def _tcp(self) -> np.ndarray:
-        hand = self.link_pose("panda_hand")
-        return _pose_matrix(hand) @ np.array([0.0, 0.0, HAND_TCP_D, 1.0])
+        hand = self.link_pose(self._rig.tcp_link)
+        return _pose_matrix(hand) @ np.append(self._rig.tcp_offset, 1.0)
 
     def _between_fingers(self) -> _Cube | None:
         """The cube whose centre is within half an edge of the tool centre point (sideways) and an
@@ -368,7 +468,7 @@ class SapienCell:
         return best
 
     def execute(self, trajectory: JointTrajectory) -> ExecutionReport:
-        arm, fingers = self._robot.active_joints[:7], self._robot.active_joints[7:]
+        arm, fingers = self._rig.arm, self._rig.gripper
         start = {cube.id: np.array(cube.actor.pose.p) for cube in self._cubes}
         steps = math.ceil(trajectory.duration / TIMESTEP_S) + SETTLE_STEPS
         # Every step's targets at once: the plan sampled at the physics rate, held at its end.
@@ -378,7 +478,8 @@ class SapienCell:
         q = np.stack([np.interp(t, times, positions[:, k]) for k in range(len(arm))], axis=1)
         qd = np.stack([np.interp(t, times, velocities[:, k]) for k in range(len(arm))], axis=1)
         commands = sorted(trajectory.gripper, key=lambda c: c.t)
-        fingers_at = [command.width / 2 - (SQUEEZE_M if command.force else 0.0) for command in commands]
+        fingers_at = [self._rig.targets(command.width, command.force is not None) for command in commands]
+        opened = self._rig.open_targets()
         command_times = [c.t for c in commands]
         due = np.searchsorted(command_times, t, side="right") - 1  # latest command, or -1
         closes = [c.t for c in commands if c.force is not None]
@@ -397,11 +498,11 @@ class SapienCell:
                 joint.set_drive_target(float(q[step, k]))
                 joint.set_drive_velocity_target(float(qd[step, k]))
             if drop_step is not None and step >= drop_step and step < release_step:
-                for joint in fingers:
-                    joint.set_drive_target(FINGER_TRAVEL)
+                for joint, target in zip(fingers, opened, strict=True):
+                    joint.set_drive_target(target)
             elif due[step] >= 0:
-                for joint in fingers:
-                    joint.set_drive_target(fingers_at[due[step]])
+                for joint, target in zip(fingers, fingers_at[due[step]], strict=True):
+                    joint.set_drive_target(target)
             if step == grasp_step:
                 grasped = self._between_fingers()
             if step == release_step and grasped is not None:
