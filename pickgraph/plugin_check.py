@@ -1296,14 +1296,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_of(pairs: Sequence[str]) -> dict[str, Any]:
-    """``--option KEY=VALUE`` pairs as factory options, parsed as ``serve --perception-option``'s."""
-    from pickgraph.service.commands.serve import _options
-
-    for pair in pairs:
-        key, sep, _ = pair.partition("=")
-        if not sep or not key:
-            raise SetUpError(f"--option wants KEY=VALUE, got {pair!r}")
-    return _options(tuple(pairs))
+    """``--option KEY=VALUE`` pairs as factory options, parsed as every plugin's options are."""
+    try:
+        return registry.parse_options(pairs, "--option")
+    except ValueError as exc:
+        raise SetUpError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:

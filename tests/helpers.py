@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from importlib.metadata import EntryPoint, entry_points
+from pathlib import Path
+
+import pytest
+
 from pickgraph.plugins import registry
 from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import EntityMsg, SceneGraph
@@ -67,3 +72,22 @@ def pick_and_place(cell, pick, place) -> MotionRequest:  # type: ignore[no-untyp
         gripper_width=0.08,
         obstacles=[e.position for e in cell.observe().entities],
     )
+
+
+TEMPLATE_PLUGINS = {
+    "pickgraph.motion": {"gantry": "pickgraph_example_plugins.gantry:GantryPickAndPlace"},
+    "pickgraph.sim": {"gantry": "pickgraph_example_plugins.gantry_cell:GantryCell"},
+    "pickgraph.perception": {"blobs": "pickgraph_example_plugins.blobs:BlobPerception"},
+}
+"""The template distribution's entry points (examples/plugins/pyproject.toml)."""
+
+
+def install_template(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The template distribution's plugins as if installed, beside the real ones."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples" / "plugins"))
+
+    def with_template(group: str) -> list[EntryPoint]:
+        ours = [EntryPoint(name, value, group) for name, value in TEMPLATE_PLUGINS.get(group, {}).items()]
+        return [*entry_points(group=group), *ours]
+
+    monkeypatch.setattr(registry, "entry_points", with_template)

@@ -6,32 +6,16 @@ from __future__ import annotations
 
 import re
 import sys
-from importlib.metadata import EntryPoint, entry_points
-from pathlib import Path
 
 import pytest
 
 from pickgraph import demo
-from pickgraph.plugins import registry
-
-REPO = Path(__file__).resolve().parents[1]
-TEMPLATE = {
-    "pickgraph.motion": {"gantry": "pickgraph_example_plugins.gantry:GantryPickAndPlace"},
-    "pickgraph.sim": {"gantry": "pickgraph_example_plugins.gantry_cell:GantryCell"},
-    "pickgraph.perception": {"blobs": "pickgraph_example_plugins.blobs:BlobPerception"},
-}
+from tests.helpers import install_template
 
 
 @pytest.fixture
 def template(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The template's plugins as if installed."""
-    monkeypatch.syspath_prepend(str(REPO / "examples" / "plugins"))
-
-    def with_template(group: str) -> list[EntryPoint]:
-        ours = [EntryPoint(name, value, group) for name, value in TEMPLATE.get(group, {}).items()]
-        return [*entry_points(group=group), *ours]
-
-    monkeypatch.setattr(registry, "entry_points", with_template)
+    install_template(monkeypatch)
 
 
 @pytest.mark.parametrize("rgbd", [False, True])

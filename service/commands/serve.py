@@ -16,7 +16,6 @@ enforces access control (write one with --init-security DIR) or --insecure-accep
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import signal
@@ -114,19 +113,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _options(pairs: tuple[str, ...]) -> dict[str, Any]:
-    options: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            raise ValueError(f"--perception-option wants KEY=VALUE, got {pair!r}")
-        try:
-            options[key] = json.loads(value)
-        except ValueError:
-            options[key] = value
-    return options
-
-
 T = TypeVar("T")
 
 
@@ -188,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
             store = ModelStore(settings.model_store)
             store.adopt(model)
             model = store.stem("current")  # the last model pushed here, or the one given
-        plugin_options = _options(options.perception_option)
+        plugin_options = registry.parse_options(options.perception_option, "--perception-option")
         if plugin_options and not options.perception:
             raise ValueError("--perception-option needs --perception NAME")
         cell = _named("--cell", options.cell, lambda: load_cell(options.cell) if options.cell else None)
