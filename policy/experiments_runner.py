@@ -33,7 +33,7 @@ from pickgraph.policy.experiments_scenarios import any_scenario
 from pickgraph.policy.features import feature_size
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
-from pickgraph.policy.planner import Planner, _batch, _Pending, _sigmoid
+from pickgraph.policy.planner import Planner, batch_features, sigmoid
 from pickgraph.policy.training import DataConfig, EpochReport, TrainConfig, node_bce, train
 
 Variant = Literal["cascade", "obj_alone", "goal_alone"]
@@ -172,14 +172,14 @@ class SingleGNNPlanner(Planner):
             raise ValueError(f"a single-GNN planner is obj_alone or goal_alone, not {which!r}")
         # The object pass of the cascade runs this GNN; the goal pass below runs it again on the
         # same unmarked features, so both choices come from one GNN's view of the same scene.
-        self._gnn_obj = inference(policy.gnn_obj if which == "obj_alone" else policy.gnn_goal)
+        self.object_gnn = inference(policy.gnn_obj if which == "obj_alone" else policy.gnn_goal)
 
-    def _goal_scores(self, pending: Sequence[_Pending]) -> None:
-        x, mask = _batch([p.features for p in pending], self._width)
-        probs = _sigmoid(self._gnn_obj(x, mask))
-        for k, p in enumerate(pending):
-            p.p_goal = probs[k, p.scene.n_objects : len(p.features)]
-            p.goal = int(p.p_goal.argmax())
+    def goal_probabilities(
+        self, features: Sequence[np.ndarray], n_objects: Sequence[int], chosen: Sequence[int]
+    ) -> list[np.ndarray]:
+        x, mask = batch_features(list(features), self.feature_width)
+        probs = sigmoid(self.object_gnn(x, mask))
+        return [probs[k, n : len(f)] for k, (f, n) in enumerate(zip(features, n_objects, strict=True))]
 
 
 class Store:

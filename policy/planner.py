@@ -127,7 +127,9 @@ class _Pending:
         return Feasibility(self.state.layout, budget=GUARD_SEARCH_BUDGET)
 
 
-def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+def batch_features(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scenes' node features padded into one batch: ``x`` (batch, nodes, width) and ``mask`` (batch,
+    nodes), 1 on each scene's own nodes."""
     size = max(len(a) for a in arrays)
     x = np.zeros((len(arrays), size, width), np.float32)
     mask = np.zeros((len(arrays), size), np.float32)
@@ -137,7 +139,7 @@ def _batch(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.nda
     return x, mask
 
 
-def _sigmoid(logits: np.ndarray) -> np.ndarray:
+def sigmoid(logits: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * logits))  # no overflow for large |logits|
 
 
@@ -199,9 +201,11 @@ class Planner:
         self.table = table or TableArea()
         """The cell's workspace (goals and set-aside spots) and table (objects)."""
         self.n_types = policy.config.n_types
-        self._width = feature_size(self.n_types)
-        self._gnn_obj = inference(policy.gnn_obj)
-        self._gnn_goal = inference(policy.gnn_goal)
+        self.feature_width = feature_size(self.n_types)
+        self.object_gnn = inference(policy.gnn_obj)
+        """GNN_obj's forward pass, ``(x, mask) -> logits`` per node, as the planner runs it."""
+        self.goal_gnn = inference(policy.gnn_goal)
+        """GNN_goal's forward pass, run on the features with the chosen object marked."""
 
     @classmethod
     def load(
@@ -238,15 +242,27 @@ class Planner:
         states = [TaskState.of(s) for s in scenes]
         return self._decide(scenes, states, self.guard if guard is None else guard, avoid)
 
+    def goal_probabilities(
+        self, features: Sequence[np.ndarray], n_objects: Sequence[int], chosen: Sequence[int]
+    ) -> list[np.ndarray]:
+        """For each scene (its node features, its number of objects, the object chosen), the
+        probability of each of its goal nodes: GNN_goal with the chosen object marked as the only
+        reachable one. The hook an ablation replaces (the single-GNN planner of the experiments)."""
+        inputs = [
+            mark_chosen(f, n, obj, self.n_types)
+            for f, n, obj in zip(features, n_objects, chosen, strict=True)
+        ]
+        x, mask = batch_features(inputs, self.feature_width)
+        probs = sigmoid(self.goal_gnn(x, mask))
+        return [probs[k, n : len(f)] for k, (f, n) in enumerate(zip(features, n_objects, strict=True))]
+
     def _goal_scores(self, pending: Sequence[_Pending]) -> None:
-        """Run GNN_goal with each scene's chosen object marked as the only reachable one."""
-        inputs = [mark_chosen(p.features, p.scene.n_objects, p.obj, self.n_types) for p in pending]
-        x, mask = _batch(inputs, self._width)
-        probs = _sigmoid(self._gnn_goal(x, mask))
-        for k, p in enumerate(pending):
-            n_o = p.scene.n_objects
-            p.p_goal = probs[k, n_o : len(p.features)]
-            p.goal = int(p.p_goal.argmax())
+        scores = self.goal_probabilities(
+            [p.features for p in pending], [p.scene.n_objects for p in pending], [p.obj for p in pending]
+        )
+        for p, p_goal in zip(pending, scores, strict=True):
+            p.p_goal = p_goal
+            p.goal = int(p_goal.argmax())
 
     def _decide(
         self,
@@ -275,8 +291,8 @@ class Planner:
             else:
                 pending[k] = p
         if pending:
-            x, mask = _batch([p.features for p in pending.values()], self._width)
-            probs = _sigmoid(self._gnn_obj(x, mask))
+            x, mask = batch_features([p.features for p in pending.values()], self.feature_width)
+            probs = sigmoid(self.object_gnn(x, mask))
             for row, p in enumerate(pending.values()):
                 p.p_obj = probs[row, : p.scene.n_objects]
                 p.obj = int(p.p_obj.argmax())

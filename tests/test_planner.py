@@ -81,7 +81,7 @@ def test_the_numpy_inference_equals_the_torch_network():
     from pickgraph.policy.inference import numpy_sage
 
     planner = Planner.load()
-    x = np.random.default_rng(0).normal(size=(3, 9, planner._width)).astype(np.float32)
+    x = np.random.default_rng(0).normal(size=(3, 9, planner.feature_width)).astype(np.float32)
     mask = np.ones((3, 9), np.float32)
     mask[1, 6:] = 0.0
     mask[2, 1:] = 0.0  # a graph of one node: no neighbour
