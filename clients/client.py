@@ -11,15 +11,24 @@ shared key, where zenoh picks the same instance while it lives (``"shared"``: ac
 When the chosen instance vanishes, times out or refuses with ``overloaded``/``shutting_down``, the
 client retries on another live instance by its own key. A session that has not yet learnt any
 token asks the shared key.
+
+A decision or a perception (they change nothing) that has no answer within the hedge delay — a few
+times this client's median answer time — is sent to one more live instance too, and the first answer
+wins (a "hedged request"): an instance cut off by a partition whose token is still listed costs
+that delay, not the whole timeout. An instance that let a request go unanswered is left out of the
+rotation until its token is declared again or SHUN_S has passed.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import queue
 import random
 import threading
 import time
+from collections import deque
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Literal, TypeVar
@@ -45,6 +54,15 @@ from pickgraph.proto.transport import (
 R = TypeVar("R", bound=BaseModel)
 
 RETRY_ELSEWHERE = frozenset({"overloaded", "shutting_down"})
+HEDGED = frozenset({"decide", "perceive"})
+"""Requests that may be sent to a second instance while the first is silent: they change nothing."""
+HEDGE_FACTOR = 4.0
+HEDGE_MIN_S = 0.15
+"""The hedge delay is HEDGE_FACTOR x this client's median answer time, at least HEDGE_MIN_S: well
+past a busy instance's normal answer, well inside a robot's patience."""
+SHUN_S = 5.0
+"""How long an instance that let a request go unanswered stays out of the rotation, unless its
+liveliness token is declared again first (a healed link brings it back at once)."""
 _NO_REPLY_BACKOFF_S = 0.02
 
 Balance = Literal["round_robin", "least_loaded", "shared"]
@@ -63,6 +81,16 @@ class PickgraphError(ProtocolError, RuntimeError):
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """How one query ended, its reply's body (empty for TIMEOUT and NO_REPLY), and whom it asked
+    (None: the shared key)."""
+
+    outcome: Outcome
+    body: bytes
+    target: str | None
 
 
 class Outcome(Enum):
@@ -107,11 +135,13 @@ class PickgraphClient:
         retries: int = 2,
         wait: float = 2.0,
         balance: Balance = "round_robin",
+        hedge: bool = True,
     ):
         """``instance`` pins every request to one instance (no failover). ``timeout`` bounds one
         attempt, ``retries`` the attempts after a timeout, ``wait`` how long to wait for an instance
-        to appear when none answers. ``balance`` picks the instance of each other request (module
-        docstring). Without ``zenoh_config`` the client is a peer that connects to the embedded
+        to appear when none answers. ``balance`` picks the instance of each other request, ``hedge``
+        lets a decision or perception that waits past the hedge delay go to a second instance too
+        (module docstring). Without ``zenoh_config`` the client is a peer that connects to the embedded
         default (tcp/127.0.0.1:7447) with multicast scouting off."""
         if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
             raise ValueError(f"timeout must be a positive number of seconds, not {timeout!r}")
@@ -123,6 +153,7 @@ class PickgraphClient:
         self.retries = retries
         self.wait = wait
         self.balance = balance
+        self.hedge = hedge
         self._config = self._zenoh_config(mode, connect, listen, zenoh_config)
         self._session: zenoh.Session | None = None
         self._watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
@@ -130,6 +161,8 @@ class PickgraphClient:
         self._live: set[str] = set()
         self._live_lock = threading.Lock()
         self._last_replier: str | None = None
+        self._shared_replier: str | None = None
+        """Who answered the shared key last: where zenoh routes it while that instance lives."""
         self._random = random.Random()
         self._turn = self._random.randrange(1 << 16)
         """Round-robin position; a random start, so that clients started together do not all begin
@@ -138,6 +171,10 @@ class PickgraphClient:
         """instance -> (reported queued + busy, monotonic time after which the report is stale)"""
         self._in_flight: dict[str, int] = {}
         """This client's own requests under way per instance: load its reports do not show yet."""
+        self._latencies: deque[float] = deque(maxlen=64)
+        """This client's recent answer times (s), from which the hedge delay is taken."""
+        self._shunned: dict[str, float] = {}
+        """instance -> monotonic time until which the rotation leaves it out (``_shun``)."""
 
     @staticmethod
     def _zenoh_config(
@@ -203,6 +240,7 @@ class PickgraphClient:
         if name is None:
             return
         with self._live_lock:
+            self._shunned.pop(name, None)  # a token lost or declared again: judge it afresh
             if sample.kind == zenoh.SampleKind.DELETE:
                 self._live.discard(name)
                 self._loads.pop(name, None)
@@ -360,9 +398,15 @@ class PickgraphClient:
     def _choose(self, suspects: set[str]) -> str | None:
         """The next target among the live instances not yet suspected, by the balance policy; None:
         the shared key (policy ``shared`` before any failure; else no live instance known to try)."""
-        if self.balance == "shared" and not suspects:
+        now = time.monotonic()
+        with self._live_lock:
+            shunned = {name for name, until in self._shunned.items() if until > now}
+        # The shared key lets zenoh choose, and zenoh may choose a shunned instance: then ask by name.
+        if self.balance == "shared" and not suspects and not shunned:
             return None
         candidates = [name for name in self.instances() if name not in suspects]
+        trusted = [name for name in candidates if name not in shunned]
+        candidates = trusted or candidates  # all shunned: better a doubtful instance than none
         if not candidates:
             return None
         if self.balance == "round_robin":
@@ -402,30 +446,33 @@ class PickgraphClient:
         while True:
             target = pinned or self._choose(suspects)
             key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
-            outcome, body = self._get(session, key, payload, encoding, target)
-            if outcome is Outcome.OK:
+            hedge = self.hedge and pinned is None and endpoint in HEDGED
+            answer = self._ask(session, endpoint, payload, encoding, target, suspects if hedge else None)
+            if answer.outcome is Outcome.OK:
                 try:
-                    reply = reply_model.model_validate_json(body)
+                    reply = reply_model.model_validate_json(answer.body)
                 except ValidationError as exc:
                     raise PickgraphError(
                         "invalid_request", f"the service's reply does not parse: {exc}"
                     ) from None
-                self._last_replier = getattr(reply, "instance", target)
+                self._last_replier = getattr(reply, "instance", answer.target)
+                if target is None:
+                    self._shared_replier = self._last_replier
                 return reply
-            if outcome is Outcome.REFUSED:
-                error = m.ErrorReply.model_validate_json(body)
+            if answer.outcome is Outcome.REFUSED:
+                error = m.ErrorReply.model_validate_json(answer.body)
                 if error.code not in RETRY_ELSEWHERE or pinned:
                     raise PickgraphError.of(error)
-                suspects.add(error.instance or target or "")
+                suspects.add(error.instance or answer.target or "")
                 if not self._choose(suspects):
                     raise PickgraphError.of(error)
                 continue
-            if outcome is Outcome.TIMEOUT:
+            if answer.outcome is Outcome.TIMEOUT:
                 timeouts += 1
                 if timeouts > self.retries:
                     raise self._too_late(key, timeouts)
             # Timeout or no reply: the target (or whoever answered the shared key last) is suspect.
-            suspect = target or self._last_replier
+            suspect = target or self._shared_replier
             if suspect is not None and suspect not in suspects:
                 suspects.add(suspect)
                 continue
@@ -441,39 +488,121 @@ class PickgraphClient:
             "timeout", f"an instance took {key} but did not answer within {self.timeout} s ({tries})"
         )
 
-    def _get(
-        self, session: zenoh.Session, key: str, payload: bytes, encoding: str, target: str | None = None
-    ) -> tuple[Outcome, bytes]:
-        """One query: how it ended, and the body of its reply (empty for TIMEOUT and NO_REPLY);
-        ``target``, the instance asked, counts it as under way there meanwhile."""
-        if target is None or self.balance != "least_loaded":
-            return self._query(session, key, payload, encoding)
-        with self._live_lock:
-            self._in_flight[target] = self._in_flight.get(target, 0) + 1
+    def _ask(
+        self,
+        session: zenoh.Session,
+        endpoint: str,
+        payload: bytes,
+        encoding: str,
+        target: str | None,
+        suspects: set[str] | None,
+    ) -> _Answer:
+        """One attempt: the query to ``target`` (None: the shared key), and — when ``suspects`` is
+        given and no answer came within the hedge delay — the same query to one more live instance
+        not among them; the first answer or refusal wins. An instance that stayed silent while
+        another answered is shunned (module docstring)."""
+        answers: queue.SimpleQueue[_Answer] = queue.SimpleQueue()
+        cancel = zenoh.CancellationToken()
+        reached = target or self._shared_replier  # whom the first query most likely reached
+        asked = [reached]
+        self._send(session, endpoint, payload, encoding, target, answers, cancel)
+        started = time.monotonic()
+        hedge_at = started + self.hedge_delay() if suspects is not None else math.inf
+        last = _Answer(Outcome.NO_REPLY, b"", target)
+        open_queries = 1
         try:
-            return self._query(session, key, payload, encoding)
+            while open_queries:
+                wait = self.timeout if math.isinf(hedge_at) else max(0.0, hedge_at - time.monotonic())
+                try:
+                    answer = answers.get(timeout=wait)
+                except queue.Empty:
+                    if math.isinf(hedge_at):
+                        break  # zenoh ends every query by its timeout: not reached, kept as a bound
+                    hedge_at = math.inf
+                    assert suspects is not None
+                    other = self._choose(suspects | {name for name in asked if name})
+                    if other is not None and other not in asked:
+                        asked.append(other)
+                        open_queries += 1
+                        self._send(session, endpoint, payload, encoding, other, answers, cancel)
+                    continue
+                if answer.outcome in (Outcome.OK, Outcome.REFUSED):
+                    if answer.outcome is Outcome.OK:
+                        self._latencies.append(time.monotonic() - started)
+                    first_answered = answer.target == target  # else the hedge, asked second
+                    if not first_answered and reached is not None:
+                        self._shun(reached)
+                    return answer
+                open_queries -= 1
+                last = answer
         finally:
-            with self._live_lock:
-                self._in_flight[target] -= 1
+            cancel.cancel()  # the slower query, if any: its instance's reply is not waited for
+        if reached is not None:  # no answer from anyone asked
+            self._shun(reached)
+        return last
 
-    def _query(
-        self, session: zenoh.Session, key: str, payload: bytes, encoding: str
-    ) -> tuple[Outcome, bytes]:
+    def _send(
+        self,
+        session: zenoh.Session,
+        endpoint: str,
+        payload: bytes,
+        encoding: str,
+        target: str | None,
+        answers: queue.SimpleQueue[_Answer],
+        cancel: zenoh.CancellationToken,
+    ) -> None:
+        """Start one query; its first reply (or, at its end without any, NO_REPLY) goes to ``answers``."""
+        key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
+        done = threading.Event()
+        counted = target if self.balance == "least_loaded" else None  # under way there meanwhile
+        if counted is not None:
+            with self._live_lock:
+                self._in_flight[counted] = self._in_flight.get(counted, 0) + 1
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if done.is_set():
+                return
+            done.set()
+            if reply.ok is not None:
+                answers.put(_Answer(Outcome.OK, reply.ok.payload.to_bytes(), target))
+                return
+            assert reply.err is not None  # a reply is either ok or err
+            body = reply.err.payload.to_bytes()
+            # The service refuses with an ErrorReply (JSON); zenoh's own error reply is b"Timeout".
+            outcome = Outcome.REFUSED if body.startswith(b"{") else Outcome.TIMEOUT
+            answers.put(_Answer(outcome, body if outcome is Outcome.REFUSED else b"", target))
+
+        def on_end() -> None:
+            if counted is not None:
+                with self._live_lock:
+                    self._in_flight[counted] -= 1
+            if not done.is_set():
+                done.set()
+                answers.put(_Answer(Outcome.NO_REPLY, b"", target))
+
         # One instance answers and the first reply is the answer: no consolidation, so zenoh hands it
-        # over as it arrives rather than after the query's end (~0.03 ms a request here).
-        for reply in session.get(
+        # over as it arrives rather than after the query's end.
+        session.get(
             key,
+            zenoh.handlers.Callback(on_reply, on_end),
             payload=payload,
             encoding=zenoh.Encoding(encoding),
             attachment=deadline_attachment(self.timeout),  # the service drops work we stopped waiting for
             timeout=self.timeout,
             consolidation=zenoh.ConsolidationMode.NONE,
-        ):
-            if reply.ok is not None:
-                return Outcome.OK, reply.ok.payload.to_bytes()
-            assert reply.err is not None  # a reply is either ok or err
-            body = reply.err.payload.to_bytes()
-            if body.startswith(b"{"):
-                return Outcome.REFUSED, body
-            return Outcome.TIMEOUT, b""  # zenoh's own error reply: b"Timeout"
-        return Outcome.NO_REPLY, b""
+            cancellation_token=cancel,
+        )
+
+    def hedge_delay(self) -> float:
+        """How long an attempt waits for its instance before asking another too: a few times the
+        median of this client's recent answers, within [HEDGE_MIN_S, timeout / 2]."""
+        recent = sorted(self._latencies)
+        typical = recent[len(recent) // 2] if recent else 0.0
+        return min(max(HEDGE_FACTOR * typical, HEDGE_MIN_S), self.timeout / 2)
+
+    def _shun(self, instance: str) -> None:
+        """Leave ``instance`` out of the rotation until its liveliness token is declared again or
+        SHUN_S has passed: it let a request go unanswered while its token was still listed."""
+        with self._live_lock:
+            if instance in self._live:
+                self._shunned[instance] = time.monotonic() + SHUN_S

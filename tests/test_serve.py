@@ -170,9 +170,16 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
     instances = {name: serve_process(*common, "--instance", name) for name in ("alpha", "beta")}
     for process in instances.values():
         process.wait_ready()
-    # The shared key (active/standby): the hung instance is the one it keeps reaching.
+    # The shared key (active/standby): the hung instance is the one it keeps reaching. Not hedged:
+    # the timeout's own failover is what this test is about (hedging: the test below).
     shared = PickgraphClient(
-        fleet=fleet, mode="client", connect=[router], timeout=timeout_s, wait=5.0, balance="shared"
+        fleet=fleet,
+        mode="client",
+        connect=[router],
+        timeout=timeout_s,
+        wait=5.0,
+        balance="shared",
+        hedge=False,
     )
     with shared as client:
         hung = client.decide(example_scene()).instance
@@ -186,8 +193,9 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
         failover = client.decide(example_scene())
         took = time.monotonic() - stopped
         assert failover.instance != hung
-        # one timed-out attempt first (zenoh's timer may fire a millisecond early), then the other instance
-        assert timeout_s - 0.05 <= took < timeout_s + 1.0, f"{took:.3f} s"
+        # one timed-out attempt first, then the other instance (zenoh's query timer was seen to fire
+        # up to 75 ms early on a loaded machine)
+        assert 0.8 * timeout_s <= took < timeout_s + 1.0, f"{took:.3f} s"
 
         while hung in client.instances() and time.monotonic() - stopped < lease_ms / 1e3 + 3:
             time.sleep(0.02)
@@ -195,6 +203,40 @@ def test_hung_instance_costs_one_timeout_then_its_lease(router, serve_process):
         asked = time.monotonic()
         assert client.decide(example_scene()).instance == failover.instance
         assert time.monotonic() - asked < 0.5 * timeout_s  # the shared key: no timeout any more
+
+
+@pytest.mark.parametrize("balance", ["round_robin", "shared"])
+def test_a_hung_instance_costs_a_hedge_delay_once_then_is_shunned(router, serve_process, balance):
+    """SIGSTOP one of two instances (its token stays listed for its 30 s lease): the next request
+    that reaches it is sent to the other instance too after the hedge delay and answered there, well
+    inside the 3 s timeout; the hung instance is then left out, so the requests after it are not
+    hedged at all; SIGCONT and its token's renewal are not needed for any of this."""
+    fleet, timeout_s = unique_fleet(), 3.0
+    common = ("--mode", "client", "--connect", router, "--fleet", fleet, "--lease-ms", "30000")
+    instances = {name: serve_process(*common, "--instance", name) for name in ("alpha", "beta")}
+    for process in instances.values():
+        process.wait_ready()
+    options = {"mode": "client", "connect": [router], "timeout": timeout_s, "wait": 5.0}
+    with PickgraphClient(fleet=fleet, balance=balance, **options) as client:
+        deadline = time.monotonic() + 5
+        while len(client.instances()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        answered = {client.decide(example_scene()).instance for _ in range(6)}
+        assert answered == ({"alpha", "beta"} if balance == "round_robin" else answered) and answered
+        hung = client.decide(example_scene()).instance if balance == "shared" else "alpha"
+        instances[hung].process.send_signal(signal.SIGSTOP)
+        try:
+            took, by = [], set()
+            for _ in range(6):
+                asked = time.monotonic()
+                by.add(client.decide(example_scene()).instance)
+                took.append(time.monotonic() - asked)
+            assert by == {"alpha", "beta"} - {hung}
+            assert hung in client.instances()  # still listed: its lease has not run out
+            # At most one request waited for the hedge (at most timeout / 2), none for a timeout.
+            assert sum(t > client.hedge_delay() for t in took) <= 1 and max(took) < timeout_s / 2 + 0.5, took
+        finally:
+            instances[hung].process.send_signal(signal.SIGCONT)
 
 
 def test_hsv_plugin_serves_the_cli_with_the_shipped_frames(serve_process):

@@ -75,6 +75,14 @@ def add_connection_arguments(parser: argparse.ArgumentParser, *, bare_fleet_list
         "instance while it lives); the others take over when it fails",
     )
     group.add_argument(
+        "--no-hedge",
+        dest="hedge",
+        action="store_false",
+        help="never send a decision or perception to a second instance while the first is silent "
+        "(by default one that has no answer within the hedge delay, a few times the usual answer "
+        "time, is also sent to another live instance, and the first answer wins)",
+    )
+    group.add_argument(
         "--mode", choices=("peer", "client"), help="zenoh mode (default peer; client: through routers)"
     )
     group.add_argument(
@@ -114,6 +122,7 @@ def client_of(args: argparse.Namespace, **overrides: Any):  # -> PickgraphClient
         "zenoh_config": args.zenoh_config,
         "timeout": args.timeout,
         "balance": args.balance,
+        "hedge": args.hedge,
     }
     if args.zenoh_config is not None and not args.zenoh_config.is_file():
         problem = "is a directory" if args.zenoh_config.is_dir() else "no such file"
