@@ -38,9 +38,9 @@ def moves_left(state: TaskState) -> int:
 
 def main() -> None:
     from pickgraph.policy.evaluation import decide_all, move_indices
-    from pickgraph.policy.experiments_scenarios import any_scenario
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
+    from pickgraph.policy.scenarios import scenario
     from pickgraph.policy.training import good_moves_of
 
     parser = argparse.ArgumentParser(
@@ -56,7 +56,7 @@ def main() -> None:
     args = parser.parse_args()
     planner = Planner.load(args.model, guard=False)
     name, _, point = args.scenario.partition(":")
-    chosen = any_scenario(name, planner.n_types).points[int(point or 0)]
+    chosen = scenario(name, planner.n_types).points[int(point or 0)]
     rng = np.random.default_rng(args.seed)
     steps = [s for _ in range(args.runs) for s in demonstrate(chosen.draw(rng), rng)]
     decisions = decide_all(planner, [s.scene for s in steps], guard=False)

@@ -91,7 +91,7 @@ def completion(rule: Rule, tasks: list[Scene], seed: int) -> float:
 
 
 def main() -> None:
-    from pickgraph.policy.experiments_scenarios import any_scenario
+    from pickgraph.policy.scenarios import scenario
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -102,7 +102,7 @@ def main() -> None:
     args = parser.parse_args()
     for spec in args.scenario or ["table1"]:
         name, _, point = spec.partition(":")
-        chosen = any_scenario(name, 8).points[int(point or 0)]
+        chosen = scenario(name, 8).points[int(point or 0)]
         rng = np.random.default_rng(args.seed)
         tasks = [chosen.draw(rng) for _ in range(args.runs)]
         figures = ", ".join(f"{rule} {completion(fn, tasks, args.seed):.3f}" for rule, fn in RULES.items())

@@ -12,7 +12,7 @@ from typing import NoReturn
 COMMANDS = {
     "train": "pickgraph.policy.commands.train",
     "eval": "pickgraph.policy.commands.evaluate",
-    "experiment": "pickgraph.policy.commands.experiment",
+    "experiment": "pickgraph.experiments.command",
     "average": "pickgraph.policy.commands.average",
     "demo": "pickgraph.demo",
     "serve": "pickgraph.service.commands.serve",

@@ -1,8 +1,24 @@
-"""Named test scenarios: the tasks behind the paper's Tables I-III and Fig. 4.
+"""Named test scenarios, the one registry of ``pickgraph eval --scenario`` and ``pickgraph experiment``:
+the tasks behind the paper's Tables I-III and Fig. 4, and test distributions harder than training's.
 
 Test scenes use the whole workspace, the disc that training avoids included, and are completable
 (see ``generator``). A scenario is a list of points (one for Table I, one per type count for
 Table II, one per object count for Fig. 4); each point draws a scene from a seed.
+
+Training draws at most 4 object stacks and 4 goal stacks outside the test disc; the harder
+scenarios (``HARDER``, one point each) move one variable past that at a time (18 objects of 4
+types, completable, as the Table I task):
+
+- ``disc18``: every stack inside the held-out disc of radius 0.1 m at (0.5, 0) that training avoids;
+- ``tall18``: one object stack of all 18 objects and one or two goal stacks (taller than any stack
+  of a 12-object training task);
+- ``wide18``: 6..9 object stacks and 6..9 goal stacks;
+
+and, drawn as an independent generator draws them (object and goal stacks drawn independently and
+kept when completable, ``generator.draw_completable_task``), harder than the built ones:
+
+- ``drawn18``: the Table I task; ``drawn40``: 40 objects of 4 types; ``drawn18x8``: 18 objects of
+  8 types.
 """
 
 from __future__ import annotations
@@ -15,6 +31,7 @@ import numpy as np
 from pickgraph.policy.generator import (
     TaskSpec,
     composition,
+    draw_completable_task,
     sample_task,
     sample_unfiltered_task,
     stack,
@@ -25,7 +42,43 @@ from pickgraph.policy.scene import Entity, Kind, Scene
 TEST = TaskSpec(region="anywhere", objects=(18, 18), types=(4, 4))
 """The Table I task (18 cubes of 4 types anywhere in the workspace): every scenario varies it."""
 
-SCENARIOS = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40")
+Sampler = Callable[[TaskSpec, np.random.Generator], Scene]
+
+HARDER: dict[str, tuple[str, TaskSpec, Sampler]] = {
+    "disc18": (
+        "18 objects, 4 types, all stacks in the held-out disc",
+        replace(TEST, region="disc"),
+        sample_task,
+    ),
+    "tall18": (
+        "18 objects, 4 types, one object stack, 1-2 goal stacks",
+        replace(TEST, object_stacks=(1, 1), goal_stacks=(1, 2)),
+        sample_task,
+    ),
+    "wide18": (
+        "18 objects, 4 types, 6-9 object and 6-9 goal stacks",
+        replace(TEST, object_stacks=(6, 9), goal_stacks=(6, 9)),
+        sample_task,
+    ),
+    "drawn18": (
+        "18 objects, 4 types, drawn independently, kept when completable",
+        TEST,
+        draw_completable_task,
+    ),
+    "drawn40": (
+        "40 objects, 4 types, drawn independently, kept when completable",
+        replace(TEST, objects=(40, 40)),
+        draw_completable_task,
+    ),
+    "drawn18x8": (
+        "18 objects, 8 types, drawn independently, kept when completable",
+        replace(TEST, types=(8, 8)),
+        draw_completable_task,
+    ),
+}
+"""The harder scenarios: name -> (description, task, how it is drawn)."""
+
+SCENARIOS = ("table1", "table2", "fig4", "pyramid6", "stack3x3", "stack40", *HARDER)
 """The names :func:`scenario` knows (``pickgraph eval --scenario`` offers these)."""
 
 
@@ -145,4 +198,13 @@ def scenario(name: str, type_slots: int, edge: float = TEST.edge) -> Scenario:
         return Scenario(
             name, "Table III: one type, 40 objects, object and goal stacks 1-4", "objects", points
         )
+    if name in HARDER:
+        return _harder(name, type_slots, edge)
     raise KeyError(f"unknown scenario {name!r}; scenarios are {', '.join(SCENARIOS)}")
+
+
+def _harder(name: str, type_slots: int, edge: float) -> Scenario:
+    description, spec, sampler = HARDER[name]
+    spec = replace(spec, type_slots=max(type_slots, spec.types[1]), edge=edge)
+    point = Point(description, spec.objects[1], lambda rng: sampler(spec, rng), spec.types[1])
+    return Scenario(name, description, "objects", (point,))

@@ -4,6 +4,7 @@ plots, resumes without redoing anything, and the ablation hooks do what they cla
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -11,10 +12,15 @@ import pytest
 import torch
 
 from pickgraph.cli import main
+from pickgraph.experiments.command import DESCRIPTIONS
+from pickgraph.experiments.configuration import EXPERIMENTS, experiment
+from pickgraph.experiments.paper import PAPER_TABLE2
+from pickgraph.experiments.report import versus
+from pickgraph.experiments.runner import Plan, run_plan
+from pickgraph.experiments.single_gnn import SingleGNNPlanner
+from pickgraph.experiments.specs import ModelSpec
+from pickgraph.experiments.store import Store
 from pickgraph.policy.evaluation import Summary
-from pickgraph.policy.experiments import PAPER_TABLE2, experiment
-from pickgraph.policy.experiments import _versus as versus
-from pickgraph.policy.experiments_runner import ModelSpec, Plan, SingleGNNPlanner, Store, run_plan
 from pickgraph.policy.features import encode, mark_chosen, reachable_column
 from pickgraph.policy.generator import TaskSpec, sample_task
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
@@ -224,3 +230,59 @@ def test_experiment_list_and_help(capsys):
         main(["experiment", "--help"])
     assert exit_info.value.code == 0
     assert "--quick" in capsys.readouterr().out
+
+
+def test_a_model_spec_trains_with_the_training_defaults_but_the_papers_four_types():
+    spec = ModelSpec()
+    paper_types = TrainConfig(policy=PolicyConfig(n_types=spec.types), data=DataConfig(max_types=spec.types))
+    assert spec.train_config() == paper_types
+
+
+COMMITTED = Path(__file__).parent.parent / "docs" / "results" / "experiments"
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_the_definitions_still_spell_the_committed_results_rows(name):
+    """The committed results were made by these definitions: the same rows, models, keys and paper
+    values (shipped models' keys hold their model id, which changes when one is shipped anew)."""
+    committed = json.loads((COMMITTED / name / "results.json").read_text())
+    rows = committed["rows"]
+    exp = experiment(name)
+    assert [row["label"] for row in rows] == [row.label for row in exp.rows]
+    for saved, row in zip(rows, exp.rows, strict=True):
+        assert saved["evaluation"] == {k: v for k, v in asdict(row.eval).items() if k != "model"}
+        assert saved["group"] == row.group
+        assert saved["paper_replay"] == (list(row.paper_replay) if row.paper_replay else None)
+        assert saved["paper_end_of_episode"] == (
+            list(row.paper_end_of_episode) if row.paper_end_of_episode else None
+        )
+        if isinstance(row.eval.model, ModelSpec):
+            assert saved["model_key"] == row.eval.model.key
+            spec = asdict(row.eval.model)  # older results lack the fields added since, at their defaults
+            assert saved["model"] == {field: spec[field] for field in saved["model"]}
+
+
+def test_the_list_describes_every_experiment_in_its_order():
+    assert list(DESCRIPTIONS) == list(EXPERIMENTS)
+
+
+def test_eval_knows_every_scenario_the_experiments_evaluate(capsys):
+    used = {row.eval.scenario for name in EXPERIMENTS for row in experiment(name).rows}
+    with pytest.raises(SystemExit):
+        main(["eval", "--help"])
+    help_text = capsys.readouterr().out
+    for name in used:
+        assert f"  {name}  " in help_text.split("scenarios:")[1]
+    with pytest.raises(SystemExit) as exit_info:
+        main(["eval", "--scenario", "nosuch"])
+    assert exit_info.value.code == 2
+    refused = capsys.readouterr().err
+    assert all(name in refused for name in used)
+
+
+def test_eval_runs_a_harder_scenario_of_the_experiments(tmp_path, capsys):
+    out = tmp_path / "drawn18.json"
+    assert main(["eval", "--scenario", "drawn18", "--runs", "2", "--filtered", "--json", str(out)]) == 0
+    (point,) = json.loads(out.read_text())["drawn18"]["points"]
+    assert point["runs"] == 2 and point["x"] == 18
+    assert "drawn18: 18 objects, 4 types, drawn independently" in capsys.readouterr().out

@@ -10,8 +10,8 @@ import pytest
 
 from pickgraph.policy.checkpoint import DEFAULT_MODEL
 from pickgraph.policy.evaluation import evaluate_point
-from pickgraph.policy.experiments_scenarios import any_scenario
 from pickgraph.policy.planner import Planner
+from pickgraph.policy.scenarios import scenario
 
 
 @pytest.mark.parametrize(
@@ -24,7 +24,7 @@ from pickgraph.policy.planner import Planner
 )
 def test_the_shipped_models_on_independently_drawn_tasks(model, name, replay, end_of_episode):
     planner = Planner.load(DEFAULT_MODEL.with_name(model))
-    point = any_scenario(name, planner.n_types).points[0]
+    point = scenario(name, planner.n_types).points[0]
     rng = np.random.default_rng(2026)
     tasks = [point.draw(rng) for _ in range(20)]
     result = evaluate_point(planner, point.label, point.x, tasks, rng)
@@ -37,7 +37,7 @@ def test_the_relational_and_sequence_models_walk_into_fewer_deadlocks_than_the_d
     """Raw completion (no guard) of the Table I task, the three models on the same 60 tasks. On 300
     (docs/results.md, "What was tried for raw completion"): 0.497 for the default, 0.767 for the
     relational model, and the sequence model's there (the issue's target: 0.8)."""
-    point = any_scenario("table1", 5).points[0]
+    point = scenario("table1", 5).points[0]
     rng = np.random.default_rng(7)
     tasks = [point.draw(rng) for _ in range(60)]
     results = {

@@ -1,14 +1,14 @@
 """Run one of the paper's experiments: train its models, evaluate them, and write its table and plots.
 
-Experiments (--list shows them): table1, table2, fig4, table3, ablations, and beyond (the
-shipped models on harder tasks than the paper's; evaluation only). Each is resumable: a
-model or an evaluation is stored under a key spelled out of its configuration (models in --models,
-evaluations in OUT/evals) and never made twice, so an interrupted run goes on where it stopped and
-fig4 and ablations reuse table1's models. Results go to OUT/NAME/ (OUT/NAME-quick/ with --quick):
-results.json, NAME.md (our values beside the paper's) and the plots. OUT is runs/experiments unless
-given: the committed results are rewritten only with --out docs/results/experiments. Before it
-starts, the command prints an estimate of the time it will take, from a training step it measures
-on this machine.
+Experiments (--list describes them): table1, table2, fig4, table3, ablations, and beyond (the
+shipped models on harder tasks than the paper's; evaluation only). A run can be stopped and
+started again: each trained model (in --models) and each evaluation (in OUT/evals) is kept under
+a name spelled out of its configuration and never made twice, so a second run goes on where the
+first stopped, and fig4 and ablations reuse table1's models. Results go to OUT/NAME/
+(OUT/NAME-quick/ with --quick): results.json, NAME.md (our values beside the paper's) and the
+plots. OUT is runs/experiments unless given: the committed results are rewritten only with
+--out docs/results/experiments. Before it starts, the command prints how long it expects to take,
+from a training step it times on this machine (--plan prints only that).
 
     pickgraph experiment --list
     pickgraph experiment table1 --plan          # what it would train and evaluate, and how long
@@ -22,7 +22,17 @@ import argparse
 import sys
 from pathlib import Path
 
-NAMES = ("table1", "table2", "fig4", "table3", "ablations", "beyond")
+DESCRIPTIONS = {
+    "table1": "27 models: demonstrations {20, 300, 1000} x layers {2, 4, 8} x max objects {4, 8, 12}",
+    "table2": "12 models: 600 and 1000 demonstrations x N = 3..8 types",
+    "fig4": "Table I's three 8-layer, 1000-demonstration models against 4..40 objects",
+    "table3": "one model of 20 single-type tasks on 6-pyramid, 3x3 stacks, 40-block stacking",
+    "ablations": "no reachability, GNN_obj alone, GNN_goal alone, GAT against SAGE",
+    "beyond": "the shipped models on the issue's past-the-paper targets and harder task distributions",
+}
+"""What --list says of each experiment (here, not beside the definitions: the parser is built
+without importing torch); the names are those of ``configuration.EXPERIMENTS``."""
+NAMES = tuple(DESCRIPTIONS)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,10 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.list:
-        from pickgraph.policy.experiments import DESCRIPTIONS
-
-        for name in NAMES:
-            print(f"{name:10s} {DESCRIPTIONS[name]}")
+        for name, description in DESCRIPTIONS.items():
+            print(f"{name:10s} {description}")
         return 0
     if args.name is None:
         print("error: name an experiment (or --list)", file=sys.stderr)
@@ -81,8 +89,10 @@ def run(args: argparse.Namespace) -> int:
         except FlagError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-    from pickgraph.policy.experiments import experiment, output_dir, write_report
-    from pickgraph.policy.experiments_runner import Store, estimate, run_plan
+    from pickgraph.experiments.configuration import experiment, output_dir
+    from pickgraph.experiments.report import write_report
+    from pickgraph.experiments.runner import estimate, run_plan
+    from pickgraph.experiments.store import Store
     from pickgraph.policy.threads import configure_threads
 
     configure_threads(args.threads)

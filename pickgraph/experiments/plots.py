@@ -7,19 +7,28 @@ wrote (None when nothing is finished yet).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
 import numpy as np
 
-matplotlib.use("Agg")  # files only: no display, no GUI toolkit
-import matplotlib.pyplot as plt
-
-from pickgraph.policy.experiments_runner import ModelSpec
+from pickgraph.experiments.specs import ModelSpec
 
 if TYPE_CHECKING:
-    from pickgraph.policy.experiments import Experiment
-    from pickgraph.policy.experiments_runner import Store
+    from matplotlib.figure import Figure
+
+    from pickgraph.experiments.configuration import Experiment
+    from pickgraph.experiments.store import Store
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot drawing to files only, imported when a figure is drawn (not for
+    ``--list`` or ``--plan``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display, no GUI toolkit
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def table1_heatmap(exp: Experiment, store: Store, out: Path) -> Path | None:
@@ -42,7 +51,7 @@ def table1_heatmap(exp: Experiment, store: Store, out: Path) -> Path | None:
             text[i][j] = f"—{paper}"
     if np.isnan(grid).all():
         return None
-    fig, ax = plt.subplots(figsize=(1.1 * len(columns) + 2, 0.9 * len(demos) + 1.6))
+    fig, ax = _pyplot().subplots(figsize=(1.1 * len(columns) + 2, 0.9 * len(demos) + 1.6))
     image = ax.imshow(grid, cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
     for i in range(len(demos)):
         for j in range(len(columns)):
@@ -67,7 +76,7 @@ def fig4_curves(exp: Experiment, store: Store, out: Path) -> Path | None:
             groups.setdefault(row.group, []).append(result)
     if not groups:
         return None
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharex=True, sharey=True)
+    fig, axes = _pyplot().subplots(2, 2, figsize=(11, 7.5), sharex=True, sharey=True)
     for n, (group, results) in enumerate(groups.items()):
         colour = f"C{n}"
         results.sort(key=lambda r: r.x)
@@ -102,7 +111,7 @@ def training_curves(exp: Experiment, store: Store, out: Path) -> Path | None:
     drawn = {key: h for key, h in histories.items() if h}
     if not drawn:
         return None
-    fig, (acc, loss) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (acc, loss) = _pyplot().subplots(1, 2, figsize=(11, 4.2))
     for n, (key, history) in enumerate(drawn.items()):
         epochs = [h["epoch"] for h in history]
         label = labels.get(key, key)
@@ -122,8 +131,8 @@ def training_curves(exp: Experiment, store: Store, out: Path) -> Path | None:
     return _save(fig, out / "training_curves.png")
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
