@@ -1,14 +1,14 @@
 """Run one of the paper's experiments: train its models, evaluate them, and write its table and plots.
 
-Experiments (--list describes them): table1, table2, fig4, table3, ablations, and beyond (the
-shipped models on harder tasks than the paper's; evaluation only). A run can be stopped and
-started again: each trained model (in --models) and each evaluation (in OUT/evals) is kept under
-a name spelled out of its configuration and never made twice, so a second run goes on where the
-first stopped, and fig4 and ablations reuse table1's models. Results go to OUT/NAME/
-(OUT/NAME-quick/ with --quick): results.json, NAME.md (our values beside the paper's) and the
-plots. OUT is runs/experiments unless given: the committed results are rewritten only with
---out docs/results/experiments. Before it starts, the command prints how long it expects to take,
-from a training step it times on this machine (--plan prints only that).
+The experiments (described at the end of --help, and by --list) are table1, table2, fig4,
+table3, ablations, and beyond (the shipped models on harder tasks than the paper's; evaluation
+only). A run can be stopped and started again: each trained model (in --models) and each
+evaluation (in OUT/evals) is kept under a name spelled out of its configuration and never made
+twice, so a second run goes on where the first stopped, and fig4 and ablations reuse table1's
+models. Results go to OUT/NAME/ (OUT/NAME-quick/ with --quick): results.json, NAME.md (our values
+beside the paper's) and the plots. OUT is runs/experiments unless given: the committed results
+are rewritten only with --out docs/results/experiments. Before it starts, the command prints how
+long it expects to take, from a training step it times on this machine (--plan prints only that).
 
     pickgraph experiment --list
     pickgraph experiment table1 --plan          # what it would train and evaluate, and how long
@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--threads", type=int, default=1, metavar="N", help="torch and BLAS threads (default 1)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.epilog = "experiments:\n" + "\n".join(
+        f"  {name:10s} {description}" for name, description in DESCRIPTIONS.items()
+    )
 
 
 def run(args: argparse.Namespace) -> int:
