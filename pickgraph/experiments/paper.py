@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from pickgraph.experiments.specs import Variant
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the values need no torch
+    from pickgraph.experiments.specs import Variant
 
 Paper = tuple[float, float | None]
 """A value of the paper and its standard deviation (None where the paper gives none)."""
