@@ -23,7 +23,7 @@ COMMANDS = {
     "rollout": "pickgraph.clients.commands.rollout",
     "calibrate": "pickgraph.calibrate",
     "hardware": "pickgraph.hardware",
-    "plugin": "pickgraph.plugin_check",
+    "plugin": "pickgraph.plugin_check.command",
     "ros2": "pickgraph.clients.commands.ros2",
     "replay": "pickgraph.clients.commands.replay",
 }

@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
-from pickgraph import cli, plugin_check
-from pickgraph.plugin_check import CheckReport, SetUpError, check_plugin
+from pickgraph import cli
+from pickgraph.plugin_check import CheckReport, SetUpError, check_plugin, runner
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.panda import PandaPickAndPlace
 from pickgraph.plugins.perception.hsv import HsvDepthPerception
@@ -102,7 +102,7 @@ def broken(monkeypatch: pytest.MonkeyPatch) -> None:
         return [*entry_points(group=group), *extra]
 
     monkeypatch.setattr(registry, "entry_points", with_broken)
-    monkeypatch.setattr(plugin_check, "entry_points", with_broken)
+    monkeypatch.setattr(runner, "entry_points", with_broken)
 
 
 def status(report: CheckReport, name: str) -> list[str]:
