@@ -108,7 +108,7 @@ def test_what_the_recording_holds(template, planner, tmp_path):
 def test_an_outline_holds_the_cube_the_camera_draws():
     """``outline`` projects as the ray caster draws: every pixel of the cube lies in its box."""
     from pickgraph.plugins.sim.camera import RayCastCamera
-    from pickgraph.viewing import outline
+    from pickgraph.viewing.drawing import outline
 
     cell = CellDescription.default()
     cube = EntityMsg(id="a", kind="object", type=2, position=(0.6, 0.1, cell.table_z_m + 0.01))

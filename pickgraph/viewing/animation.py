@@ -1,33 +1,9 @@
-"""A picture of every decision: an episode's steps logged for the rerun viewer, or drawn into a GIF.
+"""``StepAnimation`` (``demo --gif FILE.gif``, ``--still FILE.png``): an episode drawn with matplotlib.
 
-``Episode`` calls one ``StepViewer`` (``open_views`` gathers the ones asked for) at every step::
-
-    viewer.frame(step, frame, camera, seen)     # with --rgbd: the fixed camera's picture, the cubes read
-    viewer.scene(step, cubes, goals)            # the cubes as the client knows them, the goals shown once
-    viewer.decision(step, reply)                # the service's move (or done/deadlock) with its scores
-    viewer.trajectory(step, trajectory)         # the planned move's fingertip path
-
-``EpisodeViewer`` (``demo --view FILE.rrd``) logs them to a rerun recording on the timeline
-``step`` (one entry per step; the table is static), under these entity paths:
-
-    world                                   z up (static), the table and the workspace (static)
-    world/cubes                             Boxes3D, coloured by the cell's palette, labelled by id
-    world/goals/open, world/goals/filled    Boxes3D: wireframe where no cube of the goal's type is
-                                            within half an edge, solid and translucent where one is
-    world/scores/objects, world/scores/goals
-                                            Points3D on each node's top, labelled with its score
-    world/decision                          Arrows3D from the object to its target, labelled
-    world/path                              LineStrips3D: the planned fingertip path
-    world/cameras/CAMERA                    Transform3D of the camera (camera-to-world)
-    world/cameras/CAMERA/image              Pinhole + the colour picture (JPEG)
-    world/cameras/CAMERA/image/detections   Boxes2D: the seen cubes projected into the picture
-    decisions                               TextLog: one line per step
-
-``StepAnimation`` (``demo --gif FILE.gif``, ``--still FILE.png``) draws the same content with
-matplotlib, one picture per step: the camera's picture (with --rgbd the one the service read;
+One picture per step: the camera's picture (with --rgbd the one the service read;
 without, the fixed camera ray-cast from the cell's cubes) with the cubes outlined and the move
-drawn, beside a top view of the stacks and goals with the scores. rerun is imported only by
-``EpisodeViewer``, matplotlib and Pillow only by ``StepAnimation``.
+drawn, beside a top view of the stacks and goals with the scores. matplotlib and Pillow are
+imported only here.
 """
 
 from __future__ import annotations
@@ -35,16 +11,23 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Sequence
-from contextlib import AbstractContextManager, ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pickgraph.proto.cell import CellDescription, pose_matrix
-from pickgraph.proto.geometry import quaternion_to_matrix
-from pickgraph.proto.messages import GOAL_ID_PREFIX, CameraInfo, DecideReply, EntityMsg, SceneGraph
+from pickgraph.proto.cell import CellDescription
+from pickgraph.proto.messages import DecideReply, EntityMsg, SceneGraph
+from pickgraph.viewing.drawing import (
+    cube_corners,
+    filled_goals,
+    goal_id,
+    move_label,
+    outline,
+    project,
+    rgb_of,
+)
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -53,264 +36,12 @@ if TYPE_CHECKING:
     from pickgraph.proto.frames import RgbdFrame
     from pickgraph.proto.motion import JointTrajectory
 
-APPLICATION_ID = "pickgraph_demo"
-TIMELINE = "step"
 GIF_WIDTH_PX = 640
 """The drawn step's width; its height follows from the camera's aspect."""
 GIF_COLOURS = 64
 """Colours of each GIF frame (an adaptive palette, no dithering: flat areas compress well)."""
 GIF_STEP_MS = 1200
 """How long each step shows; the last one three times as long."""
-CUT_OFF_M = 1e-3
-"""Points nearer the camera plane than this are not projected (behind the camera)."""
-
-
-class ViewError(ValueError):
-    """A viewer cannot start (rerun missing, an output that cannot be written): one line."""
-
-
-class StepViewer(Protocol):
-    """What an episode shows at every step (``step`` counts from 1; each call may come once per step)."""
-
-    def frame(self, step: int, frame: RgbdFrame, camera: str, seen: SceneGraph) -> None: ...
-
-    def scene(self, step: int, cubes: SceneGraph, goals: SceneGraph) -> None: ...
-
-    def decision(self, step: int, reply: DecideReply) -> None: ...
-
-    def trajectory(self, step: int, trajectory: JointTrajectory) -> None: ...
-
-    def close(self) -> None: ...
-
-
-# --- geometry both viewers share ----------------------------------------------------------------
-
-
-def rgb_of(cell: CellDescription, cube_type: int) -> tuple[int, int, int]:
-    """The palette colour of a type (types past the palette wrap round)."""
-    return cell.palette[cube_type % len(cell.palette)].rgb
-
-
-def goal_id(goal: EntityMsg) -> str:
-    """A goal's id as the service names it in replies and ``goal_scores``."""
-    return goal.id if goal.id.startswith(GOAL_ID_PREFIX) else GOAL_ID_PREFIX + goal.id
-
-
-def filled_goals(cubes: SceneGraph, goals: SceneGraph, edge: float) -> list[bool]:
-    """For each goal, whether a cube of its type lies within half an edge of it (how the episode's
-    end counts a goal filled)."""
-    at = [(np.asarray(c.position), c.type) for c in cubes.entities]
-    return [
-        any(t == g.type and np.linalg.norm(p - np.asarray(g.position)) < edge / 2 for p, t in at)
-        for g in goals.entities
-    ]
-
-
-def cube_corners(cube: EntityMsg, edge: float) -> np.ndarray:
-    """The 8 corners of a cube in the world, [8, 3]."""
-    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
-    rotation = quaternion_to_matrix(cube.orientation)
-    return np.asarray(cube.position) + (signs * edge / 2) @ rotation.T
-
-
-def project(camera: CameraInfo, points: np.ndarray) -> np.ndarray:
-    """Pixel coordinates (u, v) of world ``points`` [N, 3]; NaN for points behind the camera."""
-    world_to_camera = np.linalg.inv(pose_matrix(camera.pose))
-    local = np.asarray(points, dtype=float) @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
-    k = camera.intrinsics
-    z = np.where(local[:, 2] > CUT_OFF_M, local[:, 2], np.nan)
-    return np.stack([k.fx * local[:, 0] / z + k.cx, k.fy * local[:, 1] / z + k.cy], axis=1)
-
-
-def outline(camera: CameraInfo, cube: EntityMsg, edge: float) -> tuple[float, float, float, float] | None:
-    """The box (u0, v0, u1, v1) round a cube's projected corners; None when it is behind the camera."""
-    uv = project(camera, cube_corners(cube, edge))
-    if np.isnan(uv).any():
-        return None
-    (u0, v0), (u1, v1) = uv.min(axis=0), uv.max(axis=0)
-    return float(u0), float(v0), float(u1), float(v1)
-
-
-def move_label(reply: DecideReply) -> str:
-    """One line for a reply: the move, with the network's scores of the pair (a placement) or
-    whose move it was (the guard's), or the status."""
-    if reply.status != "ok" or reply.object is None:
-        return {"done": "done: every goal filled"}.get(reply.status, reply.status)
-    cube = f"{reply.object.id} (type {reply.object.type})"
-    if reply.goal is None:
-        return f"{cube} -> set aside (the guard's move)"
-    scores = (reply.object_scores.get(reply.object.id), reply.goal_scores.get(reply.goal.id))
-    scored = f", scores {scores[0]:.2f} / {scores[1]:.2f}" if None not in scores else ""
-    guard = ", corrected by the guard" if reply.corrected else ""
-    return f"{cube} -> {reply.goal.id}{scored}{guard}"
-
-
-# --- rerun ----------------------------------------------------------------------------------------
-
-
-class EpisodeViewer:
-    """An episode as a rerun recording: saved to ``path`` (an .rrd file, no display needed), or with
-    ``path`` None sent to a rerun viewer spawned for it. A context manager; the file is complete
-    once ``close`` returns."""
-
-    def __init__(self, path: Path | None, cell: CellDescription) -> None:
-        try:
-            import rerun as rr
-        except ImportError as exc:  # the view extra is not installed
-            raise ViewError(f"--view needs rerun-sdk: pip install 'pickgraph[view]' ({exc})") from None
-        self.rr, self.path, self.cell = rr, path, cell
-        self.edge = cell.cube_edge_m
-        self._positions: dict[str, tuple[float, float, float]] = {}  # node id -> position, this step's
-        self.stream = rr.RecordingStream(APPLICATION_ID)
-        if path is None:
-            self.stream.spawn()
-        else:
-            self.stream.save(path)
-        self._static()
-
-    def __enter__(self) -> EpisodeViewer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        self.stream.flush()
-        self.stream.disconnect()  # the file sink writes its footer
-
-    def _at(self, step: int) -> None:
-        self.stream.set_time(TIMELINE, sequence=step)
-
-    def _static(self) -> None:
-        rr, cell = self.rr, self.cell
-        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        (tx0, tx1), (ty0, ty1), z = cell.table_x_m, cell.table_y_m, cell.table_z_m
-        thickness = 0.01
-        self.stream.log(
-            "world/table",
-            rr.Boxes3D(
-                centers=[((tx0 + tx1) / 2, (ty0 + ty1) / 2, z - thickness / 2)],
-                half_sizes=[((tx1 - tx0) / 2, (ty1 - ty0) / 2, thickness / 2)],
-                colors=[(*cell.table_rgb, 255)],
-                fill_mode="solid",
-            ),
-            static=True,
-        )
-        (x0, x1), (y0, y1) = cell.workspace_x_m, cell.workspace_y_m
-        corners = [(x0, y0, z + 1e-4), (x1, y0, z + 1e-4), (x1, y1, z + 1e-4), (x0, y1, z + 1e-4)]
-        self.stream.log(
-            "world/workspace",
-            rr.LineStrips3D([[*corners, corners[0]]], colors=[(255, 255, 255)], radii=[0.001]),
-            static=True,
-        )
-
-    def _boxes(
-        self,
-        cubes: Sequence[EntityMsg],
-        alpha: int,
-        fill: Literal["solid", "majorwireframe"],
-        labels: bool = True,
-    ) -> Any:
-        return self.rr.Boxes3D(
-            centers=[c.position for c in cubes],
-            half_sizes=[(self.edge / 2,) * 3 for _ in cubes],
-            quaternions=[(*c.orientation[1:], c.orientation[0]) for c in cubes],  # rerun: xyzw
-            colors=[(*rgb_of(self.cell, c.type), alpha) for c in cubes],
-            labels=[c.id for c in cubes] if labels else None,
-            fill_mode=fill,
-        )
-
-    def scene(self, step: int, cubes: SceneGraph, goals: SceneGraph) -> None:
-        """The cubes and the goals, each goal drawn filled or open."""
-        self._at(step)
-        filled = filled_goals(cubes, goals, self.edge)
-        full = [g for g, f in zip(goals.entities, filled, strict=True) if f]
-        empty = [g for g, f in zip(goals.entities, filled, strict=True) if not f]
-        self.stream.log("world/cubes", self._boxes(cubes.entities, 255, "solid"))
-        self.stream.log("world/goals/open", self._boxes(empty, 255, "majorwireframe", labels=False))
-        self.stream.log("world/goals/filled", self._boxes(full, 90, "solid", labels=False))
-        self._positions = {c.id: c.position for c in cubes.entities}
-        self._positions |= {goal_id(g): g.position for g in goals.entities}
-
-    def decision(self, step: int, reply: DecideReply) -> None:
-        """The scores on each node's top, the move as an arrow (cleared when there is none), one line
-        of text. Scores are drawn for the nodes of the step's ``scene`` (call it first)."""
-        rr = self.rr
-        self._at(step)
-        positions = self._positions
-        for name, scores in (("objects", reply.object_scores), ("goals", reply.goal_scores)):
-            known = [(i, s) for i, s in scores.items() if i in positions]
-            self.stream.log(
-                f"world/scores/{name}",
-                rr.Points3D(
-                    [np.add(positions[i], (0, 0, self.edge * 0.6)) for i, _ in known],
-                    radii=[self.edge * (0.1 + 0.3 * s) for _, s in known],
-                    labels=[f"{s:.2f}" for _, s in known],
-                    colors=[(255, 255, 255) if name == "objects" else (255, 230, 120) for _ in known],
-                ),
-            )
-        if reply.status == "ok" and reply.object is not None and reply.target is not None:
-            start = np.asarray(reply.object.position)
-            placed = reply.action == "place"
-            self.stream.log(
-                "world/decision",
-                rr.Arrows3D(
-                    origins=[start],
-                    vectors=[np.asarray(reply.target.position) - start],
-                    labels=[move_label(reply)],
-                    colors=[(40, 200, 80) if placed else (255, 150, 30)],
-                    radii=[0.002],
-                ),
-            )
-        else:
-            self.stream.log("world/decision", rr.Clear(recursive=False))
-            self.stream.log("world/path", rr.Clear(recursive=False))
-        level = "WARN" if reply.action == "set_aside" or reply.corrected else "INFO"
-        note = f" [{reply.correction}]" if reply.correction else ""
-        self.stream.log("decisions", rr.TextLog(f"step {step}: {move_label(reply)}{note}", level=level))
-
-    def trajectory(self, step: int, trajectory: JointTrajectory) -> None:
-        """The planned fingertip path."""
-        self._at(step)
-        self.stream.log(
-            "world/path",
-            self.rr.LineStrips3D([trajectory.tcp_positions], colors=[(255, 220, 0)], radii=[0.0015]),
-        )
-
-    def frame(self, step: int, frame: RgbdFrame, camera: str, seen: SceneGraph) -> None:
-        """The camera where it was, its colour picture, and the seen cubes outlined in it."""
-        rr = self.rr
-        self._at(step)
-        base = f"world/cameras/{camera}"
-        pose, k = frame.camera.pose, frame.camera.intrinsics
-        w, x, y, z = pose.orientation
-        self.stream.log(base, rr.Transform3D(translation=pose.position, quaternion=(x, y, z, w)))
-        self.stream.log(
-            f"{base}/image",
-            rr.Pinhole(
-                focal_length=[k.fx, k.fy],
-                principal_point=[k.cx, k.cy],
-                width=frame.width,
-                height=frame.height,
-                camera_xyz=rr.ViewCoordinates.RDF,  # the frames' axes are OpenCV's
-                image_plane_distance=0.1,
-            ),
-            rr.Image(frame.colour).compress(jpeg_quality=90),  # a tenth of the raw bytes
-        )
-        boxes = [(c, outline(frame.camera, c, self.edge)) for c in seen.entities]
-        shown = [(c, b) for c, b in boxes if b is not None]
-        self.stream.log(
-            f"{base}/image/detections",
-            rr.Boxes2D(
-                array=np.array([b for _, b in shown], dtype=float).reshape(-1, 4),
-                array_format=rr.Box2DFormat.XYXY,
-                colors=[rgb_of(self.cell, c.type) for c, _ in shown],
-                labels=[c.id for c, _ in shown],
-            ),
-        )
-
-
-# --- matplotlib: a GIF and a still ----------------------------------------------------------------
 
 
 @dataclass
@@ -606,61 +337,3 @@ def _quantised(picture: PILImage.Image, colours: int) -> PILImage.Image:
     from PIL import Image
 
     return picture.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
-
-
-# --- the episode's set --------------------------------------------------------------------------
-
-
-class Views:
-    """The viewers an episode was asked for, as one ``StepViewer`` (each call goes to every one)."""
-
-    def __init__(self, viewers: Sequence[StepViewer]) -> None:
-        self.viewers = list(viewers)
-
-    def __enter__(self) -> Views:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def frame(self, step: int, frame: RgbdFrame, camera: str, seen: SceneGraph) -> None:
-        for viewer in self.viewers:
-            viewer.frame(step, frame, camera, seen)
-
-    def scene(self, step: int, cubes: SceneGraph, goals: SceneGraph) -> None:
-        for viewer in self.viewers:
-            viewer.scene(step, cubes, goals)
-
-    def decision(self, step: int, reply: DecideReply) -> None:
-        for viewer in self.viewers:
-            viewer.decision(step, reply)
-
-    def trajectory(self, step: int, trajectory: JointTrajectory) -> None:
-        for viewer in self.viewers:
-            viewer.trajectory(step, trajectory)
-
-    def close(self) -> None:
-        with ExitStack() as stack:  # every viewer closed, even when one fails
-            for viewer in self.viewers:
-                stack.callback(viewer.close)
-
-
-def open_views(
-    cell: CellDescription, *, view: Path | None = None, gif: Path | None = None, still: Path | None = None
-) -> AbstractContextManager[Views]:
-    """The viewers for ``--view`` (a rerun .rrd file), ``--gif`` and ``--still``, their outputs
-    checked writable first. Raises ``ViewError``."""
-    from pickgraph.proto.flags import FlagError, writable
-
-    try:
-        for flag, path in (("--view", view), ("--gif", gif), ("--still", still)):
-            if path is not None:
-                writable(path, flag)
-    except FlagError as exc:
-        raise ViewError(str(exc)) from None
-    viewers: list[StepViewer] = []
-    if view is not None:
-        viewers.append(EpisodeViewer(view, cell))
-    if gif is not None or still is not None:
-        viewers.append(StepAnimation(cell, gif=gif, still=still))
-    return Views(viewers)
