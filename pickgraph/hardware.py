@@ -28,12 +28,16 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pickgraph.proto.cell import CellDescription, parse_cell
 from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
+
+if TYPE_CHECKING:
+    from pickgraph.policy.planner import Planner
 
 PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
 """The paper's figures for its hardware runs (30 episodes)."""
@@ -85,76 +89,29 @@ def wrist_cell(edge: float) -> CellDescription:
     return parse_cell(data)
 
 
+class _Refused(Exception):
+    """A run that cannot start or go on (a flag's value, a model or an episode's set-up): the line
+    ``run`` prints after ``error:`` before it exits 2."""
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        settings = HardwareSettings(**values(args, HardwareSettings))
-    except ValidationError as exc:
-        print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
-        return 2
-    if settings.min_objects > settings.max_objects:
-        print(
-            f"error: --min-objects {settings.min_objects} is above --max-objects {settings.max_objects}",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        writable(settings.out, "--out", folder=True)  # before the first episode, not after the last
-    except FlagError as exc:
+        settings = _settings(args)
+        from tqdm import tqdm
+
+        from pickgraph.policy.threads import configure_threads
+
+        configure_threads(1)
+        description = wrist_cell(settings.cube_edge_m)
+        model, planner = _planner(settings, description)
+        logs = _prepare_outputs(settings)
+        rows = []
+        started = time.perf_counter()
+        for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
+            rows.append(_episode(k, settings, description, planner, model, logs))
+    except _Refused as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from tqdm import tqdm
-
-    from pickgraph.demo import DemoSettings, SetUpError, play
-    from pickgraph.policy import checkpoint
-    from pickgraph.policy.planner import Planner
-    from pickgraph.policy.table import table_of
-    from pickgraph.policy.threads import configure_threads
-
-    configure_threads(1)
-    description = wrist_cell(settings.cube_edge_m)
-    model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
-    try:
-        planner = Planner.load(model, table=table_of(description))
-    except checkpoint.ModelFileError as exc:
-        print(f"error: --model {model}: {exc}", file=sys.stderr)
-        return 2
-    logs = settings.out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    if settings.record is not None:
-        try:
-            settings.record.mkdir(parents=True)  # a new folder: no bag of an earlier run is mixed in
-        except OSError as exc:
-            print(f"error: --record {settings.record}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-    rows = []
-    started = time.perf_counter()
-    for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
-        seed = settings.seed * 1000 + k
-        rng = np.random.default_rng(seed)
-        objects = int(rng.integers(settings.min_objects, settings.max_objects + 1))
-        types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
-        options = DemoSettings(
-            objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
-            model=model, record=settings.record / f"episode{k:02d}" if settings.record else None,
-        )  # fmt: skip
-        lines: list[str] = []
-        try:
-            report = play(options, description, planner, say=lines.append, judge=True)
-        except SetUpError as exc:
-            print(f"error: episode {k}: {exc}", file=sys.stderr)
-            return 2
-        (logs / f"episode{k:02d}.txt").write_text("\n".join(lines) + "\n")
-        rows.append(
-            {
-                "episode": k, "seed": seed, "objects": objects, "types": types,
-                "judged": report.judged, "valid": report.valid, "correct": report.correct,
-                "accuracy_replay": report.valid / report.judged if report.judged else None,
-                "strict_accuracy": report.correct / report.judged if report.judged else None,
-                "completed": report.completed, "filled": report.filled, "goals": report.goals,
-                "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
-                "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
-            }
-        )  # fmt: skip
     summary = _summary(rows, time.perf_counter() - started, settings, planner.model_id)
     (settings.out / "results.json").write_text(
         json.dumps({"summary": summary, "episodes": rows}, indent=2) + "\n"
@@ -167,6 +124,83 @@ def run(args: argparse.Namespace) -> int:
         f"written to {settings.out}/hardware.md, {settings.out}/results.json and {settings.out}/logs/"
     )
     return 0
+
+
+def _settings(args: argparse.Namespace) -> HardwareSettings:
+    """The flags as settings, and OUT checked writable before the first episode, not after the last."""
+    try:
+        settings = HardwareSettings(**values(args, HardwareSettings))
+    except ValidationError as exc:
+        raise _Refused(flag_error(exc, {field: flag for flag, field in _FLAGS.items()})) from None
+    if settings.min_objects > settings.max_objects:
+        raise _Refused(f"--min-objects {settings.min_objects} is above --max-objects {settings.max_objects}")
+    try:
+        writable(settings.out, "--out", folder=True)
+    except FlagError as exc:
+        raise _Refused(str(exc)) from None
+    return settings
+
+
+def _planner(settings: HardwareSettings, description: CellDescription) -> tuple[Path, Planner]:
+    """The model file (``--model``, or the shipped ``types5_max12``) and the planner it loads into."""
+    from pickgraph.policy import checkpoint
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
+
+    model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
+    try:
+        return model, Planner.load(model, table=table_of(description))
+    except checkpoint.ModelFileError as exc:
+        raise _Refused(f"--model {model}: {exc}") from None
+
+
+def _prepare_outputs(settings: HardwareSettings) -> Path:
+    """OUT/logs made, and the ``--record`` folder (new: no bag of an earlier run is mixed in)."""
+    logs = settings.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    if settings.record is not None:
+        try:
+            settings.record.mkdir(parents=True)
+        except OSError as exc:
+            raise _Refused(f"--record {settings.record}: {exc.strerror or exc}") from None
+    return logs
+
+
+def _episode(
+    k: int,
+    settings: HardwareSettings,
+    description: CellDescription,
+    planner: Planner,
+    model: Path,
+    logs: Path,
+) -> dict:
+    """Episode ``k``: its draw (seeded by ``settings.seed`` and ``k``), played through the demo loop,
+    its log written to ``logs``; the row of results.json it gives."""
+    from pickgraph.demo import DemoSettings, SetUpError, play
+
+    seed = settings.seed * 1000 + k
+    rng = np.random.default_rng(seed)
+    objects = int(rng.integers(settings.min_objects, settings.max_objects + 1))
+    types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
+    options = DemoSettings(
+        objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
+        model=model, record=settings.record / f"episode{k:02d}" if settings.record else None,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        report = play(options, description, planner, say=lines.append, judge=True)
+    except SetUpError as exc:
+        raise _Refused(f"episode {k}: {exc}") from None
+    (logs / f"episode{k:02d}.txt").write_text("\n".join(lines) + "\n")
+    return {
+        "episode": k, "seed": seed, "objects": objects, "types": types,
+        "judged": report.judged, "valid": report.valid, "correct": report.correct,
+        "accuracy_replay": report.valid / report.judged if report.judged else None,
+        "strict_accuracy": report.correct / report.judged if report.judged else None,
+        "completed": report.completed, "filled": report.filled, "goals": report.goals,
+        "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
+        "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
+    }  # fmt: skip
 
 
 def _summary(rows: list[dict], seconds: float, settings: HardwareSettings, model_id: str) -> dict:
