@@ -667,20 +667,20 @@ def test_adversarial_cube_pixels_stay_within_the_budgets():
 def test_footprints_are_the_same_on_the_grid_and_without_it():
     """The sparse patches are the dense grid's, in the same order; points kilometres apart cost no
     grid as wide as they are."""
-    from pickgraph.plugins.perception import hsv
+    from pickgraph.plugins.perception.hsv import grouping
 
     rng = np.random.default_rng(2)
     for _ in range(60):
         xy = rng.normal(0.5, float(rng.choice([0.01, 0.05, 0.2])), (int(rng.integers(1, 300)), 2))
-        dense = hsv._footprints(xy, CUBE_EDGE_M)
+        dense = grouping.footprints(xy, CUBE_EDGE_M)
         cells = np.floor(xy / (CUBE_EDGE_M / 8)).astype(np.int64)
-        count, of_point = hsv._sparse_patches(cells - cells.min(axis=0) + 1)
+        count, of_point = grouping._sparse_patches(cells - cells.min(axis=0) + 1)
         sparse = [np.flatnonzero(of_point == k) for k in range(1, count)]
         assert len(dense) == len(sparse) and all(
             np.array_equal(a, b) for a, b in zip(dense, sparse, strict=True)
         )
     far = np.concatenate([rng.normal(0.5, 0.01, (200, 2)), rng.uniform(-1e6, 1e6, (200, 2))])
-    peak, groups = _peak_bytes(lambda: hsv._footprints(far, CUBE_EDGE_M))
+    peak, groups = _peak_bytes(lambda: grouping.footprints(far, CUBE_EDGE_M))
     assert sum(len(g) for g in groups) == 400 and peak < 4 << 20
 
 

@@ -15,13 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pickgraph.plugins.perception.hsv import (
-    MIN_TABLE_PIXELS,
-    BackProjection,
-    balanced,
-    table_height,
-    white_balance_gains,
-)
+from pickgraph.plugins.perception.hsv.colour import balanced, white_balance_gains
+from pickgraph.plugins.perception.hsv.depth import MIN_TABLE_PIXELS, BackProjection, table_height
 from pickgraph.proto.cell import CellDescription, CellError, parse_cell
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.geometry import quaternion_to_matrix
