@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import typing
 from collections.abc import Mapping, Sequence
 from importlib.metadata import entry_points
 from typing import Any
@@ -14,14 +13,10 @@ from pickgraph.plugin_check.perception import check_perception
 from pickgraph.plugin_check.report import CheckReport, Rows, SetUpError, Stop
 from pickgraph.plugins import registry
 from pickgraph.proto.cell import CellDescription
-from pickgraph.proto.motion import (
-    FailureCode,
-)
 
 KINDS = ("perception", "motion", "sim")
 DEFAULT_TYPES = 5
 """The shipped model's types: what a plugin is built with unless ``--types`` says otherwise."""
-FAILURE_CODES = frozenset(typing.get_args(FailureCode))
 
 
 def check_plugin(
