@@ -1,15 +1,9 @@
-"""Learn a cell's type palette from one RGB-D picture of known cubes, and write a cell file.
+"""``pickgraph calibrate``: a cell file whose type palette and table colour are measured in one RGB-D
+picture of known cubes (``pickgraph.plugins.perception.calibrate.learn_palette``).
 
-Lay out at least one cube of every type where the camera sees it (not stacked), write down where
-they are as a scene graph (types 0..n-1: positions, and yaws if turned), take one picture, then:
-
-    pickgraph calibrate --colour c.png --depth d.png --camera camera.json --cubes known.json \\
-        --names red,green,blue --out cell.json
-
-Each type's colour and the table's colour are measured under the picture's light; the cell file
-keeps the other fields of ``--cell`` (default: today's world). Give the file to the service and
-the plugins (``pickgraph.proto.cell.load_cell``; plugin factories take ``cell=``); perception
-white-balances later pictures against this table colour.
+The colours are measured under the picture's light; the other fields are those of ``--cell``
+(default: today's world). Perception white-balances later pictures against the table colour
+written here; services and plugins read the file with ``pickgraph.proto.cell.load_cell``.
 """
 
 from __future__ import annotations
@@ -17,6 +11,22 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+HELP = "learn a cell's type palette from one RGB-D picture of known cubes; write a cell file"
+DESCRIPTION = """\
+Learn a cell's cube colours (its type palette) and table colour from one RGB-D picture of
+known cubes, and write a cell file. Lay out at least one cube of every type where the
+camera sees it (not stacked), write down where they are as a scene graph (types 0..n-1:
+positions, and yaws if turned), take one picture, and run this command. The cell file keeps
+the other fields of --cell; give it to serve --cell, and to the plugins.
+
+Main options: --colour, --depth, --camera (the picture), --cubes (the known cubes),
+--names (the types' names, type 0 first), --cell (the cell to start from), --out.
+
+example:
+  pickgraph calibrate --colour c.png --depth d.png --camera camera.json --cubes known.json \\
+      --names red,green,blue --out cell.json
+"""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

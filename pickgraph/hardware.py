@@ -1,24 +1,19 @@
-"""Run the paper's hardware protocol in simulation: closed-loop episodes seen through a wrist camera.
+"""``pickgraph hardware``: the paper's hardware protocol (its Sec. V) run in simulation.
 
-As in the paper's experiments on a Franka Panda (its Sec. V): the model trained on 5 types and at
-most 12 objects (shipped as ``pickgraph/models/types5_max12``), cubes of 2.5 cm, and a camera on the
-robot's wrist only; each episode draws its own number of cubes (3 to 12), of types (1 to 5) and of
-cubes per type, and its own configurations (tasks that placements alone can finish, as the paper's
-were). The goal configuration is shown once, from the wrist camera's survey pose; the cubes then
-stand where the start configuration puts them, drawn apart from the goal (the paper displaced them
-by hand). Each episode is one ``pickgraph demo --rgbd`` loop through the decision service, in the
-``sapien`` physics cell by default.
+The protocol: the model trained on 5 types and at most 12 objects (``types5_max12``), cubes of
+2.5 cm, and a camera on the robot's wrist only (``wrist_cell``). Each episode draws, from
+``seed * 1000 + k``, its number of cubes (``--min-objects``..``--max-objects``), of types (1 to 5)
+and of cubes per type, and its configurations (tasks that placements alone can finish, as the
+paper's were); the goal configuration is shown once, from the wrist camera's survey pose, and the
+cubes then stand where the start configuration puts them, drawn apart from the goal (the paper
+displaced them by hand). Each episode is one ``pickgraph demo --rgbd`` loop (``demo.play``, judged).
 
-Reported, beside the paper's (1.0, 1.0, 30 of 30): accuracy with replay (at each step whose state
-placements alone can finish, is the network's own pair a valid move? A wrong one is replaced by the
-guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without an invalid
-pair), strict accuracy (the pair must also keep the task finishable), and episodes completed with
-nothing knocked (the cell reports every cube that moved without being picked). Results go to
-OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/; OUT is runs/hardware
-unless given (the committed results are rewritten only with --out docs/results/hardware).
-
-    pickgraph hardware                      # 30 episodes (wall time: docs/results.md)
-    pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
+Written: OUT/results.json (a summary and one row per episode), OUT/hardware.md (the metrics beside
+``PAPER``'s) and OUT/logs/episodeNN.txt. Accuracy with replay: at each step whose state placements
+alone can finish, is the network's own pair a valid move (a wrong one is replaced by the guard's,
+as the expert's in the paper); end-of-episode accuracy: episodes without an invalid pair; strict
+accuracy: the pair also keeps the task finishable; completed with nothing knocked: the cell
+reports every cube that moved without being picked.
 """
 
 from __future__ import annotations
@@ -74,6 +69,24 @@ _FLAGS = {
     "--cube-edge": "cube_edge_m", "--min-objects": "min_objects", "--max-objects": "max_objects",
     "--out": "out", "--quiet": "quiet", "--record": "record",
 }  # fmt: skip
+
+
+HELP = "run the paper's hardware protocol in simulation: episodes seen through a wrist camera"
+DESCRIPTION = """\
+Run the paper's hardware protocol in simulation: closed-loop episodes (as pickgraph demo
+--rgbd) with the 5-type model trained on at most 12 objects, 2.5 cm cubes and a camera on
+the robot's wrist only; each episode draws its own number of cubes (3 to 12), of types and
+its configurations. It reports accuracy with replay, end-of-episode accuracy, strict
+accuracy and the episodes completed with nothing knocked, beside the paper's figures, in
+OUT/results.json and OUT/hardware.md, with each episode's log in OUT/logs/.
+
+Main options: --episodes (default 30), --seed, --cell (default sapien), --model,
+--cube-edge, --min-objects/--max-objects, --out (default runs/hardware), --record FOLDER.
+
+examples:
+  pickgraph hardware
+  pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
+"""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

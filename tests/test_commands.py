@@ -15,6 +15,22 @@ def test_every_subcommand_has_help():
         assert name in text and len(text) > 200, name
 
 
+def test_every_command_help_is_written_for_its_user():
+    """Each command's --help is its own text (what it does, an example), not its module's notes."""
+    import importlib
+
+    from pickgraph.cli import COMMANDS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for name, sub_parser in sub.choices.items():
+        text = sub_parser.format_help()
+        assert f"pickgraph {name} " in text.split("example", 1)[-1], name
+        assert "issue" not in text, name
+        doc = (importlib.import_module(COMMANDS[name]).__doc__ or "").strip()
+        assert doc not in text, name
+
+
 def test_eval_reports_both_metrics_and_skips_what_the_model_cannot_do(tmp_path, capsys):
     out = tmp_path / "table2.json"
     assert main(["eval", "--scenario", "table2", "--runs", "3", "--json", str(out)]) == 0

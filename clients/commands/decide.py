@@ -16,6 +16,25 @@ from pathlib import Path
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of, pose_text, run_request
 
+HELP = "ask the planner which cube to pick and in which goal to place it"
+DESCRIPTION = """\
+Ask the planner service which cube to pick and where to place it. Give a scene graph with
+objects and goals (--scene FILE), or the goal configuration (--goal FILE, or
+--goal-colour/--goal-depth/--goal-camera) and the current cubes (--current FILE, or
+--colour/--depth/--camera): pictures are read here and sent to the service's perception.
+
+Main options: --guard/--no-guard, --json (the reply for scripts), --fleet, --instance,
+--connect and --mode client (where the service is), --timeout.
+
+Exit status: 0 a decision (or every goal filled, or no move can finish the task), 1 the
+fleet refused or could not be reached, 2 an input to fix (a file that cannot be used, or a
+scene with no goals).
+
+examples:
+  pickgraph decide --scene scene.json
+  pickgraph decide --goal goal.json --colour c.png --depth d.png --camera camera.json
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     inputs = parser.add_argument_group("inputs")

@@ -23,6 +23,21 @@ DISCOVERY_SETTLE_S = 0.3
 union of a liveliness query and the tokens seen by then."""
 
 
+HELP = "show an instance's model, plugins, load and health, or the whole fleet's"
+DESCRIPTION = """\
+Show one planner instance in full: its model, plugins, request counts, errors and
+latency (--instance NAME, else any live one). With --all, every live instance of the fleet
+with its model, load and health; one that does not answer within --timeout shows as
+"no reply".
+
+Main options: --all, --instance, --fleet, --json, --connect, --timeout.
+
+examples:
+  pickgraph info
+  pickgraph info --all --json
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--all", action="store_true", help="every live instance of the fleet: model, load and health"

@@ -11,6 +11,20 @@ from pathlib import Path
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of, pose_text, run_request
 
+HELP = "turn one RGB-D frame into a scene graph with the service's perception plugin"
+DESCRIPTION = """\
+Send one RGB-D frame (colour image, depth image, camera JSON) to the planner service and
+print the scene graph its perception plugin reads from it. This is how a client memorises
+a goal configuration: perceive it once with --json and give the file as decide --goal.
+
+Main options: --colour, --depth, --camera (the frame), --json (with --scene-only: the scene
+graph alone), --fleet, --instance, --connect, --timeout.
+
+example:
+  pickgraph perceive --colour goal.png --depth goal_depth.png --camera camera.json \\
+      --json --scene-only > goal.json
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--colour", type=Path, required=True, help="colour image")

@@ -19,6 +19,23 @@ from pathlib import Path
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of
 
+HELP = "ask the planner again every decision of a recorded episode; report any that differ"
+DESCRIPTION = """\
+Read an episode bag (rosbag2, MCAP) written by pickgraph demo --record, ask the planner
+again each decision with its recorded request, and compare the answers by what the cell
+would do: status, action, the cube picked, the goal filled, the target pose (to 0.1 mm)
+and whether the guard corrected the network. Scores are not compared; a model other than
+the recorded one is named in the report.
+
+Main options: FILE, --json, --fleet, --instance, --connect.
+
+Exit status: 0 every decision is the same, 1 some differ (or the fleet refused or could
+not be reached), 2 FILE is not an episode bag.
+
+example:
+  pickgraph replay runs/episode
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.clients.ros2.interfaces import DEFAULT_DISTRO, DISTROS

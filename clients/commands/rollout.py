@@ -31,6 +31,24 @@ PROBE_FILE = TypeAdapter(list[SceneGraph])
 """A probe file is a JSON array of scene graphs (see pickgraph.service.probes)."""
 
 
+HELP = "roll a new model out to a fleet, one instance at a time with a canary first; or roll back"
+DESCRIPTION = """\
+Send a new model to each live instance of a fleet in turn (or to those named with --to,
+in that order); each checks it against its card and its current model, swaps it in without
+stopping, and must report it before the next is touched. The first instance is a canary:
+it decides a set of probe scenes before and after the swap, and the roll-out goes on only
+if the new model needs the guard's correction at most --max-worse more often. The first
+failure stops the roll-out. Instances take models only when served with --accept-models.
+
+Main options: --model, --rollback (each instance back to its previous model), --to,
+--probes, --max-worse, --no-canary, --fleet, --connect.
+
+examples:
+  pickgraph rollout --model runs/mine
+  pickgraph rollout --rollback
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--model", type=Path, help="the model (stem, .safetensors or .json)")

@@ -70,6 +70,27 @@ def _milliseconds(text: str) -> float:
     return seconds(text) / 1e3
 
 
+HELP = "bridge a ROS 2 camera and ROS 2 clients to the planner over rmw_zenoh"
+DESCRIPTION = """\
+Run a ROS 2 node (default /pickgraph_bridge) that ROS 2 nodes using rmw_zenoh see and talk
+to, no ROS installation needed here. It pairs a camera's colour image, registered depth
+image and camera info by stamp, and asks the planner: ~/memorise_goal and ~/decide_now
+(std_srvs/Trigger), ~/decide (pickgraph_msgs/Decide on scene graphs); it publishes every
+~/decision and the ~/scene (with markers). It runs until SIGINT/SIGTERM or --duration.
+
+Main options: --colour-topic, --depth-topic, --info-topic (a RealSense driver's by
+default), --camera-pose or --camera-name (the camera's world pose), --decide-on
+frame|request, --ros-connect (rmw_zenoh's router) and --connect (the planner's), --distro.
+Both sides default to port 7447 of this machine: serve the planner on another port, or
+let it join rmw_zenohd with serve --mode client.
+
+Exit status: 0 stopped, 1 the ROS network cannot be joined, 2 a flag to fix.
+
+example:
+  pickgraph ros2 --connect tcp/127.0.0.1:7448 --camera-name fixed
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.clients.ros2 import bridge
     from pickgraph.clients.ros2.interfaces import DEFAULT_DISTRO, DISTROS

@@ -63,6 +63,17 @@ def _joints(text: str) -> list[float]:
     return values
 
 
+HELP = "check an installed perception, motion or sim plugin against pickgraph's contract"
+DESCRIPTION = """\
+Tools for plugin authors. pickgraph plugin check KIND NAME loads an installed plugin as
+pickgraph does and runs it on scenes whose truth it knows, one PASS/FAIL/SKIP row per check
+(pickgraph plugin check --help says what each kind is checked on).
+
+example:
+  pickgraph plugin check motion panda
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     check = actions.add_parser(

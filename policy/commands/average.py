@@ -14,6 +14,20 @@ import argparse
 import sys
 from pathlib import Path
 
+HELP = "average the weights of models fine-tuned from one start into one model"
+DESCRIPTION = """\
+Average the weights of models fine-tuned from the same start (a "model soup", Wortsman et
+al., 2022) and write the mean as a new model: OUT.safetensors and OUT.json. Models
+fine-tuned from one start stay close enough that their mean is a working model, often a
+steadier one than any of them.
+
+Main options: MODELS (the paths of the models, all of one architecture), --out (the new
+model's path stem).
+
+example:
+  pickgraph average --out runs/soup runs/a runs/b runs/c
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(

@@ -88,6 +88,24 @@ _FLAGS = {
 """Flag -> EvalSettings field: defaults and help come from the field."""
 
 
+HELP = "evaluate a model on a test scenario (the paper's Tables I-III and Fig. 4)"
+DESCRIPTION = """\
+Evaluate a model on a named test scenario: per point of the scenario, over --runs test
+tasks, accuracy with replay and at the end of the episode (the paper's metrics), strict
+accuracy (valid moves that keep the task completable) and task completion, for the raw
+network and with the guard. Unless --filtered, each point is also drawn as a user sets
+tasks up, with the guard's completion and set-asides on those draws.
+
+Main options: --scenario (table1, table2, fig4, pyramid6, stack3x3, stack40), --runs,
+--model (default: the shipped model), --json FILE and --plot PNG (written only when given),
+--record (store the results in the card of the --model given).
+
+examples:
+  pickgraph eval --scenario table1 --runs 300
+  pickgraph eval --scenario fig4 --runs 300 --plot fig4.png --json fig4.json
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.policy.scenarios import SCENARIOS
 

@@ -25,6 +25,25 @@ from pathlib import Path
 NAMES = ("table1", "table2", "fig4", "table3", "ablations", "beyond")
 
 
+HELP = "run one of the paper's experiments: train its models, evaluate them, write its table"
+DESCRIPTION = """\
+Run one of the paper's experiments end to end: train the models it needs, evaluate them,
+and write results.json, NAME.md (our values beside the paper's) and the plots to OUT/NAME/.
+A run is resumable: each model and evaluation is kept under a key made of its
+configuration and never made twice, so an interrupted run goes on where it stopped. Before
+it starts, it prints an estimate of the time it will take on this machine.
+
+Main options: NAME (--list shows them), --plan (what it would do, and how long), --quick
+(tiny sizes, seconds), --out (default runs/experiments), --models (where models are kept),
+--no-train (evaluate only the models already there).
+
+examples:
+  pickgraph experiment --list
+  pickgraph experiment table1 --plan
+  pickgraph experiment fig4 --quick --out /tmp/exp
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "name", nargs="?", choices=NAMES, metavar="NAME", help="the experiment: " + ", ".join(NAMES)

@@ -26,6 +26,22 @@ FIELD_FLAGS = {
 fields name in their messages (the configs' errors name fields, the user typed flags)."""
 
 
+HELP = "train the two-GNN policy on synthetic demonstrations and write a model"
+DESCRIPTION = """\
+Train the two-GNN policy (which cube to pick, in which goal to place it) on synthetic
+demonstrations, and write the model as OUT.safetensors (weights) and OUT.json (its card).
+The best epoch so far is written as training goes: an interrupted run keeps its best model.
+
+Main options: --out (the model's path stem), --types, --demos, --max-objects (the task
+sizes it learns from), --layers and --hidden (the networks' size), --epochs, --seed.
+The defaults make the shipped default model.
+
+examples:
+  pickgraph train --out runs/mine
+  pickgraph train --out runs/small --demos 300 --layers 4 --max-objects 8
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.policy.network import PolicyConfig
     from pickgraph.policy.training import DataConfig, TrainConfig

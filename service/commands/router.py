@@ -41,6 +41,23 @@ ENDPOINT_TYPES = {"listen": listen_endpoint, "connect": connect_endpoint}
 """Endpoints are checked as they are parsed (PROTOCOL/HOST:PORT), before zenoh sees them."""
 
 
+HELP = "run a zenoh router, the fleet's meeting point for instances and clients"
+DESCRIPTION = """\
+Run a zenoh router: planner instances (serve --mode client) and clients (--mode client)
+connect to it, so that no instance has to be the entry point. Two routers that connect to
+each other are a redundant pair: either one, or any instance, can stop and new clients
+still reach every live instance. Multicast scouting is off unless a --zenoh-config file
+says otherwise. SIGTERM or SIGINT stops it.
+
+Main options: --listen (default tcp/127.0.0.1:7447), --connect (the other router of a
+pair), --zenoh-config FILE, --lease-ms.
+
+examples:
+  pickgraph router --listen tcp/0.0.0.0:7447
+  pickgraph router --listen tcp/0.0.0.0:7448 --connect tcp/10.0.0.1:7447
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     for flag, field in _FLAGS.items():
         extra = {"type": ENDPOINT_TYPES[field]} if field in ENDPOINT_TYPES else {}

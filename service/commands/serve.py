@@ -75,6 +75,27 @@ _FLAGS = {
 """Flag -> ServiceSettings field, by help group: defaults and help come from the field."""
 
 
+HELP = "serve the planner over zenoh: decide, perceive, info, metrics and model roll-out"
+DESCRIPTION = """\
+Serve the planner over zenoh as one instance of a fleet: it answers decide and perceive
+requests, reports its info and metrics, and with --accept-models takes new models
+(pickgraph rollout). By default it listens on tcp/127.0.0.1:7447 in peer mode with
+multicast scouting off, so clients on this machine reach it directly. SIGTERM or SIGINT
+stops it within 2 s.
+
+Main options: --model, --no-guard, --perception NAME (for RGB-D requests), --cell FILE;
+--listen/--connect, --mode client (through routers), --zenoh-config FILE (TLS,
+authentication, access control), --init-security DIR (writes them); --metrics-port N
+(Prometheus); --accept-models and --model-store DIR. On a listener other than loopback,
+--accept-models needs access control in the zenoh config, or --insecure-accept-models.
+
+examples:
+  pickgraph serve
+  pickgraph serve --perception hsv --listen tcp/127.0.0.1:7448
+  pickgraph serve --mode client --connect tcp/10.0.0.2:7447
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     groups = {name: parser.add_argument_group(name) for name in _FLAGS}
     metavars = {"listen": "ENDPOINT", "connect": "ENDPOINT", "zenoh_config": "FILE", "model_store": "DIR"}
