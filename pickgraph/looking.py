@@ -344,9 +344,8 @@ def survey_pose(cell: CellDescription, camera: str) -> Pose:
     """The pose of a wrist camera's link from which the camera looks down at the centre of the
     workspace from 0.5 m above the table and 0.25 m towards the robot (63° below the horizon), so
     that stacks show their sides: the 0.4 x 0.4 m workspace fits a 640 x 480 picture of the default
-    wrist camera (67° across), and the Panda reaches the pose (0.45 m from its shoulder). Of 40
-    goal configurations of 3-12 cubes of 2.5 cm, it read all 40 from this picture alone; from
-    0.55 m above, 0.12 m back, it needed 6 more pictures (tests/test_closed_loop.py checks 4)."""
+    wrist camera (67° across), and the Panda reaches the pose (0.45 m from its shoulder). How
+    it reads goal configurations: docs/results.md, "Top-layer notes moved from docstrings (issue 23)"."""
     spec = cell.camera(camera)
     if spec.mount_pose is None:
         raise ValueError(f"camera {camera!r} is not a wrist camera")

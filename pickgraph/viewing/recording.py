@@ -187,7 +187,7 @@ class EpisodeViewer:
                 camera_xyz=rr.ViewCoordinates.RDF,  # the frames' axes are OpenCV's
                 image_plane_distance=0.1,
             ),
-            rr.Image(frame.colour).compress(jpeg_quality=90),  # a tenth of the raw bytes
+            rr.Image(frame.colour).compress(jpeg_quality=90),  # far fewer bytes than raw
         )
         boxes = [(c, outline(frame.camera, c, self.edge)) for c in seen.entities]
         shown = [(c, b) for c, b in boxes if b is not None]

@@ -21,6 +21,6 @@ def fullest_bin(bins: np.ndarray) -> tuple[float, int]:
 
 
 def median_of_histogram(histogram: np.ndarray) -> float:
-    """The median of uint8 values from their histogram (cv2.calcHist: a tenth of np.median's time)."""
+    """The median of uint8 values from their histogram (cv2.calcHist: faster than np.median)."""
     cumulative = np.cumsum(histogram.ravel())
     return float(np.searchsorted(cumulative, cumulative[-1] / 2.0))

@@ -127,8 +127,8 @@ def merge_pieces(
     groups: list[np.ndarray], xy: np.ndarray, edge: float, budget: Budget | None = None
 ) -> list[np.ndarray]:
     """Groups whose points fit together in one cube's footprint (1.15 edges along its axes) are
-    pieces of one cube: a stack in front hid what joined them. Without this a side face split by
-    an occluder became two cubes, the second 12-18 mm behind the first.
+    pieces of one cube: a stack in front hid what joined them (else a side face split by an
+    occluder would be two cubes).
 
     Pairs are tried largest groups first, in order (the first pair that fits is merged, then the
     pairs are tried again); only pairs whose bounding boxes lie within a footprint's diagonal of

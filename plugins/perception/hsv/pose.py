@@ -73,8 +73,8 @@ _FINE_STEPS_DEG = np.arange(-4.0, 5.0, 1.0)
 
 
 MAX_YAW_POINTS = 400
-"""``side_yaw`` looks at this many points of a group at most (evenly spread): the 1 mm histograms
-of 400 points find the same yaw as of all, and a tall side face has thousands."""
+"""``side_yaw`` looks at this many points of a group at most (evenly spread; a tall side face has
+thousands)."""
 
 
 def _packing(points: np.ndarray, turns: np.ndarray, step: float) -> np.ndarray:
@@ -94,7 +94,7 @@ def side_yaw(xy: np.ndarray, edge: float) -> float:
     perpendicular lines, which collapse to single values along the cube's own axes. The yaw (modulo
     a quarter turn, in 1° steps) is the one that packs the points into the fewest bins of a
     twentieth of an edge: found on a 5° grid, then refined in 1° steps around the best (27 turns
-    tried instead of 90; the benchmark's yaw errors stay the same)."""
+    tried instead of 90)."""
     if len(xy) < 5:
         return 0.0
     points = xy[:: max(1, len(xy) // MAX_YAW_POINTS)] - xy.mean(axis=0)
@@ -110,7 +110,7 @@ def _line_yaw(xy: np.ndarray, yaw: float, step: float) -> float:
     fullest bin are one face; the direction of its points' principal axis, modulo a quarter turn,
     is the yaw. The faces' estimates are averaged on the quarter-turn circle, weighted by their
     points. The histogram alone is blind to a few degrees (a 2 cm face turned by 4° still fills
-    only two 1 mm bins), which left yaw errors up to 5° under a camera looking down steeply."""
+    only two 1 mm bins)."""
     along = xy @ cube_axes(yaw)
     total = 0j
     for k in range(2):
