@@ -1,24 +1,19 @@
-"""Run the paper's hardware protocol in simulation: closed-loop episodes seen through a wrist camera.
+"""``pickgraph hardware``: the paper's hardware protocol (its Sec. V) run in simulation.
 
-As in the paper's experiments on a Franka Panda (its Sec. V): the model trained on 5 types and at
-most 12 objects (shipped as ``pickgraph/models/types5_max12``), cubes of 2.5 cm, and a camera on the
-robot's wrist only; each episode draws its own number of cubes (3 to 12), of types (1 to 5) and of
-cubes per type, and its own configurations (tasks that placements alone can finish, as the paper's
-were). The goal configuration is shown once, from the wrist camera's survey pose; the cubes then
-stand where the start configuration puts them, drawn apart from the goal (the paper displaced them
-by hand). Each episode is one ``pickgraph demo --rgbd`` loop through the decision service, in the
-``sapien`` physics cell by default.
+The protocol: the model trained on 5 types and at most 12 objects (``types5_max12``), cubes of
+2.5 cm, and a camera on the robot's wrist only (``wrist_cell``). Each episode draws, from
+``seed * 1000 + k``, its number of cubes (``--min-objects``..``--max-objects``), of types (1 to 5)
+and of cubes per type, and its configurations (tasks that placements alone can finish, as the
+paper's were); the goal configuration is shown once, from the wrist camera's survey pose, and the
+cubes then stand where the start configuration puts them, drawn apart from the goal (the paper
+displaced them by hand). Each episode is one ``pickgraph demo --rgbd`` loop (``demo.play``, judged).
 
-Reported, beside the paper's (1.0, 1.0, 30 of 30): accuracy with replay (at each step whose state
-placements alone can finish, is the network's own pair a valid move? A wrong one is replaced by the
-guard's move, as the expert's in the paper), end-of-episode accuracy (episodes without an invalid
-pair), strict accuracy (the pair must also keep the task finishable), and episodes completed with
-nothing knocked (the cell reports every cube that moved without being picked). Results go to
-OUT/results.json and OUT/hardware.md, and each episode's log to OUT/logs/; OUT is runs/hardware
-unless given (the committed results are rewritten only with --out docs/results/hardware).
-
-    pickgraph hardware                      # 30 episodes (wall time: docs/results.md)
-    pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
+Written: OUT/results.json (a summary and one row per episode), OUT/hardware.md (the metrics beside
+``PAPER``'s) and OUT/logs/episodeNN.txt. Accuracy with replay: at each step whose state placements
+alone can finish, is the network's own pair a valid move (a wrong one is replaced by the guard's,
+as the expert's in the paper); end-of-episode accuracy: episodes without an invalid pair; strict
+accuracy: the pair also keeps the task finishable; completed with nothing knocked: the cell
+reports every cube that moved without being picked.
 """
 
 from __future__ import annotations
@@ -28,12 +23,16 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from pickgraph.proto.cell import CellDescription, parse_cell
 from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
+
+if TYPE_CHECKING:
+    from pickgraph.policy.planner import Planner
 
 PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
 """The paper's figures for its hardware runs (30 episodes)."""
@@ -72,6 +71,24 @@ _FLAGS = {
 }  # fmt: skip
 
 
+HELP = "run the paper's hardware protocol in simulation: episodes seen through a wrist camera"
+DESCRIPTION = """\
+Run the paper's hardware protocol in simulation: closed-loop episodes (as pickgraph demo
+--rgbd) with the 5-type model trained on at most 12 objects, 2.5 cm cubes and a camera on
+the robot's wrist only; each episode draws its own number of cubes (3 to 12), of types and
+its configurations. It reports accuracy with replay, end-of-episode accuracy, strict
+accuracy and the episodes completed with nothing knocked, beside the paper's figures, in
+OUT/results.json and OUT/hardware.md, with each episode's log in OUT/logs/.
+
+Main options: --episodes (default 30), --seed, --cell (default sapien), --model,
+--cube-edge, --min-objects/--max-objects, --out (default runs/hardware), --record FOLDER.
+
+examples:
+  pickgraph hardware
+  pickgraph hardware --episodes 3 --cell kinematic --out /tmp/hw
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     for flag, field in _FLAGS.items():
         add_flag(parser, flag, HardwareSettings, field)
@@ -85,76 +102,29 @@ def wrist_cell(edge: float) -> CellDescription:
     return parse_cell(data)
 
 
+class _Refused(Exception):
+    """A run that cannot start or go on (a flag's value, a model or an episode's set-up): the line
+    ``run`` prints after ``error:`` before it exits 2."""
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        settings = HardwareSettings(**values(args, HardwareSettings))
-    except ValidationError as exc:
-        print(f"error: {flag_error(exc, {field: flag for flag, field in _FLAGS.items()})}", file=sys.stderr)
-        return 2
-    if settings.min_objects > settings.max_objects:
-        print(
-            f"error: --min-objects {settings.min_objects} is above --max-objects {settings.max_objects}",
-            file=sys.stderr,
-        )
-        return 2
-    try:
-        writable(settings.out, "--out", folder=True)  # before the first episode, not after the last
-    except FlagError as exc:
+        settings = _settings(args)
+        from tqdm import tqdm
+
+        from pickgraph.policy.threads import configure_threads
+
+        configure_threads(1)
+        description = wrist_cell(settings.cube_edge_m)
+        model, planner = _planner(settings, description)
+        logs = _prepare_outputs(settings)
+        rows = []
+        started = time.perf_counter()
+        for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
+            rows.append(_episode(k, settings, description, planner, model, logs))
+    except _Refused as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from tqdm import tqdm
-
-    from pickgraph.demo import DemoSettings, SetUpError, play
-    from pickgraph.policy import checkpoint
-    from pickgraph.policy.planner import Planner
-    from pickgraph.policy.table import table_of
-    from pickgraph.policy.threads import configure_threads
-
-    configure_threads(1)
-    description = wrist_cell(settings.cube_edge_m)
-    model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
-    try:
-        planner = Planner.load(model, table=table_of(description))
-    except checkpoint.ModelFileError as exc:
-        print(f"error: --model {model}: {exc}", file=sys.stderr)
-        return 2
-    logs = settings.out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    if settings.record is not None:
-        try:
-            settings.record.mkdir(parents=True)  # a new folder: no bag of an earlier run is mixed in
-        except OSError as exc:
-            print(f"error: --record {settings.record}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-    rows = []
-    started = time.perf_counter()
-    for k in tqdm(range(settings.episodes), desc="episodes", unit="ep", disable=settings.quiet):
-        seed = settings.seed * 1000 + k
-        rng = np.random.default_rng(seed)
-        objects = int(rng.integers(settings.min_objects, settings.max_objects + 1))
-        types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
-        options = DemoSettings(
-            objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
-            model=model, record=settings.record / f"episode{k:02d}" if settings.record else None,
-        )  # fmt: skip
-        lines: list[str] = []
-        try:
-            report = play(options, description, planner, say=lines.append, judge=True)
-        except SetUpError as exc:
-            print(f"error: episode {k}: {exc}", file=sys.stderr)
-            return 2
-        (logs / f"episode{k:02d}.txt").write_text("\n".join(lines) + "\n")
-        rows.append(
-            {
-                "episode": k, "seed": seed, "objects": objects, "types": types,
-                "judged": report.judged, "valid": report.valid, "correct": report.correct,
-                "accuracy_replay": report.valid / report.judged if report.judged else None,
-                "strict_accuracy": report.correct / report.judged if report.judged else None,
-                "completed": report.completed, "filled": report.filled, "goals": report.goals,
-                "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
-                "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
-            }
-        )  # fmt: skip
     summary = _summary(rows, time.perf_counter() - started, settings, planner.model_id)
     (settings.out / "results.json").write_text(
         json.dumps({"summary": summary, "episodes": rows}, indent=2) + "\n"
@@ -167,6 +137,83 @@ def run(args: argparse.Namespace) -> int:
         f"written to {settings.out}/hardware.md, {settings.out}/results.json and {settings.out}/logs/"
     )
     return 0
+
+
+def _settings(args: argparse.Namespace) -> HardwareSettings:
+    """The flags as settings, and OUT checked writable before the first episode, not after the last."""
+    try:
+        settings = HardwareSettings(**values(args, HardwareSettings))
+    except ValidationError as exc:
+        raise _Refused(flag_error(exc, {field: flag for flag, field in _FLAGS.items()})) from None
+    if settings.min_objects > settings.max_objects:
+        raise _Refused(f"--min-objects {settings.min_objects} is above --max-objects {settings.max_objects}")
+    try:
+        writable(settings.out, "--out", folder=True)
+    except FlagError as exc:
+        raise _Refused(str(exc)) from None
+    return settings
+
+
+def _planner(settings: HardwareSettings, description: CellDescription) -> tuple[Path, Planner]:
+    """The model file (``--model``, or the shipped ``types5_max12``) and the planner it loads into."""
+    from pickgraph.policy import checkpoint
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
+
+    model = settings.model or checkpoint.DEFAULT_MODEL.with_name("types5_max12.safetensors")
+    try:
+        return model, Planner.load(model, table=table_of(description))
+    except checkpoint.ModelFileError as exc:
+        raise _Refused(f"--model {model}: {exc}") from None
+
+
+def _prepare_outputs(settings: HardwareSettings) -> Path:
+    """OUT/logs made, and the ``--record`` folder (new: no bag of an earlier run is mixed in)."""
+    logs = settings.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    if settings.record is not None:
+        try:
+            settings.record.mkdir(parents=True)
+        except OSError as exc:
+            raise _Refused(f"--record {settings.record}: {exc.strerror or exc}") from None
+    return logs
+
+
+def _episode(
+    k: int,
+    settings: HardwareSettings,
+    description: CellDescription,
+    planner: Planner,
+    model: Path,
+    logs: Path,
+) -> dict:
+    """Episode ``k``: its draw (seeded by ``settings.seed`` and ``k``), played through the demo loop,
+    its log written to ``logs``; the row of results.json it gives."""
+    from pickgraph.demo import DemoSettings, SetUpError, play
+
+    seed = settings.seed * 1000 + k
+    rng = np.random.default_rng(seed)
+    objects = int(rng.integers(settings.min_objects, settings.max_objects + 1))
+    types = int(rng.integers(1, min(5, objects, planner.n_types) + 1))
+    options = DemoSettings(
+        objects=objects, types=types, seed=seed, filtered=True, cell=settings.cell, rgbd=True,
+        model=model, record=settings.record / f"episode{k:02d}" if settings.record else None,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        report = play(options, description, planner, say=lines.append, judge=True)
+    except SetUpError as exc:
+        raise _Refused(f"episode {k}: {exc}") from None
+    (logs / f"episode{k:02d}.txt").write_text("\n".join(lines) + "\n")
+    return {
+        "episode": k, "seed": seed, "objects": objects, "types": types,
+        "judged": report.judged, "valid": report.valid, "correct": report.correct,
+        "accuracy_replay": report.valid / report.judged if report.judged else None,
+        "strict_accuracy": report.correct / report.judged if report.judged else None,
+        "completed": report.completed, "filled": report.filled, "goals": report.goals,
+        "knocked": sorted(set(report.knocked)), "set_asides": report.set_asides,
+        "robot_s": round(report.robot_s, 1), "stopped": report.stopped,
+    }  # fmt: skip
 
 
 def _summary(rows: list[dict], seconds: float, settings: HardwareSettings, model_id: str) -> dict:
