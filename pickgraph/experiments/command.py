@@ -28,7 +28,7 @@ DESCRIPTIONS = {
     "fig4": "Table I's three 8-layer, 1000-demonstration models against 4..40 objects",
     "table3": "one model of 20 single-type tasks on 6-pyramid, 3x3 stacks, 40-block stacking",
     "ablations": "no reachability, GNN_obj alone, GNN_goal alone, GAT against SAGE",
-    "beyond": "the shipped models on the issue's past-the-paper targets and harder task distributions",
+    "beyond": "the shipped models against targets beyond the paper and on harder task distributions",
 }
 """What --list says of each experiment (here, not beside the definitions: the parser is built
 without importing torch); the names are those of ``configuration.EXPERIMENTS``."""

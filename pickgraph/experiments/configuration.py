@@ -257,7 +257,7 @@ def ablations(s: Sizes) -> Experiment:
 
 
 def beyond(s: Sizes) -> Experiment:
-    """The shipped models against the issue's past-the-paper targets and on harder distributions."""
+    """The shipped models against targets beyond the paper and on harder task distributions."""
     default, types8 = ShippedModel("default"), ShippedModel("types8")
     relational, sequence = ShippedModel("relational"), ShippedModel("sequence")
     cases = [
@@ -286,9 +286,9 @@ def beyond(s: Sizes) -> Experiment:
     )
     return Experiment(
         "beyond",
-        "Past the paper: the shipped models on the issue's targets and harder tasks",
+        "Past the paper: the shipped models on our targets beyond the paper and on harder tasks",
         rows,
-        note="No paper values: the targets of the issue are in the labels.",
+        note="No paper values: each label states its target.",
     )
 
 
