@@ -44,8 +44,9 @@ def main() -> int:
     import pickgraph.policy.scene as scene_module
     from pickgraph.policy.features import encode
     from pickgraph.policy.planner import GUARD_SEARCH_BUDGET, Planner
+    from pickgraph.policy.rules import TaskState
     from pickgraph.policy.scenarios import scenario
-    from pickgraph.policy.scene import Feasibility, TaskState
+    from pickgraph.policy.search import Feasibility
     from pickgraph.policy.threads import configure_threads
     from pickgraph.proto import messages as m
     from pickgraph.service.convert import graph_of, scene_of

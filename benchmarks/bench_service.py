@@ -47,8 +47,8 @@ from pickgraph.policy.features import encode
 from pickgraph.policy.inference import numpy_sage
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
+from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scenarios import scenario
-from pickgraph.policy.scene import TaskState
 from pickgraph.policy.threads import configure_threads
 from pickgraph.proto.messages import DecideOptions, DecideRequest, SceneGraph
 from pickgraph.proto.transport import JSON_ENCODING, deadline_attachment

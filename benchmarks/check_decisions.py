@@ -75,8 +75,8 @@ def make(path: Path, tasks: int, seed: int) -> int:
 
 
 def decide(scenes_path: Path, out: Path) -> int:
+    from pickgraph.policy.geometry import SceneError
     from pickgraph.policy.planner import Planner
-    from pickgraph.policy.scene import SceneError
     from pickgraph.proto.messages import SceneGraph
     from pickgraph.service.convert import scene_of
 

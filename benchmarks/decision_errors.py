@@ -18,7 +18,7 @@ from collections import Counter
 
 import numpy as np
 
-from pickgraph.policy.scene import TaskState
+from pickgraph.policy.rules import TaskState
 
 
 def moves_left(state: TaskState) -> int:

@@ -21,7 +21,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pickgraph.policy.scene import Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Scene
 
 Move = tuple[int, int]
 Rule = Callable[[TaskState, np.random.Generator], Move]

@@ -779,7 +779,8 @@ class Episode:
 
     def _judge(self, truth: SceneGraph) -> None:
         """Score the network's own pair on the cell's true state, where placements alone can finish it."""
-        from pickgraph.policy.scene import Feasibility, TaskState
+        from pickgraph.policy.rules import TaskState
+        from pickgraph.policy.search import Feasibility
         from pickgraph.service.convert import scene_of_goal
 
         scene = scene_of_goal(self.goal, truth, self.edge)

@@ -300,7 +300,8 @@ class _Layout:
 
 def _physical(graph: SceneGraph, cell: CellDescription) -> tuple[None, str]:
     """The service's physical checks on the cell's table (``service.requests``' for perception)."""
-    from pickgraph.policy.scene import Scene, SceneError
+    from pickgraph.policy.geometry import SceneError
+    from pickgraph.policy.scene import Scene
     from pickgraph.policy.table import table_of
 
     objects = [e for e in graph.entities if e.kind == "object"]

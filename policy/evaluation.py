@@ -30,7 +30,9 @@ from tqdm import tqdm
 
 from pickgraph.policy.generator import demonstrate
 from pickgraph.policy.planner import Planner
-from pickgraph.policy.scene import Feasibility, Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Scene
+from pickgraph.policy.search import Feasibility
 
 
 @dataclass

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pickgraph.policy.scene import Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Scene
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M, WORKSPACE_X_M, WORKSPACE_Y_M
 
 POSITION = slice(-9, -6)

@@ -19,7 +19,9 @@ from typing import Literal
 
 import numpy as np
 
-from pickgraph.policy.scene import Entity, Feasibility, Kind, Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Entity, Kind, Scene
+from pickgraph.policy.search import Feasibility
 from pickgraph.proto.geometry import yaw_quaternion
 from pickgraph.proto.world import (
     CUBE_EDGE_M,

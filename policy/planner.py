@@ -28,19 +28,12 @@ import torch
 
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode, feature_size, mark_chosen
+from pickgraph.policy.geometry import REST_Z_TOL, SceneError
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
-from pickgraph.policy.scene import (
-    REST_Z_TOL,
-    Entity,
-    Feasibility,
-    Outlook,
-    Scene,
-    SceneError,
-    SearchBudgetExceeded,
-    TaskState,
-    bits,
-)
+from pickgraph.policy.rules import TaskState, bits
+from pickgraph.policy.scene import Entity, Scene
+from pickgraph.policy.search import Feasibility, Outlook, SearchBudgetExceeded
 from pickgraph.policy.table import TableArea, free_spot
 
 Status = Literal["ok", "done", "deadlock", "no_goals"]

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pickgraph.policy.scene import Scene, Workspace
+from pickgraph.policy.geometry import Workspace
+from pickgraph.policy.scene import Scene
 from pickgraph.proto.cell import CellDescription
 
 

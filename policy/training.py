@@ -39,7 +39,9 @@ from pickgraph.policy.generator import (
     sample_task,
 )
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy, initial_weights
-from pickgraph.policy.scene import Feasibility, Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Scene
+from pickgraph.policy.search import Feasibility
 
 
 class DataConfig(BaseModel):

@@ -65,7 +65,7 @@ ErrorCode = Literal[
     "bad_depth",  # depth that cannot show a table scene: out of range, in the wrong unit, or no valid pixel
     "bad_intrinsics",  # a focal length that is not positive, or a principal point outside the picture
     "non_finite",  # NaN or infinity in a pose
-    "duplicate_id",  # the rest are the policy's scene checks (pickgraph.policy.scene)
+    "duplicate_id",  # the rest are the policy's scene checks (pickgraph.policy.geometry)
     "bad_orientation",  # a quaternion that is zero or farther than QUATERNION_NORM_TOL from unit length
     "tilted",  # a cube that does not rest on a face (tilted beyond TILT_TOL_DEG)
     "type_out_of_range",

@@ -13,7 +13,8 @@ from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from pickgraph.policy.scene import Scene, SceneError
+from pickgraph.policy.geometry import SceneError
+from pickgraph.policy.scene import Scene
 from pickgraph.policy.table import table_of
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription

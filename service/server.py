@@ -29,8 +29,8 @@ from pydantic import BaseModel
 from pickgraph import __version__
 from pickgraph.plugins import registry
 from pickgraph.policy import checkpoint
+from pickgraph.policy.geometry import SceneError
 from pickgraph.policy.planner import Decision, Planner
-from pickgraph.policy.scene import SceneError
 from pickgraph.policy.threads import configure_worker_thread
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription

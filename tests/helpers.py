@@ -43,7 +43,7 @@ class ScriptedPolicy:
 
     def decide_batch(self, scenes, guard=None):  # type: ignore[no-untyped-def]
         from pickgraph.policy.planner import Decision
-        from pickgraph.policy.scene import TaskState
+        from pickgraph.policy.rules import TaskState
 
         out = []
         for scene in scenes:

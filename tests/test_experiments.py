@@ -19,7 +19,7 @@ from pickgraph.policy.features import encode, mark_chosen, reachable_column
 from pickgraph.policy.generator import TaskSpec, sample_task
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
-from pickgraph.policy.scene import TaskState
+from pickgraph.policy.rules import TaskState
 from pickgraph.policy.training import DataConfig, TrainConfig, train
 
 PLOTS = {"table1": ["table1_heatmap.png"], "fig4": ["fig4.png"], "ablations": ["training_curves.png"]}

@@ -5,7 +5,8 @@ import math
 import numpy as np
 
 from pickgraph.policy.features import encode, feature_size, mark_chosen, reachable_column
-from pickgraph.policy.scene import Entity, Scene, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Entity, Scene
 from tests.helpers import stacks
 
 

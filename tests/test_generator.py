@@ -12,7 +12,8 @@ from pickgraph.policy.generator import (
     sample_task,
     sample_unfiltered_task,
 )
-from pickgraph.policy.scene import Feasibility, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.search import Feasibility
 from pickgraph.proto.world import CUBE_EDGE_M, TEST_DISC_CENTRE_M, TEST_DISC_RADIUS_M
 
 

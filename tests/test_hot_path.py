@@ -7,14 +7,16 @@ import numpy as np
 import pytest
 
 from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
-from pickgraph.policy.scene import Layout, Scene, SceneError, _row_bits
+from pickgraph.policy.geometry import SceneError
+from pickgraph.policy.rules import Layout, row_bits
+from pickgraph.policy.scene import Scene
 
 
 @pytest.mark.parametrize("width", [0, 1, 61, 62, 63, 130])
-def test_row_bits_are_the_rows_as_integers_at_any_width(width: int) -> None:
+def testrow_bits_are_the_rows_as_integers_at_any_width(width: int) -> None:
     flags = np.random.default_rng(width).random((width + 3, width)) < 0.3
     expected = tuple(sum(1 << j for j in range(width) if flags[i, j]) for i in range(len(flags)))
-    got = _row_bits(flags)
+    got = row_bits(flags)
     assert got == expected
     assert all(type(bits) is int for bits in got)  # Python ints: the search shifts them past 64 bits
 
@@ -24,7 +26,7 @@ def test_pairwise_geometry_is_the_definition_bit_for_bit() -> None:
     delta = scene.positions[:, None, :] - scene.positions[None, :, :]
     dxy = np.sqrt(delta[..., 0] ** 2 + delta[..., 1] ** 2)
     dist = np.sqrt(dxy**2 + delta[..., 2] ** 2)
-    got = scene._pairwise
+    got = scene.pairwise
     assert all(np.array_equal(a, b) for a, b in zip(got, (dist, dxy, delta[..., 2]), strict=True))
 
 

@@ -5,7 +5,7 @@ import pytest
 
 from pickgraph.policy.evaluation import play, replay_scores
 from pickgraph.policy.generator import TaskSpec, sample_task
-from pickgraph.policy.scene import Feasibility
+from pickgraph.policy.search import Feasibility
 from tests.helpers import ScriptedPolicy, stacks
 
 

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from pickgraph.policy.generator import TaskSpec, sample_task
+from pickgraph.policy.geometry import SceneError, Workspace
 from pickgraph.policy.planner import Planner
-from pickgraph.policy.scene import Entity, Scene, SceneError, TaskState, Workspace
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.geometry import yaw_quaternion
 
 Z0 = 0.21

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from pickgraph.policy.generator import TaskSpec, sample_task
+from pickgraph.policy.geometry import SceneError
 from pickgraph.policy.planner import Planner
-from pickgraph.policy.scene import Feasibility, SceneError, TaskState
+from pickgraph.policy.rules import TaskState
+from pickgraph.policy.search import Feasibility
 from tests.helpers import stacks
 
 

@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 
+from pickgraph.policy.geometry import SceneError
+from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scenarios import pyramid_goals
-from pickgraph.policy.scene import Entity, Feasibility, Scene, SceneError, SearchBudgetExceeded, TaskState
+from pickgraph.policy.scene import Entity, Scene
+from pickgraph.policy.search import Feasibility, SearchBudgetExceeded
 from pickgraph.proto.world import CUBE_EDGE_M
 from tests.helpers import stacks
 

@@ -7,8 +7,10 @@ import pytest
 
 from pickgraph.policy.evaluation import play
 from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
+from pickgraph.policy.geometry import SceneError
 from pickgraph.policy.planner import Avoid, Planner
-from pickgraph.policy.scene import Feasibility, Layout, SceneError, TaskState
+from pickgraph.policy.rules import Layout, TaskState
+from pickgraph.policy.search import Feasibility
 from pickgraph.policy.table import TableArea, free_spot
 from tests.helpers import stacks
 

@@ -21,8 +21,10 @@ from pickgraph.policy.layers import (
 )
 from pickgraph.policy.network import ADDED, RELATIONS, PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
+from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
-from pickgraph.policy.scene import Feasibility, Scene, TaskState
+from pickgraph.policy.scene import Scene
+from pickgraph.policy.search import Feasibility
 from pickgraph.policy.training import (
     DataConfig,
     TrainConfig,

@@ -129,7 +129,7 @@ def test_good_targets_mark_the_good_moves_only():
     """``targets="good"``: the objects and goals of good moves, and for the expert's object only
     the goals that keep the task finishable; the paper's targets mark every open goal of its type."""
     from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
-    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.search import Feasibility
     from pickgraph.policy.training import encode_steps
 
     spec = TaskSpec(types=(2, 2), objects=(6, 6), region="anywhere")
@@ -207,7 +207,7 @@ def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_
 
 def test_other_choices_with_good_targets_mark_each_objects_good_goals():
     from pickgraph.policy.features import reachable_column
-    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.search import Feasibility
     from pickgraph.policy.training import other_choices
 
     steps = _demonstrated()
@@ -226,7 +226,7 @@ def test_other_choices_with_good_targets_mark_each_objects_good_goals():
 
 
 def test_trap_weight_weighs_the_nodes_of_valid_moves_into_a_deadlock():
-    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.search import Feasibility
     from pickgraph.policy.training import other_choices
 
     steps = _demonstrated(objects=12)
@@ -321,7 +321,7 @@ def test_visits_follow_the_models_own_moves_and_label_good_ones(tiny_run, tmp_pa
     model's own where it is good), ending where the task can no longer be finished."""
     from pickgraph.policy.evaluation import move_indices
     from pickgraph.policy.generator import TaskSpec, sample_task
-    from pickgraph.policy.scene import Feasibility
+    from pickgraph.policy.search import Feasibility
     from pickgraph.policy.training import visited_steps
 
     _, policy, _ = tiny_run
