@@ -43,7 +43,8 @@ def main() -> int:
 
     import pickgraph.policy.scene as scene_module
     from pickgraph.policy.features import encode
-    from pickgraph.policy.planner import GUARD_SEARCH_BUDGET, Planner
+    from pickgraph.policy.guard import GUARD_SEARCH_BUDGET
+    from pickgraph.policy.planner import Planner
     from pickgraph.policy.rules import TaskState
     from pickgraph.policy.scenarios import scenario
     from pickgraph.policy.search import Feasibility
@@ -85,7 +86,7 @@ def main() -> int:
         "outlook (the search)": cpu_us(
             lambda: [Feasibility(st.layout, budget=GUARD_SEARCH_BUDGET).outlook(st) for st in states], n
         ),
-        "GNN_obj, batch of 16": cpu_us(lambda: planner._gnn_obj(x, mask), n),
+        "GNN_obj, batch of 16": cpu_us(lambda: planner.object_gnn(x, mask), n),
         "decide_batch of 16 (scene_of excluded)": cpu_us(
             lambda: planner.decide_batch([scene_of(g) for g in graphs]), max(20, n // 2)
         )

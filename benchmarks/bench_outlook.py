@@ -18,7 +18,8 @@ import time
 import numpy as np
 
 from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
-from pickgraph.policy.planner import GUARD_SEARCH_BUDGET, Planner
+from pickgraph.policy.guard import GUARD_SEARCH_BUDGET
+from pickgraph.policy.planner import Planner
 from pickgraph.policy.rules import TaskState
 from pickgraph.policy.search import Feasibility
 from pickgraph.policy.threads import configure_threads

@@ -4,21 +4,15 @@
 reachable object and ``g* = argmax p_goal`` over the goals. Scenes are batched: one forward pass
 per GNN for any number of scenes.
 
-The guard (on by default, off for evaluation) makes the answer safe to execute and finishes any
-task. It first finds the task's *outlook*: the fewest set-asides (a cube taken off its stack onto a
-free spot of the table) with which valid placements can fill every goal — zero when direct moves
-can. When the GNN's pair breaks the rule, or needs more set-asides than the fewest, it is replaced
-by the best-scoring placement that does not; when no placement keeps to the fewest, the decision is
-to set aside the best-scoring object whose set-aside does, onto a free spot (``policy.table``).
-Every replacement says why. The search is bounded (``GUARD_SEARCH_BUDGET`` states per decision);
-beyond it the guard keeps to valid moves, sets aside only when no placement is valid, and the
-outlook states the proved lower bound beside the set-asides of a plan found greedily.
+The guard (``policy.guard``; on by default, off for evaluation) rules on the network's pair so that
+the answer is safe to execute and finishes any task; a set-aside goes onto a free spot of the table
+(``policy.table``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
@@ -28,22 +22,18 @@ import torch
 
 from pickgraph.policy import checkpoint
 from pickgraph.policy.features import encode, feature_size, mark_chosen
-from pickgraph.policy.geometry import REST_Z_TOL, SceneError
+from pickgraph.policy.geometry import SceneError
+from pickgraph.policy.guard import Avoid, Guard, Ruling
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
-from pickgraph.policy.rules import TaskState, bits
+from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scene import Entity, Scene
-from pickgraph.policy.search import Feasibility, Outlook, SearchBudgetExceeded
+from pickgraph.policy.search import Outlook
 from pickgraph.policy.table import TableArea, free_spot
 
 Status = Literal["ok", "done", "deadlock", "no_goals"]
 
 Action = Literal["place", "set_aside"]
-
-GUARD_SEARCH_BUDGET = 50_000
-"""States the guard's search may visit per decision (~4.5 µs a state here: ~0.25 s at most). On 200
-unfiltered 18-cube tasks of 4 types the fewest set-asides took at most 37,724 states (8 types:
-7,306); beyond the budget the guard settles for validity and a greedy plan."""
 
 
 class Scores(Mapping[str, float]):
@@ -67,8 +57,8 @@ class Scores(Mapping[str, float]):
         return len(self._ids)
 
     def as_dict(self) -> dict[str, float]:
-        """All scores as a plain dict, built once (``dict(scores)`` looks every key up: ~10 us for
-        36 nodes). The caller must not change it."""
+        """All scores as a plain dict, built once (``dict(scores)`` would look every key up). The
+        caller must not change it."""
         return self._table
 
 
@@ -93,31 +83,18 @@ class Decision:
 
 @dataclass
 class _Pending:
-    """A scene on its way through the cascade."""
+    """A scene on its way through the cascade: the network's pair, then the guard's ruling on it."""
 
     scene: Scene
     state: TaskState
     features: np.ndarray
-    outlook: Outlook | None = None
-    p_obj: np.ndarray | None = None
-    p_goal: np.ndarray | None = None
+    guard: Guard | None = None
+    object_scores: np.ndarray | None = None
+    goal_scores: np.ndarray | None = None
+    """GNN_goal's probabilities for the object chosen (the network's, or the guard's placement)."""
     obj: int = -1
     goal: int = -1
-    good: list[tuple[int, int]] | None = None
-    """The placements the guard allows, once it has ruled on the GNN's pair."""
-    set_aside: bool = False
-    reason: str | None = None
-    avoid: dict[tuple[int, int], str] = field(default_factory=dict)
-    """Moves the cell cannot carry out, (object, goal or -1 for a set-aside) -> why."""
-    cell: Avoid = field(default_factory=lambda: Avoid())
-    """What the request says of the cell: refused spots, blockers, ``clear_for``, the build order."""
-    stuck: bool = False
-    """No move is left that the cell can carry out."""
-
-    @cached_property
-    def search(self) -> Feasibility:
-        """One search per decision: its memo and its budget serve every question the guard asks."""
-        return Feasibility(self.state.layout, budget=GUARD_SEARCH_BUDGET)
+    ruling: Ruling | None = None
 
 
 def batch_features(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -134,52 +111,6 @@ def batch_features(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray
 
 def sigmoid(logits: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 + np.tanh(0.5 * logits))  # no overflow for large |logits|
-
-
-@dataclass(frozen=True)
-class Avoid:
-    """What a cell cannot carry out (its motions were refused): ``moves`` maps (object id, goal id,
-    or None for the object's set-aside) to why; ``spots`` are table spots where a set-aside was
-    refused (a set-aside then goes elsewhere)."""
-
-    moves: Mapping[tuple[str, str | None], str] = field(default_factory=dict)
-    spots: Sequence[tuple[float, float, float]] = ()
-    blockers: Sequence[str] = ()
-    """Cubes the refusals named as in the way: set aside when no other move is left (a cube under
-    others: the one on top of it first)."""
-    unpickable: Mapping[str, str] = field(default_factory=dict)
-    """Objects the cell cannot pick at all (object id -> why): every move of them is avoided."""
-    clear_for: Sequence[str] = ()
-    """Objects the cell cleared the way for: when every other move is avoided, one is set aside."""
-    low_first: bool = False
-    """The cell would rather fill low goals first: of the placements that keep to the fewest
-    set-asides, the guard takes one into the lowest goal (the network's pair if it is one)."""
-
-
-def _avoided(scene: Scene, avoid: Avoid) -> dict[tuple[int, int], str]:
-    """The moves to avoid as node indices; ids the scene does not have are ignored."""
-    objects = {scene.ids[i]: i for i in range(scene.n_objects)}
-    goals = {scene.ids[i]: i - scene.n_objects for i in range(scene.n_objects, len(scene))}
-    out = {}
-    for (obj, goal), why in avoid.moves.items():
-        if obj in objects and (goal is None or goal in goals):
-            out[objects[obj], -1 if goal is None else goals[goal]] = why
-    for obj, why in avoid.unpickable.items():
-        if obj in objects:
-            out.update({(objects[obj], g): f"no move of it: {why}" for g in range(-1, scene.n_goals)})
-    return out
-
-
-def _why_not(state: TaskState, obj: int, goal: int) -> str | None:
-    """Why (obj, goal) breaks the rule, or None when it is a valid move."""
-    layout = state.layout
-    if obj not in state.pickable():
-        return f"object index {obj} is not a highest free object"
-    if goal not in state.open_goals():
-        return f"goal index {goal} is not a lowest free goal"
-    if layout.object_types[obj] != layout.goal_types[goal]:
-        return f"type mismatch: object type {layout.object_types[obj]}, goal type {layout.goal_types[goal]}"
-    return None
 
 
 class Planner:
@@ -249,13 +180,14 @@ class Planner:
         probs = sigmoid(self.goal_gnn(x, mask))
         return [probs[k, n : len(f)] for k, (f, n) in enumerate(zip(features, n_objects, strict=True))]
 
-    def _goal_scores(self, pending: Sequence[_Pending]) -> None:
+    def _score_goals(self, pending: Sequence[_Pending]) -> None:
+        """GNN_goal's probabilities for each scene's chosen object, and its best-scoring goal."""
         scores = self.goal_probabilities(
-            [p.features for p in pending], [p.scene.n_objects for p in pending], [p.obj for p in pending]
+            [c.features for c in pending], [c.scene.n_objects for c in pending], [c.obj for c in pending]
         )
-        for p, p_goal in zip(pending, scores, strict=True):
-            p.p_goal = p_goal
-            p.goal = int(p_goal.argmax())
+        for candidate, goal_scores in zip(pending, scores, strict=True):
+            candidate.goal_scores = goal_scores
+            candidate.goal = int(goal_scores.argmax())
 
     def _decide(
         self,
@@ -273,224 +205,78 @@ class Planner:
             if state.done:
                 decisions[k] = Decision("done", None, None, {}, {})
                 continue
-            p = _Pending(scene, state, encode(scene, state, self.n_types))
-            if avoid and avoid[k] is not None:
-                p.cell = avoid[k]  # type: ignore[assignment]
-                p.avoid = _avoided(scene, p.cell)
+            candidate = _Pending(scene, state, encode(scene, state, self.n_types))
             if guard:
-                p.outlook = p.search.outlook(state)
-            if (p.outlook is not None and not p.outlook.completable) or (not guard and state.deadlocked):
-                decisions[k] = Decision("deadlock", None, None, {}, {}, outlook=p.outlook)
-            else:
-                pending[k] = p
+                cell = avoid[k] if avoid else None
+                candidate.guard = Guard(scene, state, cell or Avoid())
+                if not candidate.guard.outlook.completable:
+                    decisions[k] = Decision("deadlock", None, None, {}, {}, outlook=candidate.guard.outlook)
+                    continue
+            elif state.deadlocked:
+                decisions[k] = Decision("deadlock", None, None, {}, {})
+                continue
+            pending[k] = candidate
         if pending:
-            x, mask = batch_features([p.features for p in pending.values()], self.feature_width)
-            probs = sigmoid(self.object_gnn(x, mask))
-            for row, p in enumerate(pending.values()):
-                p.p_obj = probs[row, : p.scene.n_objects]
-                p.obj = int(p.p_obj.argmax())
-            self._goal_scores(list(pending.values()))
+            self._score_objects(list(pending.values()))
+            self._score_goals(list(pending.values()))
         if guard:
-            regoal = [p for p in pending.values() if self._rule(p)]
-            if regoal:
-                self._goal_scores(regoal)
-            for p in pending.values():
-                if p.good is not None and not p.set_aside:
-                    p.goal = max((g for o, g in p.good if o == p.obj), key=lambda g: p.p_goal[g])  # type: ignore[index]
-        for k, p in pending.items():
-            decisions[k] = self._decision(p)
+            self._rule(list(pending.values()))
+        for k, candidate in pending.items():
+            decisions[k] = self._decision(candidate)
         return [d for d in decisions if d is not None]
 
-    def _decision(self, p: _Pending) -> Decision:
-        assert p.p_obj is not None and p.p_goal is not None
-        if p.stuck:
-            return Decision("deadlock", None, None, {}, {}, correction=p.reason, outlook=p.outlook)
-        scene, obj = p.scene, p.scene.object(p.obj)
+    def _score_objects(self, pending: Sequence[_Pending]) -> None:
+        """GNN_obj's probabilities for each scene's objects, and its best-scoring object."""
+        x, mask = batch_features([c.features for c in pending], self.feature_width)
+        probs = sigmoid(self.object_gnn(x, mask))
+        for row, candidate in enumerate(pending):
+            candidate.object_scores = probs[row, : candidate.scene.n_objects]
+            candidate.obj = int(candidate.object_scores.argmax())
+
+    def _rule(self, pending: Sequence[_Pending]) -> None:
+        """The guard's ruling on each network pair; goals scored anew for each object it replaced."""
+        placed_instead = []
+        for candidate in pending:
+            assert candidate.guard is not None and candidate.object_scores is not None
+            ruling = candidate.guard.rule(candidate.object_scores, candidate.obj, candidate.goal)
+            candidate.ruling = ruling
+            if ruling.action == "place" and ruling.obj != candidate.obj:
+                placed_instead.append(candidate)
+            if ruling.action in ("place", "set_aside"):
+                candidate.obj = ruling.obj
+        if placed_instead:
+            self._score_goals(placed_instead)
+        for candidate in pending:
+            ruling, goal_scores = candidate.ruling, candidate.goal_scores
+            if ruling is not None and ruling.action == "place" and goal_scores is not None:
+                candidate.goal = max(ruling.goals, key=lambda g: goal_scores[g])
+
+    def _decision(self, candidate: _Pending) -> Decision:
+        assert candidate.object_scores is not None and candidate.goal_scores is not None
+        ruling = candidate.ruling or Ruling("keep", candidate.obj)
+        outlook = candidate.guard.outlook if candidate.guard else None
+        if ruling.action == "stuck":
+            return Decision("deadlock", None, None, {}, {}, correction=ruling.reason, outlook=outlook)
+        scene, obj = candidate.scene, candidate.scene.object(candidate.obj)
         n_o = scene.n_objects
-        scores = (Scores(scene.ids[:n_o], p.p_obj), Scores(scene.ids[n_o:], p.p_goal))
-        if not p.set_aside:
-            goal = scene.goal(p.goal)
+        scores = (
+            Scores(scene.ids[:n_o], candidate.object_scores),
+            Scores(scene.ids[n_o:], candidate.goal_scores),
+        )
+        if ruling.action != "set_aside":
+            goal = scene.goal(candidate.goal)
             return Decision(
-                "ok", obj, goal, *scores, corrected=p.reason is not None, correction=p.reason,
-                target=(goal.position, goal.orientation), outlook=p.outlook,
+                "ok", obj, goal, *scores, corrected=ruling.reason is not None, correction=ruling.reason,
+                target=(goal.position, goal.orientation), outlook=outlook,
             )  # fmt: skip
-        spot = free_spot(scene, p.obj, self.table, p.cell.spots)
+        assert candidate.guard is not None
+        spot = free_spot(scene, candidate.obj, self.table, candidate.guard.cell.spots)
         refusal = None
         if spot is None:
             refusal = SceneError(
                 "no_free_spot", f"no free spot is left on the table to set {obj.id!r} aside", obj.id
             )
         return Decision(
-            "ok", obj, None, *scores, corrected=True, correction=p.reason, action="set_aside",
-            target=(spot, obj.orientation) if spot else None, outlook=p.outlook, refusal=refusal,
+            "ok", obj, None, *scores, corrected=True, correction=ruling.reason, action="set_aside",
+            target=(spot, obj.orientation) if spot else None, outlook=outlook, refusal=refusal,
         )  # fmt: skip
-
-    # The guard -----------------------------------------------------------------------------------
-
-    def _rule(self, p: _Pending) -> bool:
-        """Rule on the GNN's pair: keep it, or choose the placement or set-aside that replaces it.
-        True when the chosen object changed, so that GNN_goal must score the goals again.
-
-        Candidates are tried best-scoring object first and the first that keeps to the fewest
-        set-asides is taken: that is the best-scoring good object, found without ruling on the rest
-        (on unfiltered 18-cube tasks most of the guard's time is proving moves bad)."""
-        assert p.outlook is not None and p.p_obj is not None
-        state, search, outlook, avoid = p.state, p.search, p.outlook, p.avoid
-        scores = p.p_obj
-        why = _why_not(state, p.obj, p.goal)
-        if why is None and (p.obj, p.goal) in avoid:
-            move = f"{p.scene.ids[p.obj]} -> {p.scene.goal(p.goal).id}"
-            why = f"the cell cannot carry out {move}: {avoid[p.obj, p.goal]}"
-        if p.cell.low_first and outlook.exact:
-            try:
-                lowest = self._lowest_good_placement(p)
-            except SearchBudgetExceeded:
-                lowest = None
-            if lowest is not None:
-                obj, goals, z = lowest
-                if why is None and p.scene.goal_z(p.goal) <= z + REST_Z_TOL * p.scene.edge:
-                    return False  # the network's pair is as low as any good one
-                reason = why or "the cell builds low first: a lower goal is filled first"
-                return self._place_instead(p, obj, goals, reason)
-        if why is None:  # the common case: the GNN's pair keeps to the fewest (or the search ran out)
-            try:
-                if not outlook.exact or search.finishable(state.apply(p.obj, p.goal), outlook.set_asides):
-                    return False
-            except SearchBudgetExceeded:
-                return False
-        by_object: dict[int, list[int]] = {}
-        for o, g in state.moves():
-            if (o, g) not in avoid:
-                by_object.setdefault(o, []).append(g)
-        ranked = sorted(by_object, key=lambda o: -scores[o])
-        asides = [o for o in search.set_aside_candidates(state) if (o, -1) not in avoid]
-        asides.sort(key=lambda o: -scores[o])
-        try:
-            if not outlook.exact:
-                raise SearchBudgetExceeded("the outlook ran out of its budget")
-            k = outlook.set_asides
-            if why is None:
-                why = (
-                    "the move leads into a deadlock; another move keeps the task completable"
-                    if k == 0
-                    else f"the move needs more than the fewest set-asides ({k}); another move does not"
-                )
-            for o in ranked:
-                goals = [g for g in by_object[o] if search.finishable(state.apply(o, g), k)]
-                if goals:
-                    return self._place_instead(p, o, goals, why)
-            chosen = next((o for o in asides if search.finishable(state, k - 1, aside=1 << o)), None)
-            if chosen is None:  # the cell refused every move that keeps to the fewest
-                raise SearchBudgetExceeded("no move the cell can carry out keeps to the fewest set-asides")
-        except SearchBudgetExceeded:  # keep to valid moves; set aside only when none is left
-            assert why is not None
-            if ranked:
-                return self._place_instead(p, ranked[0], by_object[ranked[0]], why)
-            if not asides:
-                return self._clear_the_way(p)
-            chosen = asides[0]
-        p.obj, p.set_aside = chosen, True
-        p.reason = self._set_aside_reason(p)
-        return False
-
-    @staticmethod
-    def _lowest_good_placement(p: _Pending) -> tuple[int, list[int], float] | None:
-        """The best-scoring object of the placements into the lowest goals that keep to the fewest
-        set-asides, with its goals at that height and the height; None when no placement does."""
-        assert p.outlook is not None and p.p_obj is not None
-        state, search, k = p.state, p.search, p.outlook.set_asides
-        scores, scene = p.p_obj, p.scene
-        moves = sorted(
-            ((o, g) for o, g in state.moves() if (o, g) not in p.avoid),
-            key=lambda move: (scene.goal_z(move[1]), -scores[move[0]]),
-        )
-        for o, g in moves:
-            if search.finishable(state.apply(o, g), k):
-                z = scene.goal_z(g)
-                level = [
-                    h for obj, h in moves
-                    if obj == o and scene.goal_z(h) <= z + REST_Z_TOL * scene.edge
-                    and search.finishable(state.apply(o, h), k)
-                ]  # fmt: skip
-                return o, level, z
-        return None
-
-    @staticmethod
-    def _clear_the_way(p: _Pending) -> bool:
-        """Every move left was refused: set aside the best-scoring cube that clears the way for one
-        (one more set-aside than planned), or say that nothing is left. A cube a refusal named as in
-        the way clears it if it can be taken: pickable, or placed at the top of its goal stack (it
-        goes back later). Under other cubes, the top of its pile is taken first: each set-aside
-        uncovers the next, down to the cube in the way. With none named, a cube the way was cleared
-        for (``clear_for``), else one still to be moved that stands on another, is set aside: picked
-        anew from an open table spot, it may go where it could not."""
-        assert p.p_obj is not None
-        state, layout = p.state, p.state.layout
-        movable = set(state.pickable())
-        for o, g in enumerate(layout.object_goal):  # placed, nothing on it, no goal above it filled
-            if g < 0 or layout.misplaced_objects >> o & 1:
-                continue
-            covered = layout.object_blockers[o] & state.remaining or layout.goal_carries[g] & state.occupied
-            if not covered:
-                movable.add(o)
-        ids = {p.scene.ids[o]: o for o in range(p.scene.n_objects)}
-        in_way: set[int] = set()
-        for blocker in p.cell.blockers:
-            if blocker not in ids:
-                continue
-            pile, tops = {ids[blocker]}, set()
-            while pile:  # the blocker and what rests on it, up to what can be taken
-                o = pile.pop()
-                if o in movable:
-                    tops.add(o)
-                else:
-                    pile.update(bits(layout.object_blockers[o]))
-            in_way.update(o for o in tops if (o, -1) not in p.avoid)
-        if not in_way:  # last, a cube the way was cleared for, or one off a stack: grasped anew
-            pickable = [o for o in state.pickable() if (o, -1) not in p.avoid]
-            spare = [o for o in pickable if p.scene.ids[o] in p.cell.clear_for] or [
-                o for o in pickable if layout.object_supports[o]
-            ]
-            if not spare:
-                p.stuck = True
-                p.reason = "every move that could finish the task is one the cell cannot carry out"
-                return False
-            p.obj = max(spare, key=lambda o: p.p_obj[o])  # type: ignore[index]
-            p.set_aside = True
-            p.reason = (
-                f"every move left was refused by the cell and nothing named in the way can be taken; "
-                f"{p.scene.ids[p.obj]} is set aside, to be picked anew from the table"
-            )
-            return False
-        p.obj = max(in_way, key=lambda o: p.p_obj[o])  # type: ignore[index]
-        p.set_aside = True
-        named = p.scene.ids[p.obj]
-        under = ", ".join(b for b in p.cell.blockers if b in ids and b != named)
-        purpose = (
-            "to clear the way: it is in the way of one"
-            if named in p.cell.blockers
-            else f"to uncover {under}, in the way of one"
-        )
-        p.reason = f"every move left was refused by the cell; {named} is set aside {purpose}"
-        return False
-
-    @staticmethod
-    def _place_instead(p: _Pending, obj: int, goals: list[int], why: str) -> bool:
-        p.good = [(obj, g) for g in goals]
-        p.reason = why
-        changed, p.obj = obj != p.obj, obj
-        return changed
-
-    @staticmethod
-    def _set_aside_reason(p: _Pending) -> str:
-        assert p.outlook is not None
-        layout, scene, outlook = p.state.layout, p.scene, p.outlook
-        under = [scene.ids[b] for b in range(scene.n_objects) if layout.object_supports[p.obj] >> b & 1]
-        frees = f"{scene.ids[p.obj]} is set aside to free {', '.join(under)} under it"
-        if outlook.exact:
-            k = outlook.set_asides
-            return f"no placement keeps the task finishable with the fewest set-asides ({k}); {frees}"
-        return (
-            f"no valid placement; {frees} (bounded search: at least {outlook.lower_bound} set-asides, "
-            f"a plan with {outlook.set_asides})"
-        )

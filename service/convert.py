@@ -7,7 +7,8 @@ from itertools import chain
 
 import numpy as np
 
-from pickgraph.policy.planner import Avoid, Decision, Scores
+from pickgraph.policy.guard import Avoid
+from pickgraph.policy.planner import Decision, Scores
 from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.messages import (
     GOAL_ID_PREFIX,

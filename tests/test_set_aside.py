@@ -8,7 +8,8 @@ import pytest
 from pickgraph.policy.evaluation import play
 from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
 from pickgraph.policy.geometry import SceneError
-from pickgraph.policy.planner import Avoid, Planner
+from pickgraph.policy.guard import Avoid
+from pickgraph.policy.planner import Planner
 from pickgraph.policy.rules import Layout, TaskState
 from pickgraph.policy.search import Feasibility
 from pickgraph.policy.table import TableArea, free_spot
