@@ -54,7 +54,8 @@ def bench_decisions(model: str | None, scenes: int, repeats: int, threads: int) 
 
 def bench_training(threads: int) -> None:
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig, train
+    from pickgraph.policy.training import TrainConfig, train
+    from pickgraph.policy.training_data import DataConfig
 
     config = TrainConfig(
         policy=PolicyConfig(n_types=4, layers=8),

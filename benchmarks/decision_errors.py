@@ -41,7 +41,7 @@ def main() -> None:
     from pickgraph.policy.experiments_scenarios import any_scenario
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
-    from pickgraph.policy.training import good_moves_of
+    from pickgraph.policy.training_data import good_moves_of
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

@@ -34,7 +34,8 @@ from pickgraph.policy.features import feature_size
 from pickgraph.policy.inference import inference
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner, batch_features, sigmoid
-from pickgraph.policy.training import DataConfig, EpochReport, TrainConfig, node_bce, train
+from pickgraph.policy.training import EpochReport, TrainConfig, node_bce, train
+from pickgraph.policy.training_data import DataConfig
 
 Variant = Literal["cascade", "obj_alone", "goal_alone"]
 """How the decision is made: the paper's cascade, or one GNN alone choosing both (V-D ablation)."""

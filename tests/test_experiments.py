@@ -20,7 +20,8 @@ from pickgraph.policy.generator import TaskSpec, sample_task
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.rules import TaskState
-from pickgraph.policy.training import DataConfig, TrainConfig, train
+from pickgraph.policy.training import TrainConfig, train
+from pickgraph.policy.training_data import DataConfig
 
 PLOTS = {"table1": ["table1_heatmap.png"], "fig4": ["fig4.png"], "ablations": ["training_curves.png"]}
 

@@ -281,7 +281,8 @@ def test_serve_flags_default_to_the_settings_model():
 def test_train_flags_default_to_the_training_configs():
     from pickgraph.cli import build_parser
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.policy.training import TrainConfig
+    from pickgraph.policy.training_data import DataConfig
 
     args = build_parser("train").parse_args(["train", "--out", "x"])
     assert (args.types, args.conv, args.layers, args.hidden) == (

@@ -114,7 +114,8 @@ def test_the_client_and_the_router_use_the_one_zenoh_reason():
 
 def test_training_leaves_the_process_thread_settings_alone():
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig, train
+    from pickgraph.policy.training import TrainConfig, train
+    from pickgraph.policy.training_data import DataConfig
 
     before = torch.get_num_threads()
     configured = before + 1

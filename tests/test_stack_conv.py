@@ -25,15 +25,8 @@ from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
 from pickgraph.policy.scene import Scene
 from pickgraph.policy.search import Feasibility
-from pickgraph.policy.training import (
-    DataConfig,
-    TrainConfig,
-    decision_accuracy,
-    encode_steps,
-    good_pairs,
-    raw_completion,
-    train,
-)
+from pickgraph.policy.training import TrainConfig, decision_accuracy, raw_completion, train
+from pickgraph.policy.training_data import DataConfig, encode_steps, good_pairs
 from pickgraph.proto.world import CUBE_EDGE_M
 from tests.helpers import stacks
 

@@ -11,15 +11,8 @@ from pickgraph.policy import checkpoint
 from pickgraph.policy.checkpoint import ModelFileError
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
 from pickgraph.policy.planner import Planner
-from pickgraph.policy.training import (
-    DataConfig,
-    TrainConfig,
-    decision_accuracy,
-    encode_steps,
-    make_demonstrations,
-    node_bce,
-    train,
-)
+from pickgraph.policy.training import TrainConfig, decision_accuracy, node_bce, train
+from pickgraph.policy.training_data import DataConfig, encode_steps, make_demonstrations
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +123,7 @@ def test_good_targets_mark_the_good_moves_only():
     the goals that keep the task finishable; the paper's targets mark every open goal of its type."""
     from pickgraph.policy.generator import Step, TaskSpec, demonstrate, sample_task
     from pickgraph.policy.search import Feasibility
-    from pickgraph.policy.training import encode_steps
+    from pickgraph.policy.training_data import encode_steps
 
     spec = TaskSpec(types=(2, 2), objects=(6, 6), region="anywhere")
     rng = np.random.default_rng(0)
@@ -182,7 +175,7 @@ def test_expert_targets_mark_the_experts_goal_alone():
 
 def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_its_type():
     from pickgraph.policy.features import reachable_column
-    from pickgraph.policy.training import other_choices
+    from pickgraph.policy.training_data import other_choices
 
     steps = _demonstrated()
     graphs = other_choices(steps, encode_steps(steps, 4), 4)
@@ -208,7 +201,7 @@ def test_other_choices_mark_every_other_reachable_object_with_its_open_goals_of_
 def test_other_choices_with_good_targets_mark_each_objects_good_goals():
     from pickgraph.policy.features import reachable_column
     from pickgraph.policy.search import Feasibility
-    from pickgraph.policy.training import other_choices
+    from pickgraph.policy.training_data import other_choices
 
     steps = _demonstrated()
     graphs = other_choices(steps, encode_steps(steps, 4, "good"), 4, "good")
@@ -227,7 +220,7 @@ def test_other_choices_with_good_targets_mark_each_objects_good_goals():
 
 def test_trap_weight_weighs_the_nodes_of_valid_moves_into_a_deadlock():
     from pickgraph.policy.search import Feasibility
-    from pickgraph.policy.training import other_choices
+    from pickgraph.policy.training_data import other_choices
 
     steps = _demonstrated(objects=12)
     plain, weighed = encode_steps(steps, 4, "good"), encode_steps(steps, 4, "good", trap_weight=5.0)
@@ -322,7 +315,7 @@ def test_visits_follow_the_models_own_moves_and_label_good_ones(tiny_run, tmp_pa
     from pickgraph.policy.evaluation import move_indices
     from pickgraph.policy.generator import TaskSpec, sample_task
     from pickgraph.policy.search import Feasibility
-    from pickgraph.policy.training import visited_steps
+    from pickgraph.policy.training_data import visited_steps
 
     _, policy, _ = tiny_run
     path = checkpoint.save(tmp_path / "m", policy, {})

@@ -28,7 +28,8 @@ fields name in their messages (the configs' errors name fields, the user typed f
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.policy.training import TrainConfig
+    from pickgraph.policy.training_data import DataConfig
     from pickgraph.proto.flags import add_flag
 
     parser.add_argument(
@@ -123,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _config(args: argparse.Namespace):  # -> TrainConfig (torch loads in run())
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.policy.training import TrainConfig
+    from pickgraph.policy.training_data import DataConfig
 
     return TrainConfig(
         policy=PolicyConfig(n_types=args.types, conv=args.conv, layers=args.layers, hidden=args.hidden),
