@@ -105,6 +105,19 @@ def numpy_sage(net: NodeClassifier) -> Forward:
     return forward
 
 
+def _stack_weights(conv: Stacked) -> tuple[np.ndarray, ...]:
+    """Theta_0, Theta_1, b, then the message weights in the order of ``NodeClassifier.relations``."""
+    extra = [conv.extra] if isinstance(conv, RelationalPlusOne) else []
+    typed: Stacked = conv.relational if isinstance(conv, RelationalPlusOne | DenseExtremalConv) else conv
+    if isinstance(typed, DenseRelationalConv):
+        extra.insert(0, typed.counterparts)
+    stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed
+    messages = [stack.under, stack.over, *extra]
+    sage = stack.sage
+    tensors = (sage.root.weight, sage.neighbours.weight, sage.root.bias, *(m.weight for m in messages))
+    return tuple(t.detach().numpy().copy() for t in tensors)
+
+
 def numpy_stack(net: NodeClassifier) -> Forward:
     r"""``net`` of stack (relational, matching, moves, extremal, sequence) layers as numpy; each layer is
 
@@ -117,20 +130,7 @@ def numpy_stack(net: NodeClassifier) -> Forward:
     weights side by side, folded once per graph size; the extremal layer's maximum over
     counterparts is taken once per (kind, type) group, as ``layers.counterpart_max`` takes it.
     """
-
-    def weights(conv: Stacked) -> tuple[np.ndarray, ...]:
-        """Theta_0, Theta_1, b, then the message weights in the order of ``net.relations``."""
-        extra = [conv.extra] if isinstance(conv, RelationalPlusOne) else []
-        typed: Stacked = conv.relational if isinstance(conv, RelationalPlusOne | DenseExtremalConv) else conv
-        if isinstance(typed, DenseRelationalConv):
-            extra.insert(0, typed.counterparts)
-        stack = typed.stack if isinstance(typed, DenseRelationalConv) else typed
-        messages = [stack.under, stack.over, *extra]
-        sage = stack.sage
-        tensors = (sage.root.weight, sage.neighbours.weight, sage.root.bias, *(m.weight for m in messages))
-        return tuple(t.detach().numpy().copy() for t in tensors)
-
-    layers = [weights(conv) for conv in net.convs]
+    layers = [_stack_weights(conv) for conv in net.convs]
     profiled = "profile" in net.needs
     profile_weights = (
         np.concatenate([conv.profile.weight.detach().numpy().T for conv in net.convs], axis=1)
