@@ -28,6 +28,7 @@ import torch
 from tqdm import tqdm
 
 from pickgraph.policy import checkpoint
+from pickgraph.policy.convolutions import PaperConvolution
 from pickgraph.policy.evaluation import PointResult, Summary, draw_tasks, evaluate_point
 from pickgraph.policy.experiments_scenarios import any_scenario
 from pickgraph.policy.features import feature_size
@@ -56,7 +57,7 @@ class ModelSpec:
     layers: int = 8
     max_objects: int = 12
     max_stacks: int = 4
-    conv: Literal["sage", "gat"] = "sage"
+    conv: PaperConvolution = "sage"
     reachability_input: bool = True
     hidden: int = 100
     epochs: int = 200
@@ -231,7 +232,7 @@ def point_result(data: dict) -> PointResult:
     return PointResult(**{k: Summary(**v) if k in summaries else v for k, v in fields.items()})
 
 
-def _seconds_per_work(conv: Literal["sage", "gat"]) -> float:
+def _seconds_per_work(conv: PaperConvolution) -> float:
     """Measured here: the seconds of one unit of ``ModelSpec.work_per_epoch``, from training steps of
     both GNNs (4 layers of 100 units) on batches of 64 graphs of 24 nodes, as an epoch takes them.
     The fastest of 12 steps after a warm-up: other processes on a shared machine only slow a step."""

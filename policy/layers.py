@@ -372,15 +372,3 @@ class DenseSequenceConv(RelationalPlusOne):
         profile: torch.Tensor,
     ) -> torch.Tensor:
         return super().forward(h, mask, under, pairs, relation) + self.profile(profile)
-
-
-CONVOLUTIONS: dict[str, type[nn.Module]] = {
-    "sage": DenseSAGEConv,
-    "gat": DenseGATConv,
-    "stack": DenseStackConv,
-    "relational": DenseRelationalConv,
-    "matching": DenseMatchingConv,
-    "extremal": DenseExtremalConv,
-    "moves": DenseMovesConv,
-    "sequence": DenseSequenceConv,
-}

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import itertools
-from typing import Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
+from pickgraph.policy.convolutions import CONVOLUTIONS, ConvolutionName, help_text, widenings
 from pickgraph.policy.features import POSITION, feature_size, reachable_column
 from pickgraph.policy.layers import (
-    CONVOLUTIONS,
     counterparts,
     movable_counterparts,
     peers,
@@ -29,15 +28,7 @@ class PolicyConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n_types: int = Field(5, ge=1, le=32, description="types the feature encoding has room for (N)")
-    conv: Literal["sage", "gat", "stack", "relational", "matching", "extremal", "moves", "sequence"] = Field(
-        "sage",
-        description="sage, gat (the paper's two); stack: sage with the cubes under and over; "
-        "relational: stack with the mean over the nodes of the same type and the other kind; "
-        "matching: relational with the mean over the other nodes of the same type and kind; "
-        "extremal: relational with the maximum over the nodes of the same type and the other kind; "
-        "moves: relational with the mean over the reachable nodes of the same type and the other kind; "
-        "sequence: moves with the types of the cubes under and over each node, eight deep",
-    )
+    conv: ConvolutionName = Field("sage", description=help_text())
     layers: int = Field(8, ge=1, le=16, description="message-passing layers per GNN")
     hidden: int = Field(100, ge=1, le=1024)
     reachability_input: bool = Field(
@@ -46,31 +37,19 @@ class PolicyConfig(BaseModel):
     )
 
 
-RELATIONS: dict[str, tuple[str, ...]] = {
-    "sage": (),
-    "gat": (),
-    "stack": ("under",),
-    "relational": ("under", "counterparts"),
-    "matching": ("under", "counterparts", "peers"),
-    "moves": ("under", "counterparts", "movable"),
-    "extremal": ("under", "counterparts", "groups"),
-    "sequence": ("under", "counterparts", "movable", "profile"),
-}
-"""What each convolution takes beside ``h``, in its forward's order (``NodeClassifier.relations``)."""
-
-
 class NodeClassifier(nn.Module):
     """Message-passing layers with ReLU, then one logit per node (a sigmoid gives p(v))."""
 
     def __init__(self, config: PolicyConfig):
         super().__init__()
-        conv = CONVOLUTIONS[config.conv]
+        convolution = CONVOLUTIONS[config.conv]
         sizes = [feature_size(config.n_types)] + [config.hidden] * config.layers
-        extra = (profile_size(config.n_types),) if "profile" in RELATIONS[config.conv] else ()
-        self.convs = nn.ModuleList(conv(a, b, *extra) for a, b in itertools.pairwise(sizes))
+        extra = (profile_size(config.n_types),) if "profile" in convolution.relations else ()
+        self.convs = nn.ModuleList(convolution.layer(a, b, *extra) for a, b in itertools.pairwise(sizes))
         self.readout = nn.Linear(config.hidden, 1)
         self.n_types = config.n_types
-        self.needs = RELATIONS[config.conv]
+        self.needs = convolution.relations
+        """What the layers take beside ``h`` (``Convolution.relations``)."""
         if not config.reachability_input:
             self._ignore_input(sizes[0], reachable_column(config.n_types))
 
@@ -87,7 +66,7 @@ class NodeClassifier(nn.Module):
                 weight.register_hook(lambda grad, keep=keep: grad * keep)
 
     def relations(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """What the layers take beside ``h``, in the order of ``RELATIONS``: the [B, M, M] weights,
+        """What the layers take beside ``h``, in the order of ``self.needs``: the [B, M, M] weights,
         then for the extremal layer the type groups [B, M, 2N] (two tensors)."""
         if not self.needs:
             return ()
@@ -124,31 +103,26 @@ class TwoGNNPolicy(nn.Module):
         self.gnn_goal = NodeClassifier(config)
 
 
-WIDER = {
-    "sage": ("stack", "relational", "matching", "extremal", "moves", "sequence"),
-    "stack": ("relational", "matching", "extremal", "moves", "sequence"),
-    "relational": ("matching", "extremal", "moves", "sequence"),
-    "moves": ("sequence",),
-}
-"""Architectures a model's weights can start: each adds weight matrices to the one before it."""
 ADDED = (".under.", ".over.", ".counterparts.", ".extra.", ".extremes.", ".profile.")
+"""Parts of the names of the weights a wider convolution adds (``initial_weights`` zeroes them)."""
 
 
 def initial_weights(start: TwoGNNPolicy, config: PolicyConfig) -> dict[str, torch.Tensor]:
     """``start``'s weights for a policy of ``config``, so that training starts from ``start``'s very
-    decisions: as they are for the same architecture; for a wider one (``WIDER``), each added weight
-    zero; for a deeper one, the layers past ``start``'s depth are identities (root weight I, every
-    other weight and bias zero: after a ReLU, ``h >= 0`` and ``ReLU(I h) = h``)."""
+    decisions: as they are for the same architecture; for a wider one (``convolutions.widenings``),
+    each added weight zero; for a deeper one, the layers past ``start``'s depth are identities (root
+    weight I, every other weight and bias zero: after a ReLU, ``h >= 0`` and ``ReLU(I h) = h``)."""
     weights = start.state_dict()
     if start.config == config:
         return weights
     same_size = start.config == config.model_copy(
         update={"conv": start.config.conv, "layers": start.config.layers}
     )
-    wider = config.conv == start.config.conv or config.conv in WIDER.get(start.config.conv, ())
+    wider = config.conv == start.config.conv or config.conv in widenings(start.config.conv)
     if not same_size or not wider or config.layers < start.config.layers:
+        widened = {name: widenings(name) for name in CONVOLUTIONS if widenings(name)}
         raise ValueError(
-            f"--init model has architecture {start.config}, not {config} (nor one it widens: {WIDER}, "
+            f"--init model has architecture {start.config}, not {config} (nor one it widens: {widened}, "
             "or deepens)"
         )
 

@@ -2,11 +2,14 @@
 over a node and from its counterparts, warm starts from narrower policies, and choosing epochs by
 good moves or completed tasks."""
 
+import typing
+
 import numpy as np
 import pytest
 import torch
 
 from pickgraph.policy import checkpoint
+from pickgraph.policy.convolutions import CONVOLUTIONS, ConvolutionName, PaperConvolution, widenings
 from pickgraph.policy.features import POSITION, encode, mark_chosen, reachable_column
 from pickgraph.policy.generator import demonstrate
 from pickgraph.policy.layers import (
@@ -19,7 +22,7 @@ from pickgraph.policy.layers import (
     type_groups,
     vertical_neighbours,
 )
-from pickgraph.policy.network import ADDED, RELATIONS, PolicyConfig, TwoGNNPolicy, initial_weights
+from pickgraph.policy.network import ADDED, PolicyConfig, TwoGNNPolicy, initial_weights
 from pickgraph.policy.planner import Planner
 from pickgraph.policy.rules import TaskState
 from pickgraph.policy.scenarios import TEST, pyramid_goals, sample_task, stack_sites
@@ -140,6 +143,15 @@ def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
     assert torch.equal(counterpart_max(-torch.ones(1, 2, 3), *groups), torch.zeros(1, 2, 3))
 
 
+def test_the_convolution_types_name_the_registry_and_widenings_follow_its_chain():
+    assert typing.get_args(ConvolutionName) == tuple(CONVOLUTIONS)
+    assert typing.get_args(PaperConvolution) == tuple(n for n, c in CONVOLUTIONS.items() if c.paper)
+    assert typing.get_args(PolicyConfig.model_fields["conv"].annotation) == tuple(CONVOLUTIONS)
+    assert all(c.widens is None or c.widens in CONVOLUTIONS for c in CONVOLUTIONS.values())
+    assert widenings("relational") == ("matching", "extremal", "moves", "sequence")
+    assert widenings("moves") == ("sequence",) and widenings("gat") == ()
+
+
 @pytest.mark.parametrize(
     ("narrow", "wide"),
     [
@@ -149,6 +161,8 @@ def test_the_extremal_message_is_the_largest_of_a_nodes_counterparts():
         ("relational", "extremal"),
         ("relational", "moves"),
         ("relational", "sequence"),
+        ("relational", "matching"),
+        ("moves", "sequence"),
         ("relational", "relational+2"),  # two identity layers deeper
         ("sage", "stack+1"),
     ],
@@ -238,7 +252,7 @@ def test_select_done_keeps_the_epoch_that_completes_the_most_validation_tasks():
         TrainConfig(select="best")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("conv", [conv for conv, needs in RELATIONS.items() if needs])
+@pytest.mark.parametrize("conv", [name for name, c in CONVOLUTIONS.items() if c.relations])
 def test_the_numpy_inference_of_a_stack_network_equals_torch(conv):
     from pickgraph.policy.inference import inference, torch_forward
 
