@@ -10,6 +10,7 @@ docstrings (issue 23)".
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -39,7 +40,8 @@ from pickgraph.policy.training_data import (
 
 
 class TrainConfig(BaseModel):
-    """Everything that decides a training run; written into the model card."""
+    """Everything that decides a training run; written into the model card. The one place for the
+    training defaults: read them with ``TrainConfig.default`` (or ``model_fields``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -111,6 +113,12 @@ class TrainConfig(BaseModel):
         if self.networks == "goal" and self.init is None:
             raise ValueError("networks 'goal' trains GNN_goal alone: GNN_obj's weights must come from --init")
         return self
+
+    @classmethod
+    def default(cls, field: str) -> Any:
+        """The default of ``field``, dotted for a field of the policy or the data (``"epochs"``,
+        ``"policy.layers"``, ``"data.demos"``); AttributeError for a name no config has."""
+        return functools.reduce(getattr, field.split("."), cls())
 
 
 def node_bce(

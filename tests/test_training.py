@@ -398,3 +398,11 @@ def test_fresh_draws_new_training_tasks_every_epoch_and_keeps_the_validation(mon
     assert len(drawn) == 1
     with pytest.raises(ValueError, match="fresh needs validation_objects"):
         DataConfig(fresh=True)
+
+
+def test_train_config_states_its_defaults_for_others_to_derive_from():
+    assert TrainConfig.default("epochs") == TrainConfig.model_fields["epochs"].default == 200
+    assert TrainConfig.default("policy.layers") == PolicyConfig().layers
+    assert TrainConfig.default("data.demos") == DataConfig().demos
+    with pytest.raises(AttributeError):
+        TrainConfig.default("policy.depth")
