@@ -35,9 +35,8 @@ from pickgraph.proto.world import (
 Region = Literal["train", "anywhere", "disc"]
 Expert = Literal["random", "mobility"]
 """How the demonstrator chooses among the good moves: ``random`` (the paper's expert), or
-``mobility``: a good move that leaves the most valid moves (ties at random). Played alone, without
-the good-move filter, preferring mobility finished 0.653 of Table I's 18-object tasks where random
-valid moves finished 0.313 (300 tasks, ``benchmarks/move_heuristics.py``)."""
+``mobility``: a good move that leaves the most valid moves (ties at random).
+Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)"."""
 
 
 @dataclass(frozen=True)
@@ -261,9 +260,8 @@ def draw_completable_task(
 
     This is the distribution of any generator that draws object and goal stacks independently and
     filters them (few draws are kept: the module's docstring), and it is harder than
-    ``sample_task``'s: fewer of its tasks leave room for a wrong order. On 300 tasks of 18 objects
-    and 4 types, the default model ``pg-2f0a2300515a`` had strict accuracy 0.880 and raw completion
-    0.233 on these, 0.950 and 0.510 on ``sample_task``'s (``pickgraph experiment beyond``).
+    ``sample_task``'s: fewer of its tasks leave room for a wrong order.
+    Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
     """
     n = n_objects if n_objects is not None else int(rng.integers(spec.objects[0], spec.objects[1] + 1))
     for _ in range(tries):

@@ -205,8 +205,7 @@ class DenseMatchingConv(RelationalPlusOne):
 
     with ``P`` from :func:`peers`. Why: GNN_goal chooses among the open goals of one type, and
     GNN_obj among the cubes of one type; each needs to weigh a candidate against the others like it.
-    Measured: widened from the shipped relational model, one epoch scored below the start on
-    validation (docs/results.md, second round).
+    Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
 
     Shapes:
         h [B, M, in_features], mask [B, M], under, counterparts and peers [B, M, M]
@@ -239,9 +238,8 @@ class DenseMovesConv(RelationalPlusOne):
     with ``V`` from :func:`movable_counterparts`. Why: GNN_goal's choice between two open goals
     turns on the chosen cube's stack (the types under it) against each goal's stack (the types over
     it); the chosen cube reaches a goal through the mean over its counterparts diluted by the other
-    cubes of its type, placed ones included, and through ``V`` alone. Measured: widened from the
-    shipped relational model, one epoch completed 0.707 and 0.717 of the Table I tasks against its
-    0.767 (docs/results.md, third round).
+    cubes of its type, placed ones included, and through ``V`` alone.
+    Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
 
     Shapes:
         h [B, M, in_features], mask [B, M], under, counterparts and moves [B, M, M]
@@ -291,8 +289,8 @@ def counterpart_max(h: torch.Tensor, kinds: torch.Tensor, partners: torch.Tensor
     .. math:: (\max_{j: C_{ij} > 0} h_j)_f
 
     from ``h`` [B, M, F] and the groups of :func:`type_groups`. The maximum is taken once per group
-    ([B, 2N, M, F]) and handed to its counterparts by a product, not over the [B, M, M, F] pairs:
-    forward and backward of a batch of 64 graphs of 48 nodes, 100 features, 28 ms against 325 ms.
+    ([B, 2N, M, F]) and handed to its counterparts by a product, not over the [B, M, M, F] pairs,
+    which is faster. Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
     """
     masked = h.unsqueeze(1).masked_fill(~kinds.transpose(1, 2).unsqueeze(-1), float("-inf"))
     best = masked.amax(dim=2)
@@ -307,9 +305,8 @@ class DenseExtremalConv(nn.Module):
 
     with the maximum channel-wise (:func:`counterpart_max`). Why: a move is good when *some* open
     goal of the cube's type keeps the task finishable, an existence; the mean over a type's goals
-    dilutes the one open goal among four to six closed ones, the maximum keeps it. Measured: widened
-    from the shipped relational model, one epoch left its validation raw completion where it was
-    (0.831) and a second lowered it (docs/results.md, third round).
+    dilutes the one open goal among four to six closed ones, the maximum keeps it.
+    Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
 
     Shapes:
         h [B, M, in_features], mask [B, M], under and counterparts [B, M, M], kinds and partners
@@ -343,10 +340,8 @@ class DenseSequenceConv(RelationalPlusOne):
     with ``pi`` from :func:`stack_profile`, the same input to every layer. Why: the choice between
     two open goals for a stack's top (or between two tops) turns on the types under the cube against
     the types over each goal, several cubes deep; message passing along ``K`` reads one cube a layer
-    and mixes it with everything else, the profile hands every layer the whole sequence. Measured:
-    widened from the shipped relational model and trained on fresh tasks, the shipped sequence model
-    completes 0.827 of the Table I tasks raw against 0.767, and its bad moves along the expert's
-    trajectories fell from 141 to 76 of 5400 (docs/results.md, fourth round).
+    and mixes it with everything else, the profile hands every layer the whole sequence.
+    Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
 
     Args:
         in_features: size of h_i.

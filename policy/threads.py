@@ -13,9 +13,9 @@ from threadpoolctl import threadpool_limits
 def configure_threads(threads: int) -> None:
     """Torch's intra-op threads and denormal flushing for the calling OS thread, and BLAS's pool.
 
-    Denormal flushing: denormals made some training epochs ~20x slower. BLAS: numpy's idle worker
+    Denormal flushing: denormals make some training epochs far slower. BLAS: numpy's idle worker
     threads spin, and on a shared machine they take the core that the service's zenoh threads and
-    the clients need (16 clients: 794 against 560 req/s).
+    the clients need. Measurements: docs/results.md, "Policy notes moved from docstrings (issue 23)".
     """
     if threads < 1:
         raise ValueError(f"threads must be at least 1, not {threads}")
@@ -26,6 +26,6 @@ def configure_threads(threads: int) -> None:
 
 def configure_worker_thread(threads: int) -> None:
     """Torch's per-OS-thread state (OpenMP team size, MXCSR) for a fresh worker thread: without it
-    a new thread would run on every core and, beside another busy process, ~100x slower."""
+    a new thread would run on every core and, beside another busy process, far slower."""
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)

@@ -47,8 +47,7 @@ class DataConfig(BaseModel):
     min_objects: int = Field(
         1,
         ge=1,
-        description="the fewest objects of a demonstration: small tasks hold almost no deadlocks to learn "
-        "from (on 1..24, tasks of at most 12 objects give a quarter of the states)",
+        description="the fewest objects of a demonstration: small tasks hold few deadlocks to learn from",
     )
     max_stacks: int = Field(
         4, ge=1, description="object stacks and goal stacks are each drawn from 1..max_stacks"
@@ -72,9 +71,8 @@ class DataConfig(BaseModel):
     )
     fresh: bool = Field(
         False,
-        description="draw new training demonstrations every epoch (validation stays): demonstrations "
-        "cost ~5 ms each, an epoch ~15 ms a state with its validation, and a run that saw the same 700 tasks "
-        "nine times fitted them while its validation fell",
+        description="draw new training demonstrations every epoch (validation stays), so that a long run "
+        "cannot fit the same tasks; each epoch then also pays for drawing its demonstrations",
     )
     validation_fraction: float = Field(
         0.1, ge=0.0, lt=1.0, description="validation demonstrations, as a share of --demos"

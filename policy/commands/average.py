@@ -1,9 +1,9 @@
 """Average the weights of models fine-tuned from one start (a "model soup", Wortsman et al., 2022).
 
-Models fine-tuned from the same weights stay in one basin, so their mean is a model too, and often
-a steadier one than any of them: three relational models fine-tuned one epoch each from
-``pg-f6751e0571d0`` completed 0.750, 0.747 and 0.743 of Table I's 300 tasks raw, their mean 0.767
-(docs/results.md, "What was tried for raw completion").
+Give it models fine-tuned from the same start (``pickgraph train --init START --keep last``, one
+run per seed): such models stay in one basin, so their mean is a model too, and often a steadier
+one than any of them. The models must share one architecture. Results: docs/results.md, "What was
+tried for raw completion".
 
     pickgraph average --out pickgraph/models/relational runs/a runs/b runs/c
 """
