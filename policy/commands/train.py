@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--max-objects", DataConfig, "max_objects")
     add_flag(parser, "--min-objects", DataConfig, "min_objects")
     add_flag(parser, "--max-stacks", DataConfig, "max_stacks")
-    add_flag(parser, "--conv", PolicyConfig, "conv", help="message passing")
+    add_flag(parser, "--conv", PolicyConfig, "conv")
     add_flag(parser, "--layers", PolicyConfig, "layers")
     add_flag(parser, "--hidden", PolicyConfig, "hidden", help="hidden units per layer")
     add_flag(parser, "--epochs", TrainConfig, "epochs")
