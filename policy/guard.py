@@ -56,8 +56,8 @@ class Ruling:
 
     ``keep``: the pair stands (``obj`` is the network's). ``place``: ``obj`` goes into the
     best-scoring of ``goals`` (the network's object or another). ``set_aside``: ``obj`` goes onto a
-    free spot of the table. ``stuck``: no move is left that the cell can carry out. ``reason`` says
-    why the pair was replaced (None for ``keep``).
+    free spot of the table. ``stuck``: no move is left that the cell can carry out (``obj`` is -1).
+    ``reason`` says why the pair was replaced (None for ``keep``).
     """
 
     action: Literal["keep", "place", "set_aside", "stuck"]
@@ -117,7 +117,7 @@ class Guard:
         """The fewest set-asides that finish the task from this state."""
         return self.search.outlook(self.state)
 
-    def rule(self, object_scores: np.ndarray, obj: int, goal: int) -> Ruling:
+    def rule_on_pair(self, object_scores: np.ndarray, obj: int, goal: int) -> Ruling:
         """Rule on the network's pair (``obj``, ``goal``) given its per-object probabilities.
 
         Candidates are tried best-scoring object first and the first that keeps to the fewest

@@ -82,7 +82,7 @@ class Decision:
 
 
 @dataclass
-class _Pending:
+class _Candidate:
     """A scene on its way through the cascade: the network's pair, then the guard's ruling on it."""
 
     scene: Scene
@@ -180,7 +180,7 @@ class Planner:
         probs = sigmoid(self.goal_gnn(x, mask))
         return [probs[k, n : len(f)] for k, (f, n) in enumerate(zip(features, n_objects, strict=True))]
 
-    def _score_goals(self, pending: Sequence[_Pending]) -> None:
+    def _score_goals(self, pending: Sequence[_Candidate]) -> None:
         """GNN_goal's probabilities for each scene's chosen object, and its best-scoring goal."""
         scores = self.goal_probabilities(
             [c.features for c in pending], [c.scene.n_objects for c in pending], [c.obj for c in pending]
@@ -197,7 +197,7 @@ class Planner:
         avoid: Sequence[Avoid | None] | None,
     ) -> list[Decision]:
         decisions: list[Decision | None] = [None] * len(scenes)
-        pending: dict[int, _Pending] = {}
+        pending: dict[int, _Candidate] = {}
         for k, (scene, state) in enumerate(zip(scenes, states, strict=True)):
             if not scene.n_goals:  # before "done": nothing to fill is most likely a mistake
                 decisions[k] = Decision("no_goals", None, None, {}, {})
@@ -205,7 +205,7 @@ class Planner:
             if state.done:
                 decisions[k] = Decision("done", None, None, {}, {})
                 continue
-            candidate = _Pending(scene, state, encode(scene, state, self.n_types))
+            candidate = _Candidate(scene, state, encode(scene, state, self.n_types))
             if guard:
                 cell = avoid[k] if avoid else None
                 candidate.guard = Guard(scene, state, cell or Avoid())
@@ -220,12 +220,12 @@ class Planner:
             self._score_objects(list(pending.values()))
             self._score_goals(list(pending.values()))
         if guard:
-            self._rule(list(pending.values()))
+            self._apply_guard(list(pending.values()))
         for k, candidate in pending.items():
             decisions[k] = self._decision(candidate)
         return [d for d in decisions if d is not None]
 
-    def _score_objects(self, pending: Sequence[_Pending]) -> None:
+    def _score_objects(self, pending: Sequence[_Candidate]) -> None:
         """GNN_obj's probabilities for each scene's objects, and its best-scoring object."""
         x, mask = batch_features([c.features for c in pending], self.feature_width)
         probs = sigmoid(self.object_gnn(x, mask))
@@ -233,12 +233,12 @@ class Planner:
             candidate.object_scores = probs[row, : candidate.scene.n_objects]
             candidate.obj = int(candidate.object_scores.argmax())
 
-    def _rule(self, pending: Sequence[_Pending]) -> None:
+    def _apply_guard(self, pending: Sequence[_Candidate]) -> None:
         """The guard's ruling on each network pair; goals scored anew for each object it replaced."""
         placed_instead = []
         for candidate in pending:
             assert candidate.guard is not None and candidate.object_scores is not None
-            ruling = candidate.guard.rule(candidate.object_scores, candidate.obj, candidate.goal)
+            ruling = candidate.guard.rule_on_pair(candidate.object_scores, candidate.obj, candidate.goal)
             candidate.ruling = ruling
             if ruling.action == "place" and ruling.obj != candidate.obj:
                 placed_instead.append(candidate)
@@ -251,7 +251,7 @@ class Planner:
             if ruling is not None and ruling.action == "place" and goal_scores is not None:
                 candidate.goal = max(ruling.goals, key=lambda g: goal_scores[g])
 
-    def _decision(self, candidate: _Pending) -> Decision:
+    def _decision(self, candidate: _Candidate) -> Decision:
         assert candidate.object_scores is not None and candidate.goal_scores is not None
         ruling = candidate.ruling or Ruling("keep", candidate.obj)
         outlook = candidate.guard.outlook if candidate.guard else None
