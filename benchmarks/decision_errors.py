@@ -18,7 +18,7 @@ from collections import Counter
 
 import numpy as np
 
-from pickgraph.policy.scene import TaskState
+from pickgraph.policy.rules import TaskState
 
 
 def moves_left(state: TaskState) -> int:
@@ -41,7 +41,7 @@ def main() -> None:
     from pickgraph.policy.generator import demonstrate
     from pickgraph.policy.planner import Planner
     from pickgraph.policy.scenarios import scenario
-    from pickgraph.policy.training import good_moves_of
+    from pickgraph.policy.training_data import good_moves_of
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Hashable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -23,6 +23,7 @@ from pickgraph.experiments.single_gnn import SingleGNNPlanner
 from pickgraph.experiments.specs import EvalSpec, Model, ModelSpec, Variant
 from pickgraph.experiments.store import Store
 from pickgraph.policy import checkpoint
+from pickgraph.policy.convolutions import PaperConvolution
 from pickgraph.policy.evaluation import draw_tasks, evaluate_point
 from pickgraph.policy.features import feature_size
 from pickgraph.policy.network import PolicyConfig, TwoGNNPolicy
@@ -35,7 +36,7 @@ EVAL_SECONDS_PER_SQUARED_OBJECT = 7.6e-5
 searches of the strict metric and the guard grow faster than the task); measured: docs/results.md."""
 
 
-def _seconds_per_work(conv: Literal["sage", "gat"]) -> float:
+def _seconds_per_work(conv: PaperConvolution) -> float:
     """Measured here: the seconds of one unit of ``ModelSpec.work_per_epoch``, from training steps of
     both GNNs (4 layers of 100 units) on batches of 64 graphs of 24 nodes, as an epoch takes them.
     The fastest of 12 steps after a warm-up: other processes on a shared machine only slow a step."""

@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Literal
 
 from pickgraph.policy import checkpoint
+from pickgraph.policy.convolutions import PaperConvolution
 from pickgraph.policy.network import PolicyConfig
 from pickgraph.policy.scenarios import scenario
-from pickgraph.policy.training import DataConfig, TrainConfig
+from pickgraph.policy.training import TrainConfig
+from pickgraph.policy.training_data import DataConfig
 
 Variant = Literal["cascade", "obj_alone", "goal_alone"]
 """How the decision is made: the paper's cascade, or one GNN alone choosing both (V-D ablation)."""
@@ -35,7 +37,7 @@ class ModelSpec:
     layers: int = _TRAINING.policy.layers
     max_objects: int = _TRAINING.data.max_objects
     max_stacks: int = _TRAINING.data.max_stacks
-    conv: Literal["sage", "gat"] = "sage"
+    conv: PaperConvolution = "sage"
     reachability_input: bool = _TRAINING.policy.reachability_input
     hidden: int = _TRAINING.policy.hidden
     epochs: int = _TRAINING.epochs

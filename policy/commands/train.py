@@ -44,7 +44,8 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.policy.training import TrainConfig
+    from pickgraph.policy.training_data import DataConfig
     from pickgraph.proto.flags import add_flag
 
     parser.add_argument(
@@ -60,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--max-objects", DataConfig, "max_objects")
     add_flag(parser, "--min-objects", DataConfig, "min_objects")
     add_flag(parser, "--max-stacks", DataConfig, "max_stacks")
-    add_flag(parser, "--conv", PolicyConfig, "conv", help="message passing")
+    add_flag(parser, "--conv", PolicyConfig, "conv")
     add_flag(parser, "--layers", PolicyConfig, "layers")
     add_flag(parser, "--hidden", PolicyConfig, "hidden", help="hidden units per layer")
     add_flag(parser, "--epochs", TrainConfig, "epochs")
@@ -139,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _config(args: argparse.Namespace):  # -> TrainConfig (torch loads in run())
     from pickgraph.policy.network import PolicyConfig
-    from pickgraph.policy.training import DataConfig, TrainConfig
+    from pickgraph.policy.training import TrainConfig
+    from pickgraph.policy.training_data import DataConfig
 
     return TrainConfig(
         policy=PolicyConfig(n_types=args.types, conv=args.conv, layers=args.layers, hidden=args.hidden),
