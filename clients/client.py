@@ -24,18 +24,15 @@ from __future__ import annotations
 import json
 import math
 import queue
-import random
-import threading
 import time
-from collections import deque
-from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Literal, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ValidationError
 
+from pickgraph.clients.query import Answer, Outcome, Query
+from pickgraph.clients.rotation import Balance, Rotation
 from pickgraph.proto import messages as m
 from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.frames import FrameWriter, RgbdFrame
@@ -46,7 +43,6 @@ from pickgraph.proto.transport import (
     FRAMES_ENCODING,
     JSON_ENCODING,
     Keys,
-    deadline_attachment,
     session_entries,
     zenoh_reason,
 )
@@ -56,20 +52,7 @@ R = TypeVar("R", bound=BaseModel)
 RETRY_ELSEWHERE = frozenset({"overloaded", "shutting_down"})
 HEDGED = frozenset({"decide", "perceive"})
 """Requests that may be sent to a second instance while the first is silent: they change nothing."""
-HEDGE_FACTOR = 4.0
-HEDGE_MIN_S = 0.15
-"""The hedge delay is HEDGE_FACTOR x this client's median answer time, at least HEDGE_MIN_S: well
-past a busy instance's normal answer, well inside a robot's patience."""
-SHUN_S = 5.0
-"""How long an instance that let a request go unanswered stays out of the rotation, unless its
-liveliness token is declared again first (a healed link brings it back at once)."""
 _NO_REPLY_BACKOFF_S = 0.02
-
-Balance = Literal["round_robin", "least_loaded", "shared"]
-BALANCES: tuple[Balance, ...] = ("round_robin", "least_loaded", "shared")
-"""How a request that is not pinned picks its instance (proto/PROTOCOL.md, "Spreading the load")."""
-_STALE_REPORTS = 3
-"""A load report older than this many of its intervals is not believed (the instance is hung or cut off)."""
 
 
 class PickgraphError(ProtocolError, RuntimeError):
@@ -81,25 +64,6 @@ class PickgraphError(ProtocolError, RuntimeError):
     @staticmethod
     def of(reply: m.ErrorReply) -> PickgraphError:
         return PickgraphError(reply.code, reply.message, reply.field, reply.entity)
-
-
-@dataclass(frozen=True)
-class _Answer:
-    """How one query ended, its reply's body (empty for TIMEOUT and NO_REPLY), and whom it asked
-    (None: the shared key)."""
-
-    outcome: Outcome
-    body: bytes
-    target: str | None
-
-
-class Outcome(Enum):
-    """How one query ended."""
-
-    OK = "ok"  # a reply: the body is the answer
-    REFUSED = "refused"  # the service's ErrorReply (JSON body)
-    TIMEOUT = "timeout"  # zenoh's own error reply "Timeout": a queryable took it, no answer in time
-    NO_REPLY = "no_reply"  # no reply at all: nobody declares the key (or access control denies it)
 
 
 View = tuple[RgbdFrame, str | None, m.Pose | None]
@@ -145,36 +109,21 @@ class PickgraphClient:
         default (tcp/127.0.0.1:7447) with multicast scouting off."""
         if not (isinstance(timeout, int | float) and math.isfinite(timeout) and timeout > 0):
             raise ValueError(f"timeout must be a positive number of seconds, not {timeout!r}")
-        if balance not in BALANCES:
-            raise ValueError(f"balance must be one of {', '.join(BALANCES)}, not {balance!r}")
         self.keys = Keys(namespace, fleet)
         self.instance = instance
         self.timeout = timeout
         self.retries = retries
         self.wait = wait
+        self.rotation = Rotation(balance)
         self.balance = balance
         self.hedge = hedge
         self._config = self._zenoh_config(mode, connect, listen, zenoh_config)
         self._session: zenoh.Session | None = None
         self._watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
         self._load_watcher: zenoh.Subscriber | None = None  # type: ignore[name-defined]
-        self._live: set[str] = set()
-        self._live_lock = threading.Lock()
         self._last_replier: str | None = None
         self._shared_replier: str | None = None
         """Who answered the shared key last: where zenoh routes it while that instance lives."""
-        self._random = random.Random()
-        self._turn = self._random.randrange(1 << 16)
-        """Round-robin position; a random start, so that clients started together do not all begin
-        on the same instance."""
-        self._loads: dict[str, tuple[float, float]] = {}
-        """instance -> (reported queued + busy, monotonic time after which the report is stale)"""
-        self._in_flight: dict[str, int] = {}
-        """This client's own requests under way per instance: load its reports do not show yet."""
-        self._latencies: deque[float] = deque(maxlen=64)
-        """This client's recent answer times (s), from which the hedge delay is taken."""
-        self._shunned: dict[str, float] = {}
-        """instance -> monotonic time until which the rotation leaves it out (``_shun``)."""
 
     @staticmethod
     def _zenoh_config(
@@ -239,13 +188,7 @@ class PickgraphClient:
         name = self.keys.instance_of_alive(str(sample.key_expr))
         if name is None:
             return
-        with self._live_lock:
-            self._shunned.pop(name, None)  # a token lost or declared again: judge it afresh
-            if sample.kind == zenoh.SampleKind.DELETE:
-                self._live.discard(name)
-                self._loads.pop(name, None)
-            else:
-                self._live.add(name)
+        self.rotation.saw_token(name, alive=sample.kind != zenoh.SampleKind.DELETE)
 
     def _on_load(self, sample: zenoh.Sample) -> None:
         """A load report (``{"queued": N, "busy": F, "interval_ms": T, ...}``); a malformed one is ignored."""
@@ -262,10 +205,8 @@ class PickgraphClient:
             interval_s = float(fields["interval_ms"]) / 1e3
         except (ValueError, KeyError, TypeError):
             return
-        if name is None or not (math.isfinite(load) and math.isfinite(interval_s)):
-            return
-        with self._live_lock:
-            self._loads[name] = (load, time.monotonic() + _STALE_REPORTS * interval_s)
+        if name is not None:
+            self.rotation.saw_load(name, load, interval_s)
 
     def connected(self) -> bool:
         """Whether the session reached any zenoh peer or router (a peer whose connect endpoints have
@@ -288,8 +229,7 @@ class PickgraphClient:
 
     def instances(self) -> list[str]:
         """The instances of the fleet that are alive now (by their liveliness tokens)."""
-        with self._live_lock:
-            return sorted(self._live)
+        return self.rotation.instances()
 
     def discover(self, timeout: float = 2.0) -> list[str]:
         """The live instances as the connected network knows them: a liveliness query, which ends
@@ -395,43 +335,14 @@ class PickgraphClient:
                 raise self.nobody(f"no live instance in fleet {self.keys.fleet!r}")
             time.sleep(_NO_REPLY_BACKOFF_S)
 
-    def _choose(self, suspects: set[str]) -> str | None:
-        """The next target among the live instances not yet suspected, by the balance policy; None:
-        the shared key (policy ``shared`` before any failure; else no live instance known to try)."""
-        now = time.monotonic()
-        with self._live_lock:
-            shunned = {name for name, until in self._shunned.items() if until > now}
-        # The shared key lets zenoh choose, and zenoh may choose a shunned instance: then ask by name.
-        if self.balance == "shared" and not suspects and not shunned:
-            return None
-        candidates = [name for name in self.instances() if name not in suspects]
-        trusted = [name for name in candidates if name not in shunned]
-        candidates = trusted or candidates  # all shunned: better a doubtful instance than none
-        if not candidates:
-            return None
-        if self.balance == "round_robin":
-            with self._live_lock:
-                self._turn += 1
-                return candidates[self._turn % len(candidates)]
-        if self.balance == "least_loaded" and len(candidates) > 1:
-            # Drawn with weight 1 / (1 + load)^2, not the least loaded of all: a report is up to an
-            # interval old, and every client would pile onto the same instance until the next one.
-            weights = [1.0 / (1.0 + self._load_of(name)) ** 2 for name in candidates]
-            return self._random.choices(candidates, weights)[0]
-        return candidates[0]
-
     def load_of(self, instance: str) -> float | None:
         """The instance's last reported load (queued requests + busy fraction), None when unknown or
         stale; only a ``least_loaded`` client hears reports."""
-        with self._live_lock:
-            load, stale_at = self._loads.get(instance, (0.0, 0.0))
-        return load if time.monotonic() < stale_at else None
+        return self.rotation.load_of(instance)
 
-    def _load_of(self, instance: str) -> float:
-        """What ``least_loaded`` weighs: the report (0 when none) plus this client's requests under way."""
-        with self._live_lock:
-            mine = self._in_flight.get(instance, 0)
-        return (self.load_of(instance) or 0.0) + mine
+    def hedge_delay(self) -> float:
+        """How long a decision or perception waits for its instance before asking another too."""
+        return self.rotation.hedge_delay(self.timeout)
 
     def _call(
         self, endpoint: str, payload: bytes, encoding: str, reply_model: type[R], pinned: str | None = None
@@ -444,7 +355,7 @@ class PickgraphClient:
         suspects: set[str] = set()
         timeouts = 0
         while True:
-            target = pinned or self._choose(suspects)
+            target = pinned or self.rotation.choose(suspects)
             key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
             hedge = self.hedge and pinned is None and endpoint in HEDGED
             answer = self._ask(session, endpoint, payload, encoding, target, suspects if hedge else None)
@@ -464,7 +375,7 @@ class PickgraphClient:
                 if error.code not in RETRY_ELSEWHERE or pinned:
                     raise PickgraphError.of(error)
                 suspects.add(error.instance or answer.target or "")
-                if not self._choose(suspects):
+                if not self.rotation.choose(suspects):
                     raise PickgraphError.of(error)
                 continue
             if answer.outcome is Outcome.TIMEOUT:
@@ -496,19 +407,19 @@ class PickgraphClient:
         encoding: str,
         target: str | None,
         suspects: set[str] | None,
-    ) -> _Answer:
+    ) -> Answer:
         """One attempt: the query to ``target`` (None: the shared key), and — when ``suspects`` is
         given and no answer came within the hedge delay — the same query to one more live instance
         not among them; the first answer or refusal wins. An instance that stayed silent while
         another answered is shunned (module docstring)."""
-        answers: queue.SimpleQueue[_Answer] = queue.SimpleQueue()
+        answers: queue.SimpleQueue[Answer] = queue.SimpleQueue()
         cancel = zenoh.CancellationToken()
         reached = target or self._shared_replier  # whom the first query most likely reached
         asked = [reached]
-        self._send(session, endpoint, payload, encoding, target, answers, cancel)
+        self._send(session, endpoint, payload, encoding, target, Query(answers, cancel))
         started = time.monotonic()
         hedge_at = started + self.hedge_delay() if suspects is not None else math.inf
-        last = _Answer(Outcome.NO_REPLY, b"", target)
+        last = Answer(Outcome.NO_REPLY, b"", target)
         open_queries = 1
         try:
             while open_queries:
@@ -520,25 +431,25 @@ class PickgraphClient:
                         break  # zenoh ends every query by its timeout: not reached, kept as a bound
                     hedge_at = math.inf
                     assert suspects is not None
-                    other = self._choose(suspects | {name for name in asked if name})
+                    other = self.rotation.choose(suspects | {name for name in asked if name})
                     if other is not None and other not in asked:
                         asked.append(other)
                         open_queries += 1
-                        self._send(session, endpoint, payload, encoding, other, answers, cancel)
+                        self._send(session, endpoint, payload, encoding, other, Query(answers, cancel))
                     continue
                 if answer.outcome in (Outcome.OK, Outcome.REFUSED):
                     if answer.outcome is Outcome.OK:
-                        self._latencies.append(time.monotonic() - started)
+                        self.rotation.answered_in(time.monotonic() - started)
                     first_answered = answer.target == target  # else the hedge, asked second
                     if not first_answered and reached is not None:
-                        self._shun(reached)
+                        self.rotation.shun(reached)
                     return answer
                 open_queries -= 1
                 last = answer
         finally:
             cancel.cancel()  # the slower query, if any: its instance's reply is not waited for
         if reached is not None:  # no answer from anyone asked
-            self._shun(reached)
+            self.rotation.shun(reached)
         return last
 
     def _send(
@@ -548,61 +459,11 @@ class PickgraphClient:
         payload: bytes,
         encoding: str,
         target: str | None,
-        answers: queue.SimpleQueue[_Answer],
-        cancel: zenoh.CancellationToken,
+        query: Query,
     ) -> None:
-        """Start one query; its first reply (or, at its end without any, NO_REPLY) goes to ``answers``."""
         key = self.keys.instance(target, endpoint) if target else self.keys.shared(endpoint)
-        done = threading.Event()
         counted = target if self.balance == "least_loaded" else None  # under way there meanwhile
         if counted is not None:
-            with self._live_lock:
-                self._in_flight[counted] = self._in_flight.get(counted, 0) + 1
-
-        def on_reply(reply: zenoh.Reply) -> None:
-            if done.is_set():
-                return
-            done.set()
-            if reply.ok is not None:
-                answers.put(_Answer(Outcome.OK, reply.ok.payload.to_bytes(), target))
-                return
-            assert reply.err is not None  # a reply is either ok or err
-            body = reply.err.payload.to_bytes()
-            # The service refuses with an ErrorReply (JSON); zenoh's own error reply is b"Timeout".
-            outcome = Outcome.REFUSED if body.startswith(b"{") else Outcome.TIMEOUT
-            answers.put(_Answer(outcome, body if outcome is Outcome.REFUSED else b"", target))
-
-        def on_end() -> None:
-            if counted is not None:
-                with self._live_lock:
-                    self._in_flight[counted] -= 1
-            if not done.is_set():
-                done.set()
-                answers.put(_Answer(Outcome.NO_REPLY, b"", target))
-
-        # One instance answers and the first reply is the answer: no consolidation, so zenoh hands it
-        # over as it arrives rather than after the query's end.
-        session.get(
-            key,
-            zenoh.handlers.Callback(on_reply, on_end),
-            payload=payload,
-            encoding=zenoh.Encoding(encoding),
-            attachment=deadline_attachment(self.timeout),  # the service drops work we stopped waiting for
-            timeout=self.timeout,
-            consolidation=zenoh.ConsolidationMode.NONE,
-            cancellation_token=cancel,
-        )
-
-    def hedge_delay(self) -> float:
-        """How long an attempt waits for its instance before asking another too: a few times the
-        median of this client's recent answers, within [HEDGE_MIN_S, timeout / 2]."""
-        recent = sorted(self._latencies)
-        typical = recent[len(recent) // 2] if recent else 0.0
-        return min(max(HEDGE_FACTOR * typical, HEDGE_MIN_S), self.timeout / 2)
-
-    def _shun(self, instance: str) -> None:
-        """Leave ``instance`` out of the rotation until its liveliness token is declared again or
-        SHUN_S has passed: it let a request go unanswered while its token was still listed."""
-        with self._live_lock:
-            if instance in self._live:
-                self._shunned[instance] = time.monotonic() + SHUN_S
+            self.rotation.started(counted)
+        on_end = self.rotation.finished if counted is not None else None
+        query.send(session, key, payload, encoding, self.timeout, target, on_end)

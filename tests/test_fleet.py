@@ -380,12 +380,13 @@ def test_least_loaded_hears_the_reports_and_weighs_by_them(pair):
             assert time.monotonic() < give_up, "no load report heard"
             time.sleep(0.05)
         assert 0.0 <= client.load_of("alpha") <= 1.0  # idle: nothing queued, a little busy
-        stale_at = time.monotonic() + 60
-        client._loads = {"alpha": (0.0, stale_at), "beta": (9.0, stale_at)}  # as if beta had reported
-        chosen = Counter(client._choose(set()) for _ in range(4000))
+        for name, load in {"alpha": 0.0, "beta": 9.0}.items():  # as if beta had reported 9 queued
+            client.rotation.saw_load(name, load, interval_s=60.0)
+        chosen = Counter(client.rotation.choose(set()) for _ in range(4000))
         assert chosen["beta"] < 0.03 * 4000, chosen
-        client._loads = {"alpha": (0.5, stale_at), "beta": (0.5, stale_at)}
-        chosen = Counter(client._choose(set()) for _ in range(4000))
+        for name in ("alpha", "beta"):
+            client.rotation.saw_load(name, 0.5, interval_s=60.0)
+        chosen = Counter(client.rotation.choose(set()) for _ in range(4000))
         assert 0.45 * 4000 < chosen["beta"] < 0.55 * 4000, chosen
     finally:
         client.close()
