@@ -23,6 +23,7 @@ WORKDIR /src
 COPY pyproject.toml README.md LICENSE CHANGELOG.md ./
 COPY pickgraph pickgraph
 COPY policy policy
+COPY cmdline cmdline
 COPY proto proto
 COPY service service
 COPY clients clients

@@ -33,9 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from pickgraph.clients.inputs import InputError, load_frame, load_scene
+    from pickgraph.cmdline.flags import FlagError, writable
     from pickgraph.plugins.perception.calibrate import learn_palette
     from pickgraph.proto.cell import CellDescription, CellError, load_cell, save_cell
-    from pickgraph.proto.flags import FlagError, writable
 
     try:
         writable(args.out, "--out")

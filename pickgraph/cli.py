@@ -74,8 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = next((word for word in given if not word.startswith("-")), None)
     args = build_parser(command if command in COMMANDS else None).parse_args(given)
     from pickgraph.clients.inputs import InputError
+    from pickgraph.cmdline.flags import FlagError
     from pickgraph.proto.errors import ProtocolError
-    from pickgraph.proto.flags import FlagError
 
     try:
         return int(args._module.run(args) or 0)

@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import ValidationError
 
+from pickgraph.cmdline.flags import add_flag, flag_error, values
 from pickgraph.episode import (
     EXIT_NEEDS_HELP,
     EXIT_PLUGIN_FAILED,
@@ -58,7 +59,6 @@ from pickgraph.episode import (
     SetUpError,
     draw_task,
 )
-from pickgraph.proto.flags import add_flag, flag_error, values
 
 if TYPE_CHECKING:
     from pickgraph.policy.planner import Planner

@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.cell import CellDescription, parse_cell
-from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
 
 PAPER = {"accuracy_replay": 1.0, "accuracy_end_of_episode": 1.0, "completed_nothing_knocked": "30 of 30"}
 """The paper's figures for its hardware runs (30 episodes)."""

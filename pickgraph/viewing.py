@@ -650,7 +650,7 @@ def open_views(
 ) -> AbstractContextManager[Views]:
     """The viewers for ``--view`` (a rerun .rrd file), ``--gif`` and ``--still``, their outputs
     checked writable first. Raises ``ViewError``."""
-    from pickgraph.proto.flags import FlagError, writable
+    from pickgraph.cmdline.flags import FlagError, writable
 
     try:
         for flag, path in (("--view", view), ("--gif", gif), ("--still", still)):

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pickgraph.proto.flags import parse_endpoint, writable
+from pickgraph.cmdline.flags import parse_endpoint, writable
 from pickgraph.proto.transport import DEFAULT_NAMESPACE, DEFAULT_PORT, Keys
 
 if TYPE_CHECKING:

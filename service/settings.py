@@ -1,5 +1,5 @@
 """What one service instance is configured with: the one definition of every ``pickgraph serve``
-setting, its default and its help (the CLI flags are built from these fields, see proto.flags)."""
+setting, its default and its help (the CLI flags are built from these fields, see pickgraph.cmdline.flags)."""
 
 from __future__ import annotations
 

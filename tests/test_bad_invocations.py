@@ -26,7 +26,7 @@ import pytest
 
 from pickgraph.cli import COMMANDS, build_parser
 from pickgraph.clients.commands.common import instance_name
-from pickgraph.proto import flags
+from pickgraph.cmdline import flags
 from tests.conftest import EXAMPLES, REPO
 
 RGBD = EXAMPLES / "rgbd"

@@ -200,14 +200,14 @@ def test_a_scene_without_goals_is_refused_before_it_is_sent():
     ],
 )
 def test_bad_endpoints_say_what_is_wrong(text, listen, problem):
-    from pickgraph.proto.flags import parse_endpoint
+    from pickgraph.cmdline.flags import parse_endpoint
 
     with pytest.raises(ValueError, match=problem):
         parse_endpoint(text, listen=listen)
 
 
 def test_good_endpoints_and_which_are_loopback():
-    from pickgraph.proto.flags import parse_endpoint
+    from pickgraph.cmdline.flags import parse_endpoint
 
     loopback = {
         "tcp/127.0.0.1:7447": True, "tcp/127.3.4.5:1": True, "tls/[::1]:7447": True,

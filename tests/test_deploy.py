@@ -102,7 +102,7 @@ def test_the_wheel_carries_py_typed(tmp_path):
     source.mkdir()
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(REPO / name, source / name)
-    for folder in ("pickgraph", "policy", "proto", "service", "clients", "plugins", "ros2"):
+    for folder in ("pickgraph", "cmdline", "policy", "proto", "service", "clients", "plugins", "ros2"):
         shutil.copytree(REPO / folder, source / folder, ignore=shutil.ignore_patterns("__pycache__"))
     build = [
         sys.executable,

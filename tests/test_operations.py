@@ -261,7 +261,7 @@ def test_serve_mistakes_are_one_line_errors(args, expected):
 
 def test_serve_flags_default_to_the_settings_model():
     from pickgraph.cli import build_parser
-    from pickgraph.proto.flags import values
+    from pickgraph.cmdline.flags import values
     from pickgraph.service.commands import serve
     from pickgraph.service.settings import ServiceSettings
 

@@ -11,10 +11,10 @@ import torch
 from pydantic import BaseModel, Field
 
 from pickgraph import demo
+from pickgraph.cmdline.flags import add_flag
 from pickgraph.demo import DemoSettings
 from pickgraph.policy.commands import evaluate
 from pickgraph.policy.commands.evaluate import EvalSettings
-from pickgraph.proto.flags import add_flag
 from pickgraph.proto.transport import zenoh_reason
 
 

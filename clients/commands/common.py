@@ -11,7 +11,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from pickgraph.proto.flags import connect_endpoint, seconds
+from pickgraph.cmdline.flags import connect_endpoint, seconds
 from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_FLEET, DEFAULT_NAMESPACE, Keys, check_chunk
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 from pydantic import TypeAdapter, ValidationError
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of, instance_name
-from pickgraph.proto.flags import fraction, wait_seconds
+from pickgraph.cmdline.flags import fraction, wait_seconds
 from pickgraph.proto.messages import SceneGraph, model_files
 
 DEFAULT_PROBES = Path(str(files("pickgraph") / "examples" / "probes" / "scenes.json"))

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of
-from pickgraph.proto.flags import FlagError, connect_endpoint, listen_endpoint, seconds, wait_seconds
+from pickgraph.cmdline.flags import FlagError, connect_endpoint, listen_endpoint, seconds, wait_seconds
 
 
 def _pose(text: str):  # -> pickgraph.proto.messages.Pose

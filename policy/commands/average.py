@@ -23,9 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pickgraph.cmdline.flags import writable
     from pickgraph.policy import checkpoint
     from pickgraph.policy.network import average
-    from pickgraph.proto.flags import writable
 
     models = []
     for path in args.models:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
+from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.world import CUBE_EDGE_M
 
 

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: --threads: give 1 to 1024 threads, not {args.threads}", file=sys.stderr)
         return 2
     if not args.plan:  # what it writes is checked before it trains
-        from pickgraph.proto.flags import FlagError, writable
+        from pickgraph.cmdline.flags import FlagError, writable
 
         try:
             writable(args.out, "--out", folder=True)

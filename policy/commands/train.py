@@ -27,9 +27,9 @@ fields name in their messages (the configs' errors name fields, the user typed f
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pickgraph.cmdline.flags import add_flag
     from pickgraph.policy.network import PolicyConfig
     from pickgraph.policy.training import DataConfig, TrainConfig
-    from pickgraph.proto.flags import add_flag
 
     parser.add_argument(
         "--out",
@@ -96,7 +96,7 @@ def _second_stage_error(args: argparse.Namespace) -> str | None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from pickgraph.proto.flags import flag_error, writable
+    from pickgraph.cmdline.flags import flag_error, writable
 
     try:
         config = _config(args)

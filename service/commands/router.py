@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from pickgraph.proto.flags import add_flag, connect_endpoint, flag_error, listen_endpoint, values
+from pickgraph.cmdline.flags import add_flag, connect_endpoint, flag_error, listen_endpoint, values
 from pickgraph.proto.transport import DEFAULT_ENDPOINT, DEFAULT_PORT, zenoh_reason
 from pickgraph.service.settings import ServiceSettings
 

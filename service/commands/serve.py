@@ -27,7 +27,7 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
+from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.transport import DEFAULT_NAMESPACE
 from pickgraph.service.commands.router import ENDPOINT_TYPES
 from pickgraph.service.settings import ServiceSettings

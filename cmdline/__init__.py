@@ -1,0 +1,1 @@
+"""pickgraph.cmdline: what every command layer shares to build its flags (pydantic only)."""
