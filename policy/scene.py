@@ -30,6 +30,7 @@ from typing import Literal
 
 import numpy as np
 
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.messages import QUATERNION_NORM_TOL, TILT_TOL_DEG
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_X_M, TABLE_Y_M, WORKSPACE_X_M, WORKSPACE_Y_M
 
@@ -66,14 +67,11 @@ class Workspace:
     table_y: tuple[float, float] = TABLE_Y_M
 
 
-class SceneError(ValueError):
+class SceneError(CodedError, ValueError):
     """A scene that cannot be planned on; ``entity`` names the offending object or goal."""
 
     def __init__(self, code: str, message: str, entity: str | None = None):
-        super().__init__(f"{message} ({code})")
-        self.code = code
-        self.message = message
-        self.entity = entity
+        super().__init__(code, message, None, entity)  # no field
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from pickgraph.proto.base import WireModel
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix
 from pickgraph.proto.messages import MAX_IMAGE_SIDE, CameraInfo, Intrinsics, Pose
 from pickgraph.proto.world import (
@@ -44,8 +46,7 @@ TYPE_NAMES = ("red", "green", "blue", "yellow", "magenta", "cyan", "orange", "vi
 
 MIN_HUE_GAP_DEG = 16.0
 """Two palette colours closer in hue than this are one colour: perception tells types apart by hue
-and accepts a pixel within half the gap to its nearest palette colour (the default palette's
-hues are 23° or more apart; a warm light shifts a hue by up to ~15° before white balance)."""
+and accepts a pixel within half the gap to its nearest palette colour."""
 
 MIN_SATURATION = 0.45
 """A palette colour less saturated than this (HSV, 0..1) looks like the grey table under coloured light."""
@@ -54,24 +55,20 @@ HAND_LINK = "panda_hand"
 """The Panda's hand link, as the SAPIEN cell's URDF names it (z along the fingers)."""
 
 
-class CellError(ValueError):
+class CellError(CodedError, ValueError):
     """A cell description refused: ``code`` is stable (``bad_cell``), ``field`` the dotted path of
     the offending field. The message is one line."""
 
     def __init__(self, message: str, field: str | None = None, code: str = "bad_cell"):
-        self.code = code
-        self.field = field
-        self.message = message
-        super().__init__(f"{code}: {field + ': ' if field else ''}{message}")
+        super().__init__(code, message, field)
+
+    def describe(self) -> str:
+        return f"{self.code}: {self.field + ': ' if self.field else ''}{self.message}"
 
 
 def _refusal(field: str, message: str) -> PydanticCustomError:
     """A validator's refusal; ``field`` is relative to the model that raises it."""
     return PydanticCustomError("bad_cell", "{message}", {"message": message, "field": field})
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 def hue_deg(rgb: tuple[int, int, int]) -> float:
@@ -85,8 +82,10 @@ def hue_gap_deg(a: float, b: float) -> float:
     return abs((a - b + 180.0) % 360.0 - 180.0)
 
 
-class TypeColour(_Model):
+class TypeColour(WireModel):
     """One cube type: a name (what a person calls it) and its colour under white light (sRGB)."""
+
+    model_config = ConfigDict(frozen=True)
 
     name: str = Field(min_length=1, max_length=32)
     rgb: tuple[int, int, int]
@@ -137,10 +136,12 @@ def matrix_pose(matrix: np.ndarray) -> Pose:
     return Pose(position=position, orientation=quaternion)  # type: ignore[arg-type]
 
 
-class CameraSpec(_Model):
+class CameraSpec(WireModel):
     """One camera of the cell: picture size, pinhole intrinsics (pixels, no distortion), and either
     a fixed ``pose`` (camera-to-world) or a ``mount_link`` with the camera's ``mount_pose`` in that
     link's frame (camera-to-link)."""
+
+    model_config = ConfigDict(frozen=True)
 
     name: str = Field(min_length=1, max_length=64)
     width: int = Field(ge=1, le=MAX_IMAGE_SIDE)
@@ -188,10 +189,8 @@ def _default_intrinsics(width: int, height: int, focal_per_width: float) -> Intr
 def default_fixed_camera(width: int = 640, height: int = 480) -> CameraSpec:
     """In front of the workspace, 0.85 m above the table, looking down at a point 10 cm above its
     centre at ~57°, horizontal field of view ~71°: the tallest stacks the task generator makes (18
-    cubes of 2 cm) stay in the picture anywhere in the workspace.
-    ``benchmarks/bench_perception.py --scenes 30 --objects 18 --types 5`` reads 60 of 60 frames
-    whole with it; the earlier camera, 0.45 m above the table, read 22 of 40 such frames whole
-    (20 tasks; it lost the tops of tall stacks at the back and more cubes behind stacks)."""
+    cubes of 2 cm) stay in the picture anywhere in the workspace (how well it reads them:
+    docs/results.md, "Protocol/service notes moved from docstrings")."""
     return CameraSpec(
         name="fixed",
         width=width,
@@ -214,17 +213,15 @@ def default_wrist_camera(width: int = 640, height: int = 480) -> CameraSpec:
     )
 
 
-def _default_cameras() -> list[CameraSpec]:
-    return [default_fixed_camera(), default_wrist_camera()]
-
-
 def _default_palette() -> list[TypeColour]:
     return [TypeColour(name=n, rgb=c) for n, c in zip(TYPE_NAMES, TYPE_COLOURS_RGB, strict=True)]
 
 
-class CellDescription(_Model):
+class CellDescription(WireModel):
     """A robot cell: what every pickgraph component must agree on. Lengths in metres, world frame
     of ``pickgraph.proto.world`` (z up, table top at ``table_z_m``)."""
+
+    model_config = ConfigDict(frozen=True)
 
     format: Literal["pickgraph-cell/1"] = CELL_FORMAT
     cube_edge_m: float = Field(CUBE_EDGE_M, gt=0.0, le=0.2, allow_inf_nan=False)
@@ -241,9 +238,8 @@ class CellDescription(_Model):
         gt=0.0,
         allow_inf_nan=False,
         description="the tallest stack (m above the table) the cell's arm builds and takes apart: "
-        "tasks are drawn within it. The default Panda, top-down with its transfer clearance, picks "
-        "from a 0.18 m stack at the workspace's far corners (0.7, +-0.2) and not from a taller one "
-        "(tests/test_cell.py)",
+        "tasks are drawn within it. The default is what the default Panda, top-down with its transfer "
+        "clearance, picks from at the workspace's far corners",
     )
     table_rgb: tuple[int, int, int] = Field(
         TABLE_RGB,

@@ -1,4 +1,5 @@
-"""Protocol errors with stable codes, and the JSON decoding that produces them."""
+"""Errors with stable codes (``CodedError``), the protocol's refusal of a request (``ProtocolError``),
+and the JSON decoding that produces it."""
 
 from __future__ import annotations
 
@@ -7,20 +8,32 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from pickgraph.proto.messages import ERROR_CODES, MAX_JSON_BYTES, ErrorReply
+from pickgraph.proto.codes import ERROR_CODES
+from pickgraph.proto.messages import MAX_JSON_BYTES, ErrorReply
 
 M = TypeVar("M", bound=BaseModel)
 
 
-class ProtocolError(ValueError):
-    """A request refused before planning; ``reply()`` is its wire form."""
+class CodedError(Exception):
+    """An error a program can tell apart by its stable ``code`` (an ``ErrorCode`` or a motion
+    ``FailureCode``): ``message`` is one line for people, ``field`` the dotted path of the offending
+    field and ``entity`` the id of the offending entity, where known. Catch this class, never an
+    attribute ``code`` of any exception."""
 
     def __init__(self, code: str, message: str, field: str | None = None, entity: str | None = None):
-        super().__init__(f"{message} ({code})")
         self.code = code
         self.message = message
         self.field = field
         self.entity = entity
+        super().__init__(self.describe())
+
+    def describe(self) -> str:
+        """The error as ``str()`` shows it: the message, then the code."""
+        return f"{self.message} ({self.code})"
+
+
+class ProtocolError(CodedError, ValueError):
+    """A request refused before planning; ``reply()`` is its wire form."""
 
     def reply(self, instance: str | None = None) -> ErrorReply:
         return ErrorReply(

@@ -11,17 +11,8 @@ Byte by byte (all integers little-endian)::
     D=8+H+P  ...   the data section: each array at D + offset (offsets are multiples of 8), raw and
                    row-major: colour uint8 [height, width, 3] RGB; depth uint16 or float32 [height, width]
 
-Why raw arrays and not PNG: measured here on a synthetic 640x480 table scene (noisy colour, uint16
-depth), opencv 4.x with one thread, medians of 20, on a 2-core machine shared with a training run:
-
-    layout                 encode    decode    size
-    raw (this layout)      0.28 ms   0.02 ms   1.54 MB
-    PNG, compression 1     32 ms     10 ms     0.71 MB  (colour 0.53 + depth 0.18)
-    PNG, compression 3     50 ms     9.5 ms    0.69 MB
-
-PNG saves 0.8 MB, about 7 ms on a 1 Gbit/s link, for ~40 ms of codec time; on loopback and shared
-memory (zenoh's default above 3 KB) the bytes are nearly free. ``benchmarks/bench_service.py --frames``
-reproduces the table. Clients holding PNG files decode them before sending.
+Arrays are raw, not PNG (why: docs/results.md, "Protocol/service notes moved from docstrings"):
+clients holding PNG files decode them before sending.
 
 What no table scene can be is refused before any perception plugin sees it
 (``FramesPayload.scene_frame``, which the service uses for every frame): depth outside
@@ -44,9 +35,9 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from pickgraph.proto.cell import CellDescription, CellError
+from pickgraph.proto.codes import ERROR_CODES
 from pickgraph.proto.errors import ProtocolError, from_validation_error
 from pickgraph.proto.messages import (
-    ERROR_CODES,
     MAX_FRAMES_BYTES,
     MAX_IMAGE_PIXELS,
     QUATERNION_NORM_TOL,

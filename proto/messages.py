@@ -14,7 +14,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Discriminator,
     Field,
     StrictInt,
@@ -23,26 +22,24 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-PROTOCOL: Literal["pickgraph/1"] = "pickgraph/1"
-REVISION = 5
-"""Compatible additions within ``pickgraph/1`` (PROTOCOL.md, "Revisions"): 2 added set-asides, the
-task outlook and the scene's cube edge; 3 frame sets (several views of one instant), frames that
-name a camera of the service's cell description, and the views of each perceived entity; 4 avoided
-moves refused at the pick (no move of that object at all), blockers under other cubes, and the
-build order; 5 the status ``no_goals``, the codes ``bad_depth``, ``bad_intrinsics`` and ``tilted``,
-normalised quaternions, and objects anywhere on the table (goals in the workspace). Every
-addition is optional with a default, so earlier messages parse unchanged."""
+from pickgraph.proto.base import WireMessage, WireModel
+from pickgraph.proto.codes import ErrorCode
 
-# Limits. Each one refused gets its own error code (see ErrorCode).
+REVISION = 5
+"""The compatible revision of ``pickgraph/1`` this code speaks: PROTOCOL.md, "Revisions", lists what
+each added. Every addition is optional with a default, so earlier messages parse unchanged."""
+
+# Limits. Each one refused gets its own error code (pickgraph.proto.codes.ErrorCode).
 MAX_ENTITIES = 256
 """Entities (objects + goals) in one scene graph: ``too_many_entities``."""
 MAX_ID_CHARS = 64
+"""An entity id's length: ``invalid_request``."""
 MAX_JSON_BYTES = 1 << 20
 """A JSON request (application/json): ``payload_too_large``."""
 MAX_FRAMES_BYTES = 128 << 20
 """A request with frames (application/x-pickgraph-frames): ``payload_too_large``."""
 MAX_MODEL_BYTES = 64 << 20
-"""A model push (the shipped models are ~1.2 MB): ``payload_too_large``."""
+"""A model push: ``payload_too_large``."""
 MAX_ATTACHMENT_BYTES = 1024
 """A request's zenoh attachment (its deadline): ``invalid_request``."""
 QUATERNION_NORM_TOL = 0.01
@@ -50,49 +47,19 @@ QUATERNION_NORM_TOL = 0.01
 TILT_TOL_DEG = 10.0
 """A cube whose nearest face normal is farther than this from vertical rests on an edge: ``tilted``."""
 MAX_IMAGE_SIDE = 4096
+"""Width or height of one frame: ``image_too_large``."""
 MAX_IMAGE_PIXELS = 3840 * 2160
 """Width x height of one frame (4K UHD): ``image_too_large``."""
-
-ErrorCode = Literal[
-    "malformed_json",  # not UTF-8 JSON, or a frames payload whose layout is broken
-    "invalid_request",  # valid JSON of the wrong shape: missing/extra fields, wrong types
-    "unsupported_protocol",  # a protocol other than pickgraph/1
-    "unsupported_encoding",  # a zenoh encoding the endpoint does not take
-    "payload_too_large",
-    "too_many_entities",
-    "image_too_large",
-    "bad_frame",  # frame header inconsistent with its arrays, or a frame sent as plain JSON
-    "bad_depth",  # depth that cannot show a table scene: out of range, in the wrong unit, or no valid pixel
-    "bad_intrinsics",  # a focal length that is not positive, or a principal point outside the picture
-    "non_finite",  # NaN or infinity in a pose
-    "duplicate_id",  # the rest are the policy's scene checks (pickgraph.policy.scene)
-    "bad_orientation",  # a quaternion that is zero or farther than QUATERNION_NORM_TOL from unit length
-    "tilted",  # a cube that does not rest on a face (tilted beyond TILT_TOL_DEG)
-    "type_out_of_range",
-    "count_mismatch",
-    "goals_exceed_objects",  # a type with more goals than objects to fill them
-    "overlap",
-    "interpenetrating",  # two cubes of one kind whose volumes overlap
-    "floating",  # a cube neither on the table nor resting on cubes of its kind
-    "outside_workspace",  # a goal outside the cell's workspace, or an object off the table
-    "bad_cube_edge",  # a cube edge that is not a positive length
-    "no_free_spot",  # a set-aside was needed, but no spot of the table is free
-    "no_perception_plugin",
-    "perception_failed",
-    "views_disagree",  # frames of one instant that cannot show one scene (FrameSet)
-    "missing_link_pose",  # a frame of a wrist camera named by camera_name, without its link's pose
-    "unknown_camera",  # a camera_name that the service's cell description does not have
-    "bad_model",  # a pushed model whose weights do not match its card, or do not load
-    "not_accepted",  # a model pushed to an instance started without --accept-models
-    "wildcard_key",  # a model push or rollback not addressed to one instance by its own key
-    "incompatible_model",  # a pushed model of other types or another feature layout than the serving one
-    "no_previous_model",  # a rollback on an instance that has no model to go back to
-    "expired",  # the request's deadline passed before it was worked on
-    "overloaded",  # the service's queue is full: retry later or on another instance
-    "shutting_down",
-    "internal",
-]
-ERROR_CODES: tuple[str, ...] = ErrorCode.__args__  # type: ignore[attr-defined]
+REPORTED_LIMITS: dict[str, int] = {
+    "max_entities": MAX_ENTITIES,
+    "max_json_bytes": MAX_JSON_BYTES,
+    "max_frames_bytes": MAX_FRAMES_BYTES,
+    "max_model_bytes": MAX_MODEL_BYTES,
+    "max_image_side": MAX_IMAGE_SIDE,
+    "max_image_pixels": MAX_IMAGE_PIXELS,
+}
+"""The limits an instance reports in ``InfoReply.limits``, by name (PROTOCOL.md's "Limits" table shows
+them all; a test reads it back)."""
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
@@ -100,18 +67,10 @@ QuaternionWXYZ = tuple[Finite, Finite, Finite, Finite]
 EntityId = Annotated[str, Field(strict=True, min_length=1, max_length=MAX_ID_CHARS)]
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class _Message(_Model):
-    protocol: Literal["pickgraph/1"] = PROTOCOL
-
-
 # --- scene graph ---------------------------------------------------------------------------------
 
 
-class EntityMsg(_Model):
+class EntityMsg(WireModel):
     """One cube: an object to move or a goal to fill (``kind``), of a ``type`` (0, 1, ...)."""
 
     id: EntityId
@@ -126,7 +85,7 @@ class EntityMsg(_Model):
     )
 
 
-class SceneGraph(_Message):
+class SceneGraph(WireMessage):
     """The entities of one instant; the service derives stacks and occupancy from the poses."""
 
     entities: list[EntityMsg] = Field(max_length=MAX_ENTITIES)
@@ -138,7 +97,7 @@ class SceneGraph(_Message):
 # --- RGB-D frames --------------------------------------------------------------------------------
 
 
-class Intrinsics(_Model):
+class Intrinsics(WireModel):
     """Pinhole intrinsics in pixels (no distortion: undistort before sending)."""
 
     fx: Finite = Field(gt=0)
@@ -147,12 +106,12 @@ class Intrinsics(_Model):
     cy: Finite
 
 
-class Pose(_Model):
+class Pose(WireModel):
     position: Vec3
     orientation: QuaternionWXYZ = (1.0, 0.0, 0.0, 0.0)
 
 
-class CameraInfo(_Model):
+class CameraInfo(WireModel):
     """The camera of a frame: intrinsics, and its pose in the world (camera-to-world).
 
     Camera axes are OpenCV's: x right, y down, z forward (the optical axis).
@@ -162,14 +121,14 @@ class CameraInfo(_Model):
     pose: Pose
 
 
-class BlobRef(_Model):
+class BlobRef(WireModel):
     """Where an array lies in the data section of a frames payload (bytes)."""
 
     offset: StrictInt = Field(ge=0)
     length: StrictInt = Field(ge=0)
 
 
-class FrameHeader(_Model):
+class FrameHeader(WireModel):
     """One RGB-D frame's metadata; its arrays follow the JSON header (pickgraph.proto.frames).
 
     ``colour`` is uint8 [height, width, 3] RGB; ``depth`` is [height, width] little-endian uint16
@@ -211,7 +170,7 @@ MAX_VIEWS = 8
 """Frames in one FrameSet."""
 
 
-class FrameSet(_Model):
+class FrameSet(WireModel):
     """Several frames of one instant (a fixed camera and wrist views), fused into one scene graph:
     a cube seen in several is one cube. Added to pickgraph/1 compatibly: a service without it
     refuses the field."""
@@ -242,7 +201,7 @@ SceneSource = Annotated[
 # --- decide --------------------------------------------------------------------------------------
 
 
-class AvoidMove(_Model):
+class AvoidMove(WireModel):
     """A move the cell cannot carry out (its motion was refused): the guard chooses another."""
 
     object: EntityId
@@ -261,7 +220,7 @@ class AvoidMove(_Model):
     reason: str = Field("", max_length=512, description="why, for the decision's correction")
 
 
-class DecideOptions(_Model):
+class DecideOptions(WireModel):
     guard: bool | None = Field(
         None, description="check the network's choice against the rules and correct it; null: service default"
     )
@@ -295,7 +254,7 @@ GOAL_ID_PREFIX = "goal/"
 with this prefix: a decision's ``goal.id`` and ``options.avoid``'s goals use it."""
 
 
-class DecideRequest(_Message):
+class DecideRequest(WireMessage):
     """Which object to pick and in which goal to place it.
 
     Either ``scene`` (objects and goals in one graph), or ``goal`` (the goal configuration, shown once:
@@ -319,7 +278,7 @@ class DecideRequest(_Message):
         return self
 
 
-class ChosenEntity(_Model):
+class ChosenEntity(WireModel):
     id: str
     type: int
     position: tuple[float, float, float]
@@ -327,14 +286,14 @@ class ChosenEntity(_Model):
     inferred: bool = Field(False, description="the request flagged this cube inferred, not seen (r2)")
 
 
-class TargetPose(_Model):
+class TargetPose(WireModel):
     """Where the picked object is put: a goal's pose, or a free spot of the table."""
 
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
 
 
-class Outlook(_Model):
+class Outlook(WireModel):
     """What it takes to finish the task from this scene (guard on)."""
 
     completable: bool = Field(description="placements and set-asides can fill every goal")
@@ -346,7 +305,7 @@ class Outlook(_Model):
     exact: bool = Field(description="set_asides is the optimum (the search finished within its budget)")
 
 
-class DecideTimings(_Model):
+class DecideTimings(WireModel):
     """Milliseconds: waiting in the queue, parsing and checking, perception, the batched forward pass,
     and from arrival to the reply."""
 
@@ -357,7 +316,7 @@ class DecideTimings(_Model):
     total: float = 0.0
 
 
-class DecideReply(_Message):
+class DecideReply(WireMessage):
     """``ok``: pick ``object`` and, by ``action``, place it in ``goal`` or set it aside on the table
     (``goal`` null); either way ``target`` is the pose to put it at. ``done``: every goal is filled;
     ``deadlock``: no move can finish the task; ``no_goals`` (r5): the scene has no goal to fill (a
@@ -385,7 +344,7 @@ class DecideReply(_Message):
 # --- perceive ------------------------------------------------------------------------------------
 
 
-class PerceiveRequest(_Message):
+class PerceiveRequest(WireMessage):
     """Turn one RGB-D frame, or a set of frames of one instant, into a scene graph (how a client
     memorises a goal configuration)."""
 
@@ -400,14 +359,14 @@ class PerceiveRequest(_Message):
         return self
 
 
-class PerceiveTimings(_Model):
+class PerceiveTimings(WireModel):
     queue: float = 0.0
     decode: float = 0.0
     perceive: float = 0.0
     total: float = 0.0
 
 
-class PerceiveReply(_Message):
+class PerceiveReply(WireMessage):
     scene: SceneGraph
     plugin: str
     instance: str
@@ -429,7 +388,7 @@ def model_files(path: str | Path) -> tuple[Path, Path]:
     return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
 
 
-class ModelPush(_Message):
+class ModelPush(WireMessage):
     """A new model for one instance (``<ns>/<fleet>/<instance>/model``), sent as a frames payload:
     this header, then the safetensors weights as one blob. ``card`` is the model's JSON card, whose
     ``sha256`` must be that of the weights. The instance swaps models between two batches."""
@@ -438,13 +397,13 @@ class ModelPush(_Message):
     weights: BlobRef
 
 
-class ModelRollback(_Message):
+class ModelRollback(WireMessage):
     """Go back to the model before the current one (``<ns>/<fleet>/<instance>/model``, JSON)."""
 
     rollback: Literal[True] = True
 
 
-class ModelReply(_Message):
+class ModelReply(WireMessage):
     model_id: str
     previous_model_id: str
     instance: str
@@ -454,7 +413,7 @@ class ModelReply(_Message):
 # --- info and errors -----------------------------------------------------------------------------
 
 
-class LatencyStats(_Model):
+class LatencyStats(WireModel):
     """Milliseconds from arrival to reply, over the most recent requests (``count`` of them)."""
 
     count: int
@@ -464,7 +423,7 @@ class LatencyStats(_Model):
     max: float
 
 
-class InfoReply(_Message):
+class InfoReply(WireMessage):
     instance: str
     fleet: str
     version: str
@@ -485,7 +444,7 @@ class InfoReply(_Message):
     batches: dict[str, float] = Field(description="count, mean_size, max_size of decide batches")
 
 
-class ErrorReply(_Message):
+class ErrorReply(WireMessage):
     """Sent as a zenoh error reply. ``code`` is stable (clients switch on it); ``message`` is for
     people; ``field`` is the dotted path of the offending field, ``entity`` the offending entity id;
     ``instance`` the instance that refused (a client retries ``overloaded`` and ``shutting_down`` on

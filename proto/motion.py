@@ -10,9 +10,11 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
-from pickgraph.proto.messages import Pose, QuaternionWXYZ, SceneGraph, Vec3, _Message
+from pickgraph.proto.base import WireMessage, WireModel
+from pickgraph.proto.errors import CodedError
+from pickgraph.proto.messages import Pose, QuaternionWXYZ, SceneGraph, Vec3
 
 # Reasons a backend refuses a request; stable strings clients may switch on.
 FailureCode = Literal[
@@ -38,16 +40,13 @@ class MotionPose(Pose):
         return (w, x, y, z)
 
 
-class SpeedScales(BaseModel):
+class SpeedScales(WireModel):
     """Fractions of full speed per motion segment: a segment at ``s`` plays ``1 / s`` times slower
     than it could (``s`` of the velocity limits, ``s²`` of the acceleration and ``s³`` of the jerk
     limits).
 
-    Full speed everywhere by default: jerk-limited segments stop without the overshoot that made
-    a fast stop above a stack knock it (with constant-acceleration timing).
+    Full speed everywhere by default.
     """
-
-    model_config = ConfigDict(extra="forbid")
 
     pre_grasp: float = Field(1.0, gt=0.0, le=1.0)
     descend: float = Field(1.0, gt=0.0, le=1.0)
@@ -57,7 +56,7 @@ class SpeedScales(BaseModel):
     retreat: float = Field(1.0, gt=0.0, le=1.0)
 
 
-class MotionRequest(_Message):
+class MotionRequest(WireMessage):
     """Pick the cube at ``pick`` and put it down at ``place`` (both cube-centre poses).
 
     ``obstacles`` are the centres of the other cubes in the scene (stacks included); the transfer
@@ -109,25 +108,21 @@ class MotionRequest(_Message):
         )
 
 
-class GripperCommand(BaseModel):
+class GripperCommand(WireModel):
     """At time ``t`` drive the fingers to ``width``; with ``force`` it is a grasp that squeezes."""
-
-    model_config = ConfigDict(extra="forbid")
 
     t: float = Field(ge=0.0)
     width: float = Field(ge=0.0)
     force: float | None = Field(None, gt=0.0)
 
 
-class Segment(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class Segment(WireModel):
     name: str
     t_start: float
     t_end: float
 
 
-class JointTrajectory(_Message):
+class JointTrajectory(WireMessage):
     """A time-sampled joint trajectory, one row per sample in ``times``.
 
     ``tcp_positions``/``tcp_quaternions`` are the fingertip (tool centre point) pose in the world
@@ -156,7 +151,7 @@ class JointTrajectory(_Message):
         raise KeyError(name)
 
 
-class MotionFailure(_Message):
+class MotionFailure(WireMessage):
     """The wire form of a refusal: ``code`` is stable, ``message`` is for people."""
 
     code: FailureCode
@@ -167,7 +162,7 @@ class MotionFailure(_Message):
     )
 
 
-class MotionRefusal(RuntimeError):
+class MotionRefusal(CodedError, RuntimeError):
     """Raised by a motion plugin's ``plan`` for a request it will not carry out: a refusal, not a
     bug. The closed loop asks the service for another move (``stage`` says which: ``pick``, none
     of this cube; ``place``, not this goal or spot; None, this move only). Any other exception
@@ -180,21 +175,23 @@ class MotionRefusal(RuntimeError):
         stage: ``pick``, ``place`` or None.
     """
 
+    code: FailureCode
+
     def __init__(
         self, code: FailureCode, message: str, entity: str | None = None, stage: MotionStage | None = None
     ) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code: FailureCode = code
-        self.message = message
-        self.entity = entity
         self.stage = stage
+        super().__init__(code, message, None, entity)  # no field
+
+    def describe(self) -> str:
+        return f"{self.code}: {self.message}"
 
     def failure(self) -> MotionFailure:
         """The refusal's wire form."""
         return MotionFailure(code=self.code, message=self.message, entity=self.entity, stage=self.stage)
 
 
-class ExecutionReport(_Message):
+class ExecutionReport(WireMessage):
     """What a cell did with a trajectory: which cube it carried from where to where, and which
     other cubes it moved (``knocked``: a run that touched them says so)."""
 

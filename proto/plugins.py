@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import Pose, SceneGraph
 from pickgraph.proto.motion import ExecutionReport, FailureCode, JointTrajectory, MotionRequest
@@ -52,23 +53,25 @@ class PerceptionPlugin(Protocol):
     def perceive(self, frame: RgbdFrame) -> SceneGraph: ...
 
 
-class ViewsDisagree(ValueError):
+class ViewsDisagree(CodedError, ValueError):
     """Raised by ``FusesViews.perceive_views`` for frames that cannot show one instant (two types
-    at one place, tables at two heights). ``views`` names the two that disagree."""
-
-    code = "views_disagree"
+    at one place, tables at two heights): code ``views_disagree``. ``views`` names the two that
+    disagree."""
 
     def __init__(self, message: str, views: tuple[str, ...] = ()) -> None:
-        super().__init__(f"{self.code}: {message}")
         self.views = views
+        super().__init__("views_disagree", message)
+
+    def describe(self) -> str:
+        return f"{self.code}: {self.message}"
 
 
 @runtime_checkable
 class FusesViews(Protocol):
     """Optional: several named frames of one instant (a fixed camera and wrist looks) into one
     scene graph, a cube seen in several views being one cube. Returns the graph and, per entity
-    id, the names of the views that saw it. Raise ``ViewsDisagree`` (or any exception whose
-    ``code`` is ``"views_disagree"``) when the frames cannot show one instant. With it, the closed
+    id, the names of the views that saw it. Raise ``ViewsDisagree`` (or any ``CodedError``
+    whose ``code`` is ``"views_disagree"``) when the frames cannot show one instant. With it, the closed
     loop looks again with a wrist camera when a view cannot be right."""
 
     def perceive_views(

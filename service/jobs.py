@@ -1,9 +1,8 @@
 """A request on its way through the service, free of any transport's types.
 
 The transport adapter (service.zenoh_adapter) turns what arrives into a Job: the payload (read on
-demand, since copying a 1.5 MB frame out of zenoh costs ~0.4 ms and belongs on a worker, not on
-zenoh's thread), its encoding and attachment, and one callback that sends the answer. Everything
-behind the adapter sees only Jobs.
+demand: copying a frame out of zenoh belongs on a worker, not on zenoh's thread), its encoding and
+attachment, and one callback that sends the answer. Everything behind the adapter sees only Jobs.
 """
 
 from __future__ import annotations

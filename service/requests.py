@@ -18,7 +18,8 @@ from pickgraph.policy.table import table_of
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.codec import base_encoding, decode_request
-from pickgraph.proto.errors import ProtocolError, from_validation_error
+from pickgraph.proto.codes import ERROR_CODES
+from pickgraph.proto.errors import CodedError, ProtocolError, from_validation_error
 from pickgraph.proto.frames import FramesPayload, RgbdFrame
 from pickgraph.proto.plugins import PerceptionPlugin
 from pickgraph.proto.transport import FRAMES_ENCODING, timeout_of_attachment
@@ -196,9 +197,8 @@ class RequestPreparer:
         try:
             graph, views = fuse(named)
         except Exception as exc:
-            code = getattr(exc, "code", None)
-            if code in m.ERROR_CODES:  # e.g. views_disagree: the client's frames, not the plugin
-                raise ProtocolError(code, str(exc), field) from None
+            if isinstance(exc, CodedError) and exc.code in ERROR_CODES:  # e.g. views_disagree: the frames
+                raise ProtocolError(exc.code, str(exc), field) from None
             log.warning("perception plugin %s failed on %s", self.perception_name, field, exc_info=True)
             raise ProtocolError("perception_failed", f"{self.perception_name}: {exc}", field) from None
         finally:

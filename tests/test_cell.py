@@ -1,7 +1,8 @@
-"""The cell description: defaults, JSON and TOML files, the schema, and its refusals."""
+"""The cell description: defaults, JSON and TOML files, and its refusals."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -9,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pickgraph.proto import world
 from pickgraph.proto.cell import (
     HAND_LINK,
     CellDescription,
@@ -20,7 +20,6 @@ from pickgraph.proto.cell import (
     pose_matrix,
     save_cell,
 )
-from pickgraph.proto.export_schemas import SCHEMA_DIR
 from pickgraph.proto.messages import Pose
 
 CELL_TOML = """
@@ -52,14 +51,18 @@ mount_pose = { position = [0.05, 0, 0] }
 """
 
 
-def test_the_default_is_the_world_of_proto_world():
+def test_the_default_cell_has_a_fixed_camera_that_sees_the_whole_workspace_and_a_wrist_camera():
     cell = CellDescription.default()
-    assert cell.cube_edge_m == world.CUBE_EDGE_M
-    assert cell.table_z_m == world.TABLE_Z_M
-    assert cell.colours == world.TYPE_COLOURS_RGB
-    assert [c.name for c in cell.palette][:3] == ["red", "green", "blue"]
-    assert [c.name for c in cell.fixed_cameras()] == ["fixed"]
+    (fixed,) = cell.fixed_cameras()
     assert [c.mount_link for c in cell.wrist_cameras()] == [HAND_LINK]
+    info = fixed.camera_info()
+    world_to_camera = np.linalg.inv(pose_matrix(info.pose))
+    top = cell.table_z_m + cell.max_stack_m
+    for x, y, z in itertools.product(cell.workspace_x_m, cell.workspace_y_m, (cell.table_z_m, top)):
+        px, py, depth, _ = world_to_camera @ [x, y, z, 1.0]
+        u = info.intrinsics.fx * px / depth + info.intrinsics.cx
+        v = info.intrinsics.fy * py / depth + info.intrinsics.cy
+        assert depth > 0 and 0 <= u < fixed.width and 0 <= v < fixed.height, (x, y, z)
 
 
 def test_json_round_trip(tmp_path: Path):
@@ -77,11 +80,6 @@ def test_toml_file_reads_with_integers_and_inline_tables(tmp_path: Path):
     assert cell.camera("wrist").is_wrist
     save_cell(cell, tmp_path / "again.json")
     assert load_cell(tmp_path / "again.json") == cell
-
-
-def test_schema_is_exported():
-    written = json.loads((SCHEMA_DIR / "CellDescription.json").read_text())
-    assert written == CellDescription.model_json_schema()
 
 
 def _refusal(tmp_path: Path, change: dict) -> CellError:

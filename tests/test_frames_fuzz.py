@@ -18,6 +18,7 @@ import pytest
 import zenoh
 
 from pickgraph.proto import messages as m
+from pickgraph.proto.codes import ERROR_CODES
 from pickgraph.proto.transport import FRAMES_ENCODING
 from tests.conftest import endpoint, free_port, unique_fleet
 from tests.frame_cases import FAMILIES, bad_case, field_matches, good_cases, good_tasks, user_case
@@ -107,7 +108,7 @@ def test_every_fuzzed_frame_is_answered_in_time_and_the_server_stays_small(hsv_s
             if case.code is not None:
                 problems.append(f"{case.name} ({case.where}): answered, not refused {case.code}")
             continue
-        if code not in m.ERROR_CODES or code == "internal":
+        if code not in ERROR_CODES or code == "internal":
             problems.append(f"{case.name} ({case.where}): {code} {body.get('message')}")
         elif case.code is not None and (code != case.code or not field_matches(case, body.get("field"))):
             problems.append(

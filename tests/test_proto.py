@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import json
+import re
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from pickgraph.proto import messages as m
 from pickgraph.proto.codec import decode_request
 from pickgraph.proto.errors import ProtocolError, decode_json
+from pickgraph.proto.export_schemas import MESSAGES as EXPORTED
 from pickgraph.proto.export_schemas import SCHEMA_DIR, schemas
 from pickgraph.proto.frames import MAGIC, FrameWriter, RgbdFrame, decode_frames
 from pickgraph.proto.transport import FRAMES_ENCODING, Keys
@@ -39,10 +43,24 @@ def test_schemas_match_the_models():
     assert written == schemas(), "proto/schemas drifted: run python -m pickgraph.proto.export_schemas"
 
 
-def test_every_message_defaults_to_the_protocol_and_refuses_extra_fields():
-    for model in (m.SceneGraph, m.DecideRequest, m.PerceiveRequest, m.ErrorReply, m.DecideReply):
-        assert model.model_fields["protocol"].default == "pickgraph/1"
-        assert model.model_config["extra"] == "forbid"
+@pytest.mark.parametrize("model", EXPORTED, ids=lambda model: model.__name__)
+def test_every_exported_message_refuses_an_unknown_field(model):
+    with pytest.raises(ValidationError) as caught:
+        model.model_validate({"surprise": 1})
+    refused = [e["loc"] for e in caught.value.errors() if e["type"] == "extra_forbidden"]
+    assert refused == [("surprise",)]
+
+
+@pytest.mark.parametrize("model", m.MESSAGES, ids=lambda model: model.__name__)
+def test_every_message_refuses_another_protocol(model):
+    with pytest.raises(ValidationError) as caught:
+        model.model_validate({"protocol": "pickgraph/2"})
+    assert ("protocol",) in [e["loc"] for e in caught.value.errors()]
+
+
+def test_an_unknown_top_level_field_is_refused_by_name():
+    error = code_of(decide([entity(0), entity(1, "goal")], surprise=1))
+    assert (error.code, error.field) == ("invalid_request", "surprise")
 
 
 def test_a_good_request_parses():
@@ -90,6 +108,53 @@ def test_bad_requests_get_their_code(payload, code, field, entity_id):
         assert error.field == field
     assert error.entity == entity_id
     assert m.ErrorReply.model_validate_json(error.reply().model_dump_json()).code == code
+
+
+PROTOCOL_MD = Path(m.__file__).with_name("PROTOCOL.md").read_text()
+
+
+def _amount(text: str) -> int:
+    """A size as PROTOCOL.md writes it: ``256``, ``8 294 400``, ``1 KiB``, ``128 MiB + 64 KiB``."""
+    units = {None: 1, "KiB": 1 << 10, "MiB": 1 << 20}
+    total = 0
+    for part in text.split("+"):
+        number, unit = re.fullmatch(r"\s*([\d ]+?)\s*(KiB|MiB)?\s*", part).groups()
+        total += int(number.replace(" ", "")) * units[unit]
+    return total
+
+
+def test_protocol_md_states_the_limits_of_proto():
+    from pickgraph.service.settings import TRANSPORT_MAX_MESSAGE_BYTES
+
+    section = PROTOCOL_MD.split("## Limits", 1)[1].split("\n## ", 1)[0]
+    table = {
+        cells[0]: cells[1]
+        for line in section.splitlines()
+        if line.startswith("|") and not line.startswith("|--")
+        for cells in [[cell.strip() for cell in line.strip("|").split("|")]]
+    }
+    stated = {
+        "entities per scene graph": [_amount(table["entities per scene graph"])],
+        "entity id": [_amount(table["entity id"].removeprefix("1–").removesuffix(" characters"))],
+        "JSON payload": [_amount(table["JSON payload"])],
+        "frames payload": [_amount(table["frames payload"])],
+        "model push": [_amount(table["model push"])],
+        "any zenoh message": [_amount(table["any zenoh message"])],
+        "attachment (the deadline)": [_amount(table["attachment (the deadline)"])],
+        "frame side / pixels": [_amount(part) for part in table["frame side / pixels"].split("/")],
+    }
+    assert stated == {
+        "entities per scene graph": [m.MAX_ENTITIES],
+        "entity id": [m.MAX_ID_CHARS],
+        "JSON payload": [m.MAX_JSON_BYTES],
+        "frames payload": [m.MAX_FRAMES_BYTES],
+        "model push": [m.MAX_MODEL_BYTES],
+        "any zenoh message": [TRANSPORT_MAX_MESSAGE_BYTES],
+        "attachment (the deadline)": [m.MAX_ATTACHMENT_BYTES],
+        "frame side / pixels": [m.MAX_IMAGE_SIDE, m.MAX_IMAGE_PIXELS],
+    }
+    example = re.search(r'"limits": (\{[^}]*\})', PROTOCOL_MD.split("### InfoReply", 1)[1])
+    assert example is not None and json.loads(example.group(1)) == m.REPORTED_LIMITS
 
 
 def test_payload_limit():

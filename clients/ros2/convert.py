@@ -131,8 +131,8 @@ def scene_of(message: Any) -> m.SceneGraph:
 
 def combined(goal: m.SceneGraph, current: m.SceneGraph) -> m.SceneGraph:
     """The scene the one-shot decide decides on: the goal configuration's cubes as goals (ids
-    prefixed ``goal/``) and the current cubes as objects."""
-    goals = [e.model_copy(update={"id": f"goal/{e.id}", "kind": "goal"}) for e in goal.entities]
+    prefixed ``GOAL_ID_PREFIX``) and the current cubes as objects."""
+    goals = [e.model_copy(update={"id": m.GOAL_ID_PREFIX + e.id, "kind": "goal"}) for e in goal.entities]
     objects = [e.model_copy(update={"kind": "object"}) for e in current.entities]
     return m.SceneGraph(entities=[*goals, *objects], cube_edge_m=current.cube_edge_m or goal.cube_edge_m)
 

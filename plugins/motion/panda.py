@@ -81,7 +81,6 @@ from pickgraph.plugins.motion.primitive import (
     enforce_limits,
     joint_line,
     line_waypoints,
-    pose_matrix,
     round_corner,
     time_parametrize,
     top_down_poses,
@@ -89,7 +88,7 @@ from pickgraph.plugins.motion.primitive import (
     yaw_of,
 )
 from pickgraph.plugins.motion.timing import JointPath, TimedPath, time_path
-from pickgraph.proto.cell import CellDescription
+from pickgraph.proto.cell import CellDescription, pose_matrix
 from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix
 from pickgraph.proto.motion import (
     GripperCommand,
@@ -380,7 +379,7 @@ class PickAndPlace:
         q_start = self._start_configuration(request.joint_positions)
         speed = request.speed or self.speed
         self._timed_cache.clear()
-        base = pose_matrix(np.asarray(request.base_pose.position), np.asarray(request.base_pose.orientation))
+        base = pose_matrix(request.base_pose)
         to_base = np.linalg.inv(base)
         pick = np.asarray(request.pick.position)
         place = np.asarray(request.place.position)

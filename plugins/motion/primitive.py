@@ -29,13 +29,6 @@ MAX_JOINT_JUMP = 0.25  # rad between neighbouring waypoints; more means IK switc
 # --- poses ----------------------------------------------------------------------------------------
 
 
-def pose_matrix(position: FloatArray, quaternion: FloatArray) -> FloatArray:
-    transform = np.eye(4)
-    transform[:3, :3] = quaternion_to_matrix(quaternion)
-    transform[:3, 3] = position
-    return transform
-
-
 def top_down_poses(positions: FloatArray, yaws: FloatArray) -> FloatArray:
     """TCP poses pointing straight down at ``positions`` ``(n, 3)``: ``R = Rz(yaw) · diag(1, -1, -1)``.
 
