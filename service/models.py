@@ -15,13 +15,19 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Any, Literal
 
+from pickgraph.policy import checkpoint
 from pickgraph.policy.features import feature_size
 from pickgraph.policy.planner import Planner
+from pickgraph.proto import messages as m
 from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.messages import model_files
+from pickgraph.proto.transport import FRAMES_ENCODING
+from pickgraph.service.jobs import Job
+from pickgraph.service.requests import decode
 
 Slot = Literal["current", "previous", "incoming"]
 
@@ -100,3 +106,60 @@ class ModelStore:
     def discard_incoming(self) -> None:
         for path in model_files(self.stem("incoming")):
             path.unlink(missing_ok=True)
+
+
+class ModelChanges:
+    """One instance's pushes and rollbacks: a pushed model is checked against the serving one
+    before it is taken; the model it replaces is kept for a rollback (with a ``store``, on disk too)."""
+
+    def __init__(self, store: ModelStore | None) -> None:
+        self.store = store
+        self.previous: Planner | None = None
+        """The model before the current one, for a rollback."""
+
+    def pushed(self, serving: Planner, job: Job) -> Planner:
+        """The model a push job carries, loaded and checked (ProtocolError ``bad_model`` or
+        ``incompatible_model`` otherwise); in the store it becomes ``current``."""
+        push, data = decode(m.ModelPush, job)
+        if data is None:
+            raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
+        weights = data.blob(push.weights, "weights")
+        if self.store is None:
+            with tempfile.TemporaryDirectory() as scratch:
+                return _checked(serving, write_model(Path(scratch) / "model", weights, push.card))
+        stem = self.store.write_incoming(weights, push.card)
+        try:
+            planner = _checked(serving, stem)
+        except BaseException:
+            self.store.discard_incoming()
+            raise
+        self.store.commit_incoming()
+        return planner
+
+    def rolled_back(self, serving: Planner, job: Job) -> Planner:
+        """The model before ``serving`` (ProtocolError ``no_previous_model`` when there is none); in
+        the store the two trade places."""
+        decode(m.ModelRollback, job)
+        previous = self.previous
+        if previous is None and self.store is not None and self.store.has("previous"):
+            try:
+                previous = Planner.load(self.store.stem("previous"), guard=serving.guard)
+            except checkpoint.ModelFileError as exc:
+                raise ProtocolError(
+                    "no_previous_model", f"the stored previous model does not load: {exc}"
+                ) from None
+        if previous is None:
+            raise ProtocolError("no_previous_model", "this instance has no earlier model to go back to")
+        if self.store is not None and self.store.has("previous"):
+            self.store.swap_back()
+        return previous
+
+
+def _checked(serving: Planner, stem: Path) -> Planner:
+    """Load the model at ``stem`` and check that it fits the instance that serves ``serving``."""
+    try:
+        planner = Planner.load(stem, guard=serving.guard)
+    except checkpoint.ModelFileError as exc:
+        raise ProtocolError("bad_model", str(exc).replace(str(stem.parent) + "/", "")) from None
+    check_compatible(serving, planner)
+    return planner

@@ -17,18 +17,15 @@ from __future__ import annotations
 
 import logging
 import queue
-import tempfile
 import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from pathlib import Path
 
 from pydantic import BaseModel
 
 from pickgraph import __version__
 from pickgraph.plugins import registry
-from pickgraph.policy import checkpoint
 from pickgraph.policy.planner import Decision, Planner
 from pickgraph.policy.scene import SceneError
 from pickgraph.policy.threads import configure_worker_thread
@@ -36,15 +33,15 @@ from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.plugins import PerceptionPlugin
-from pickgraph.proto.transport import ENDPOINTS, FRAMES_ENCODING, METRICS_ENCODING, SHARED_ENDPOINTS
+from pickgraph.proto.transport import ENDPOINTS, METRICS_ENCODING, SHARED_ENDPOINTS
 from pickgraph.service import metrics
 from pickgraph.service.batching import Batcher
 from pickgraph.service.convert import avoid_of, inferred_ids, reply_of
 from pickgraph.service.jobs import Job
 from pickgraph.service.load import LOAD_INTERVAL_S, BusyMeter, LoadReport
 from pickgraph.service.memory import LARGE_PAYLOAD_BYTES, TRIM_INTERVAL_S, release_freed_memory
-from pickgraph.service.models import ModelStore, check_compatible, write_model
-from pickgraph.service.requests import RequestPreparer, check_envelope, decode, is_frames
+from pickgraph.service.models import ModelChanges, ModelStore
+from pickgraph.service.requests import RequestPreparer, check_envelope, is_frames
 from pickgraph.service.settings import ServiceSettings
 from pickgraph.service.stats import ServiceStats
 from pickgraph.service.zenoh_adapter import ZenohTransport
@@ -96,9 +93,8 @@ class PlannerService:
         self._started = 0.0
         self._loading = threading.Lock()
         """Held while a pushed model loads: one roll-out step at a time."""
-        self._previous: Planner | None = None
-        """The model before the current one, for a rollback."""
-        self.store = ModelStore(self.settings.model_store) if self.settings.model_store else None
+        store = self.settings.model_store
+        self.models = ModelChanges(ModelStore(store) if store else None)
 
     @property
     def perception(self) -> PerceptionPlugin | None:
@@ -417,8 +413,9 @@ class PlannerService:
         try:
             start = time.perf_counter()
             previous = self.planner
-            planner = self._load_pushed(job) if is_frames(job) else self._roll_back(job)
-            self._previous, self.planner = previous, planner
+            change = self.models.pushed if is_frames(job) else self.models.rolled_back
+            planner = change(previous, job)
+            self.models.previous, self.planner = previous, planner
             log.warning("model %s replaces %s", planner.model_id, previous.model_id)
             reply = m.ModelReply(
                 model_id=planner.model_id,
@@ -434,48 +431,6 @@ class PlannerService:
             self._fail(job, ProtocolError("internal", f"model change failed: {exc}"))
         finally:
             self._loading.release()
-
-    def _load_pushed(self, job: Job) -> Planner:
-        push, data = decode(m.ModelPush, job)
-        if data is None:
-            raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
-        weights = data.blob(push.weights, "weights")
-        if self.store is None:
-            with tempfile.TemporaryDirectory() as scratch:
-                return self._checked(write_model(Path(scratch) / "model", weights, push.card))
-        stem = self.store.write_incoming(weights, push.card)
-        try:
-            planner = self._checked(stem)
-        except BaseException:
-            self.store.discard_incoming()
-            raise
-        self.store.commit_incoming()
-        return planner
-
-    def _checked(self, stem: Path) -> Planner:
-        """Load the model at ``stem`` and check that it fits this instance."""
-        try:
-            planner = Planner.load(stem, guard=self.planner.guard)
-        except checkpoint.ModelFileError as exc:
-            raise ProtocolError("bad_model", str(exc).replace(str(stem.parent) + "/", "")) from None
-        check_compatible(self.planner, planner)
-        return planner
-
-    def _roll_back(self, job: Job) -> Planner:
-        decode(m.ModelRollback, job)
-        previous = self._previous
-        if previous is None and self.store is not None and self.store.has("previous"):
-            try:
-                previous = Planner.load(self.store.stem("previous"), guard=self.planner.guard)
-            except checkpoint.ModelFileError as exc:
-                raise ProtocolError(
-                    "no_previous_model", f"the stored previous model does not load: {exc}"
-                ) from None
-        if previous is None:
-            raise ProtocolError("no_previous_model", "this instance has no earlier model to go back to")
-        if self.store is not None and self.store.has("previous"):
-            self.store.swap_back()
-        return previous
 
     # Info and metrics -----------------------------------------------------------------------------------
 
@@ -505,14 +460,7 @@ class PlannerService:
             perception=self.perception_name,
             perception_available=self._available,
             keys=endpoint_keys,
-            limits={
-                "max_entities": m.MAX_ENTITIES,
-                "max_json_bytes": m.MAX_JSON_BYTES,
-                "max_frames_bytes": m.MAX_FRAMES_BYTES,
-                "max_model_bytes": m.MAX_MODEL_BYTES,
-                "max_image_side": m.MAX_IMAGE_SIDE,
-                "max_image_pixels": m.MAX_IMAGE_PIXELS,
-            },
+            limits=m.REPORTED_LIMITS,
             batching={
                 "max_batch": settings.max_batch,
                 "batch_wait_ms": settings.batch_wait_ms,

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from pickgraph.clients.ros2 import convert, rmw
+from pickgraph.clients.ros2 import convert, images, rmw
 from pickgraph.clients.ros2.bridge import Bridge, BridgeSettings
 from pickgraph.clients.ros2.node import RosError, RosNode
 from pickgraph.proto import messages as m
@@ -50,11 +50,11 @@ def camera_messages(
     """Colour image, depth image and camera info of ``scene`` seen by the downward camera."""
     frame = render_markers(scene)
     optical = "camera_color_optical_frame"
-    colour, depth, info = convert.ros_frame(types, frame, seconds, optical)
+    colour, depth, info = images.ros_frame(types, frame, seconds, optical)
     if depth_encoding == "32FC1":
-        depth = convert.ros_image(types, frame.depth_m().astype("float32"), "32FC1", seconds, optical)
+        depth = images.ros_image(types, frame.depth_m().astype("float32"), "32FC1", seconds, optical)
     if colour_encoding == "bgr8":
-        colour = convert.ros_image(types, frame.colour[:, :, ::-1], "bgr8", seconds, optical)
+        colour = images.ros_image(types, frame.colour[:, :, ::-1], "bgr8", seconds, optical)
     return colour, depth, info
 
 
@@ -185,9 +185,9 @@ def test_bridge_decides_on_camera_frames_and_as_a_ros_service(ros, service):
 
     # The JSON path on the very frames the bridge was sent gives the same decision.
     with client_for(service) as client:
-        goal = client.perceive(convert.frame_of(*goal_frame, DOWNWARD_CAMERA.pose)).scene
+        goal = client.perceive(images.frame_of(*goal_frame, DOWNWARD_CAMERA.pose)).scene
         assert goal == ros["bridge"].goal
-        current = client.perceive(convert.frame_of(*camera.sent[stamp], DOWNWARD_CAMERA.pose)).scene
+        current = client.perceive(images.frame_of(*camera.sent[stamp], DOWNWARD_CAMERA.pose)).scene
         by_json = client.decide(goal=goal, current=current)
         assert convert.ros_decision_key(decision) == convert.decision_key(by_json)
         assert {

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pickgraph.clients.ros2 import convert, rmw
+from pickgraph.clients.ros2 import convert, images, rmw
 from pickgraph.clients.ros2.interfaces import (
     NO_TYPE_HASH,
     InterfaceError,
@@ -200,30 +200,30 @@ def test_markers_are_cubes_coloured_by_type(types):
 
 def test_image_encodings_and_row_padding(types):
     frame = render_markers(_scene())
-    colour, depth, info = convert.ros_frame(types, frame, 3.0, "camera_optical_frame")
-    back = convert.frame_of(colour, depth, info, DOWNWARD_CAMERA.pose)
+    colour, depth, info = images.ros_frame(types, frame, 3.0, "camera_optical_frame")
+    back = images.frame_of(colour, depth, info, DOWNWARD_CAMERA.pose)
     assert np.array_equal(back.colour, frame.colour)
     assert np.allclose(back.depth_m()[frame.depth > 0], frame.depth_m()[frame.depth > 0], atol=5e-4)
     assert back.camera == DOWNWARD_CAMERA
     # bgr8 with padded rows, and big-endian 16UC1
-    bgr = convert.ros_image(types, frame.colour[:, :, ::-1], "bgr8", 3.0, "c")
+    bgr = images.ros_image(types, frame.colour[:, :, ::-1], "bgr8", 3.0, "c")
     padded = np.zeros((frame.height, frame.width * 3 + 4), np.uint8)
     padded[:, : frame.width * 3] = frame.colour[:, :, ::-1].reshape(frame.height, -1)
     bgr.step, bgr.data = frame.width * 3 + 4, padded.reshape(-1)
-    assert np.array_equal(convert.colour_of(bgr), frame.colour)
+    assert np.array_equal(images.colour_of(bgr), frame.colour)
     millimetres = (np.arange(12, dtype=np.uint16) * 100).reshape(3, 4)
-    big = convert.ros_image(types, millimetres.astype(">u2"), "16UC1", 0.0, "c")
+    big = images.ros_image(types, millimetres.astype(">u2"), "16UC1", 0.0, "c")
     big.is_bigendian = 1
-    assert np.array_equal(convert.depth_of(big)[0], millimetres)
-    metres = convert.ros_image(types, np.full((3, 4), np.nan, np.float32), "32FC1", 0.0, "c")
-    depth, unit = convert.depth_of(metres)  # REP 118: NaN is no reading, pickgraph's 0
+    assert np.array_equal(images.depth_of(big)[0], millimetres)
+    metres = images.ros_image(types, np.full((3, 4), np.nan, np.float32), "32FC1", 0.0, "c")
+    depth, unit = images.depth_of(metres)  # REP 118: NaN is no reading, pickgraph's 0
     assert unit == 1.0 and depth.dtype == np.float32 and not depth.any()
     with pytest.raises(convert.ConversionError, match="rgb8 or bgr8"):
-        convert.colour_of(convert.ros_image(types, millimetres, "mono16", 0.0, "c"))
-    short = convert.ros_image(types, frame.colour, "rgb8", 0.0, "c")
+        images.colour_of(images.ros_image(types, millimetres, "mono16", 0.0, "c"))
+    short = images.ros_image(types, frame.colour, "rgb8", 0.0, "c")
     short.data = short.data[:-1]
     with pytest.raises(convert.ConversionError, match="bytes"):
-        convert.colour_of(short)
+        images.colour_of(short)
 
 
 def test_keys_and_tokens_of_the_design_document():

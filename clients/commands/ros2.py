@@ -71,11 +71,26 @@ def _milliseconds(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pickgraph.clients.ros2 import bridge
+    _add_ros_arguments(parser.add_argument_group("ROS 2 side (rmw_zenoh)"))
+    _add_camera_arguments(parser.add_argument_group("camera"))
+    _add_deciding_arguments(parser.add_argument_group("deciding"))
+    parser.add_argument(
+        "--duration", type=seconds, metavar="S", help="stop after S seconds (default: at SIGINT/SIGTERM)"
+    )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        metavar="FOLDER",
+        help="record every frame pair decided on, its scene and its decision as a rosbag2 bag (MCAP) "
+        "in this new folder (pickgraph replay FOLDER asks them again)",
+    )
+    add_connection_arguments(parser)
+
+
+def _add_ros_arguments(ros: argparse._ArgumentGroup) -> None:
     from pickgraph.clients.ros2.interfaces import DEFAULT_DISTRO, DISTROS
     from pickgraph.clients.ros2.node import ROUTER_ENDPOINT
 
-    ros = parser.add_argument_group("ROS 2 side (rmw_zenoh)")
     ros.add_argument(
         "--domain",
         type=_domain,
@@ -115,7 +130,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="zenoh JSON5 config of the ROS session, passed through",
     )
-    camera = parser.add_argument_group("camera")
+
+
+def _add_camera_arguments(camera: argparse._ArgumentGroup) -> None:
+    from pickgraph.clients.ros2 import bridge
+
     camera.add_argument(
         "--colour-topic",
         default=bridge.COLOUR_TOPIC,
@@ -152,7 +171,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="colour and depth stamps this close are one instant (default 5)",
     )
-    deciding = parser.add_argument_group("deciding")
+
+
+def _add_deciding_arguments(deciding: argparse._ArgumentGroup) -> None:
     deciding.add_argument(
         "--decide-on",
         choices=("frame", "request"),
@@ -173,17 +194,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     deciding.add_argument(
         "--place-only", action="store_true", help="never a set-aside (deadlock where one is needed)"
     )
-    parser.add_argument(
-        "--duration", type=seconds, metavar="S", help="stop after S seconds (default: at SIGINT/SIGTERM)"
-    )
-    parser.add_argument(
-        "--record",
-        type=Path,
-        metavar="FOLDER",
-        help="record every frame pair decided on, its scene and its decision as a rosbag2 bag (MCAP) "
-        "in this new folder (pickgraph replay FOLDER asks them again)",
-    )
-    add_connection_arguments(parser)
 
 
 def _domain_of(args: argparse.Namespace) -> int:

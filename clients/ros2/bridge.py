@@ -31,7 +31,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
-from pickgraph.clients.ros2 import convert, rmw
+from pickgraph.clients.ros2 import convert, images, rmw
 from pickgraph.clients.ros2.node import MessageInfo, RosNode
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription
@@ -207,13 +207,13 @@ class Bridge:
     def frame(self, pair: FramePair) -> RgbdFrame:
         """The RGB-D frame of a pair; its camera pose is ``camera_pose`` (or a stand-in the service
         replaces by its ``camera_name``)."""
-        if convert.is_distorted(pair.info) and "distortion" not in self._warned:
+        if images.is_distorted(pair.info) and "distortion" not in self._warned:
             self._warned.add("distortion")
             _complain(
                 "the camera info has distortion coefficients: frames are used as they are (rectify first)"
             )
         pose = self.settings.camera_pose or m.Pose(position=(0.0, 0.0, 0.0))
-        return convert.frame_of(pair.colour, pair.depth, pair.info, pose)
+        return images.frame_of(pair.colour, pair.depth, pair.info, pose)
 
     def perceive(self, pair: FramePair) -> m.SceneGraph:
         """The scene the service perceives in ``pair``: the frame with ``camera_pose``, or as a

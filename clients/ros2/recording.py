@@ -41,7 +41,7 @@ from typing import Any
 
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from pickgraph.clients.ros2 import convert
+from pickgraph.clients.ros2 import convert, images
 from pickgraph.clients.ros2.interfaces import DEFAULT_DISTRO, Interfaces, interfaces
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription
@@ -133,7 +133,7 @@ class EpisodeRecorder:
     def frame(self, seconds: float, frame: RgbdFrame, camera: str = "fixed") -> None:
         """A camera's RGB-D frame: colour, depth and camera info, and the camera's pose on /tf."""
         colour_topic, depth_topic, info_topic = camera_topics(camera)
-        colour, depth, info = convert.ros_frame(self.types, frame, seconds, optical_frame(camera))
+        colour, depth, info = images.ros_frame(self.types, frame, seconds, optical_frame(camera))
         self._write(colour_topic, "sensor_msgs/msg/Image", seconds, colour)
         self._write(depth_topic, "sensor_msgs/msg/Image", seconds, depth)
         self._write(info_topic, "sensor_msgs/msg/CameraInfo", seconds, info)

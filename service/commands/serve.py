@@ -23,7 +23,7 @@ import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -31,6 +31,11 @@ from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, wri
 from pickgraph.proto.transport import DEFAULT_NAMESPACE
 from pickgraph.service.commands.router import ENDPOINT_TYPES
 from pickgraph.service.settings import ServiceSettings
+
+if TYPE_CHECKING:
+    from pickgraph.policy.planner import Planner
+    from pickgraph.proto.cell import CellDescription
+    from pickgraph.proto.plugins import PerceptionPlugin
 
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
@@ -158,42 +163,65 @@ def run(args: argparse.Namespace) -> int:
             return 2
     logging.basicConfig(level=options.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from pickgraph.plugins import registry
-    from pickgraph.policy.checkpoint import DEFAULT_MODEL, ModelFileError
-    from pickgraph.policy.planner import Planner
-    from pickgraph.policy.table import table_of
+    from pickgraph.policy.checkpoint import ModelFileError
     from pickgraph.policy.threads import configure_threads
-    from pickgraph.proto.cell import CellDescription, load_cell
-    from pickgraph.service.models import ModelStore
-    from pickgraph.service.server import PlannerService
 
     configure_threads(settings.threads)
     try:
-        model = options.model or DEFAULT_MODEL
-        if settings.model_store is not None:
-            writable(settings.model_store, "--model-store", folder=True)
-            store = ModelStore(settings.model_store)
-            store.adopt(model)
-            model = store.stem("current")  # the last model pushed here, or the one given
-        plugin_options = registry.parse_options(options.perception_option, "--perception-option")
-        if plugin_options and not options.perception:
-            raise ValueError("--perception-option needs --perception NAME")
-        cell = _named("--cell", options.cell, lambda: load_cell(options.cell) if options.cell else None)
-        cell = cell or CellDescription.default()
-        given_model = options.model if settings.model_store is None else None  # else the store's model
-        planner = _named(
-            "--model", given_model, lambda: Planner.load(model, guard=options.guard, table=table_of(cell))
-        )
-        perception = None
-        if options.perception:
-            context = {"cell": cell, "n_types": planner.n_types}
-            perception = _named(
-                "--perception",
-                options.perception,
-                lambda: registry.load("perception", options.perception, context, **plugin_options),
-            )
+        planner, perception, cell = _load(settings, options)
     except (ValueError, OSError, ModelFileError, registry.PluginError) as exc:
         print(f"pickgraph serve: {exc}", file=sys.stderr)
         return 2
+    return _serve(settings, options, planner, perception, cell)
+
+
+def _load(
+    settings: ServiceSettings, options: ServeOptions
+) -> tuple[Planner, PerceptionPlugin | None, CellDescription]:
+    """The planner, the perception plugin (or None) and the cell the instance serves with; an error
+    names the flag whose file or plugin it is about."""
+    from pickgraph.plugins import registry
+    from pickgraph.policy.checkpoint import DEFAULT_MODEL
+    from pickgraph.policy.planner import Planner
+    from pickgraph.policy.table import table_of
+    from pickgraph.proto.cell import CellDescription, load_cell
+    from pickgraph.service.models import ModelStore
+
+    model = options.model or DEFAULT_MODEL
+    if settings.model_store is not None:
+        writable(settings.model_store, "--model-store", folder=True)
+        store = ModelStore(settings.model_store)
+        store.adopt(model)
+        model = store.stem("current")  # the last model pushed here, or the one given
+    plugin_options = registry.parse_options(options.perception_option, "--perception-option")
+    if plugin_options and not options.perception:
+        raise ValueError("--perception-option needs --perception NAME")
+    cell = _named("--cell", options.cell, lambda: load_cell(options.cell) if options.cell else None)
+    cell = cell or CellDescription.default()
+    given_model = options.model if settings.model_store is None else None  # else the store's model
+    planner = _named(
+        "--model", given_model, lambda: Planner.load(model, guard=options.guard, table=table_of(cell))
+    )
+    perception = None
+    if options.perception:
+        context = {"cell": cell, "n_types": planner.n_types}
+        perception = _named(
+            "--perception",
+            options.perception,
+            lambda: registry.load("perception", options.perception, context, **plugin_options),
+        )
+    return planner, perception, cell
+
+
+def _serve(
+    settings: ServiceSettings,
+    options: ServeOptions,
+    planner: Planner,
+    perception: PerceptionPlugin | None,
+    cell: CellDescription,
+) -> int:
+    """Serve until SIGTERM or SIGINT; 1 when zenoh will not open the session."""
+    from pickgraph.service.server import PlannerService
 
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
