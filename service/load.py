@@ -10,21 +10,19 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from pickgraph.proto.base import WireMessage
 
 LOAD_INTERVAL_S = 0.5
 """Often enough to follow a load that shifts within a second; at 10,000 robots each report reaches
 every least_loaded client, so not much more often (docs/results.md, "Fleet scale")."""
 
 
-class LoadReport(BaseModel):
+class LoadReport(WireMessage):
     """What an instance publishes on its ``load`` key (unknown fields are ignored by clients)."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    protocol: Literal["pickgraph/1"] = "pickgraph/1"
     instance: str
     queued: int = Field(ge=0, description="decide and perceive requests waiting for a worker now")
     busy: float = Field(ge=0, le=1, description="fraction of the last interval the decide worker worked")
