@@ -253,3 +253,32 @@ def test_key_layout():
     assert keys.instance_of_alive("pickgraph/other/arm-1/alive") is None
     with pytest.raises(ValueError):
         keys.instance("a/b", "decide")
+
+
+def test_every_coded_error_is_one_class_with_its_own_line():
+    from pickgraph.policy.scene import SceneError
+    from pickgraph.proto.cell import CellError
+    from pickgraph.proto.errors import CodedError
+    from pickgraph.proto.motion import MotionRefusal
+    from pickgraph.proto.plugins import ViewsDisagree
+
+    errors = [
+        (ProtocolError("bad_depth", "no depth", "frame.depth"), "no depth (bad_depth)"),
+        (SceneError("overlap", "two cubes at one place", "e1"), "two cubes at one place (overlap)"),
+        (CellError("must be positive", "cube_edge_m"), "bad_cell: cube_edge_m: must be positive"),
+        (
+            MotionRefusal("no_clearance", "a cube is in the way", "e2", "pick"),
+            "no_clearance: a cube is in the way",
+        ),
+        (ViewsDisagree("two tables", ("fixed", "wrist")), "views_disagree: two tables"),
+    ]
+    for error, line in errors:
+        assert isinstance(error, CodedError) and str(error) == line
+    fields = [(error.code, error.field, error.entity) for error, _ in errors]
+    assert fields == [
+        ("bad_depth", "frame.depth", None),
+        ("overlap", None, "e1"),
+        ("bad_cell", "cube_edge_m", None),
+        ("no_clearance", None, "e2"),
+        ("views_disagree", None, None),
+    ]
