@@ -56,7 +56,7 @@ _NO_REPLY_BACKOFF_S = 0.02
 
 
 class PickgraphError(ProtocolError, RuntimeError):
-    """The service refused a request (``code`` is one of pickgraph.proto.messages.ErrorCode), or the
+    """The service refused a request (``code`` is one of pickgraph.proto.codes.ErrorCode), or the
     client's own: ``timeout`` (an instance took the request but its answer did not come within the
     timeout) or ``unavailable`` (no instance answered at all; the message says whether anything was
     reached: "nothing listens at ENDPOINTS", "no instance answers KEY", "cannot join ...")."""

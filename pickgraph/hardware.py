@@ -28,8 +28,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.cell import CellDescription, parse_cell
-from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
 
 if TYPE_CHECKING:
     from pickgraph.policy.planner import Planner

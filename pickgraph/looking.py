@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pickgraph.proto.cell import CellDescription, look_at, matrix_pose, pose_matrix
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import EntityMsg, Pose, SceneGraph
 from pickgraph.proto.motion import MotionRefusal
@@ -188,7 +189,7 @@ class Reader:
         try:
             graph, views = self.perception.perceive_views(frames)
         except Exception as exc:
-            if getattr(exc, "code", None) == "views_disagree":
+            if isinstance(exc, CodedError) and exc.code == "views_disagree":
                 raise
             raise PerceptionFailed("perceive_views", f"raised {type(exc).__name__}: {exc}") from exc
         return Seen(graph, [(view, c) for view, c in cut if not self._seen_whole(graph, c)], views)
@@ -248,7 +249,7 @@ def look_again(
             try:
                 fused = reader.fuse([*frames, (name, frame)], [*cut, *new_cut])
             except Exception as exc:  # a picture that cannot be of this instant is left out
-                if getattr(exc, "code", None) != "views_disagree":
+                if not (isinstance(exc, CodedError) and exc.code == "views_disagree"):
                     raise
                 seen.looks.append(f"{name}: looked {where}: left out, {exc}")
                 continue

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from pickgraph.clients.commands.common import add_connection_arguments, client_of
-from pickgraph.proto.flags import FlagError, connect_endpoint, listen_endpoint, seconds, wait_seconds
+from pickgraph.cmdline.flags import FlagError, connect_endpoint, listen_endpoint, seconds, wait_seconds
 
 
 def _pose(text: str):  # -> pickgraph.proto.messages.Pose
@@ -92,11 +92,26 @@ example:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pickgraph.clients.ros2 import bridge
+    _add_ros_arguments(parser.add_argument_group("ROS 2 side (rmw_zenoh)"))
+    _add_camera_arguments(parser.add_argument_group("camera"))
+    _add_deciding_arguments(parser.add_argument_group("deciding"))
+    parser.add_argument(
+        "--duration", type=seconds, metavar="S", help="stop after S seconds (default: at SIGINT/SIGTERM)"
+    )
+    parser.add_argument(
+        "--record",
+        type=Path,
+        metavar="FOLDER",
+        help="record every frame pair decided on, its scene and its decision as a rosbag2 bag (MCAP) "
+        "in this new folder (pickgraph replay FOLDER asks them again)",
+    )
+    add_connection_arguments(parser)
+
+
+def _add_ros_arguments(ros: argparse._ArgumentGroup) -> None:
     from pickgraph.clients.ros2.interfaces import DEFAULT_DISTRO, DISTROS
     from pickgraph.clients.ros2.node import ROUTER_ENDPOINT
 
-    ros = parser.add_argument_group("ROS 2 side (rmw_zenoh)")
     ros.add_argument(
         "--domain",
         type=_domain,
@@ -136,7 +151,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="zenoh JSON5 config of the ROS session, passed through",
     )
-    camera = parser.add_argument_group("camera")
+
+
+def _add_camera_arguments(camera: argparse._ArgumentGroup) -> None:
+    from pickgraph.clients.ros2 import bridge
+
     camera.add_argument(
         "--colour-topic",
         default=bridge.COLOUR_TOPIC,
@@ -173,7 +192,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="MS",
         help="colour and depth stamps this close are one instant (default 5)",
     )
-    deciding = parser.add_argument_group("deciding")
+
+
+def _add_deciding_arguments(deciding: argparse._ArgumentGroup) -> None:
     deciding.add_argument(
         "--decide-on",
         choices=("frame", "request"),
@@ -194,17 +215,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     deciding.add_argument(
         "--place-only", action="store_true", help="never a set-aside (deadlock where one is needed)"
     )
-    parser.add_argument(
-        "--duration", type=seconds, metavar="S", help="stop after S seconds (default: at SIGINT/SIGTERM)"
-    )
-    parser.add_argument(
-        "--record",
-        type=Path,
-        metavar="FOLDER",
-        help="record every frame pair decided on, its scene and its decision as a rosbag2 bag (MCAP) "
-        "in this new folder (pickgraph replay FOLDER asks them again)",
-    )
-    add_connection_arguments(parser)
 
 
 def _domain_of(args: argparse.Namespace) -> int:

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from pickgraph.proto.flags import FlagError, add_flag, flag_error, values, writable
+from pickgraph.cmdline.flags import FlagError, add_flag, flag_error, values, writable
 from pickgraph.proto.world import CUBE_EDGE_M
 
 if TYPE_CHECKING:  # torch and numpy load only once a run starts
