@@ -256,7 +256,7 @@ def test_key_layout():
 
 
 def test_every_coded_error_is_one_class_with_its_own_line():
-    from pickgraph.policy.scene import SceneError
+    from pickgraph.policy.geometry import SceneError
     from pickgraph.proto.cell import CellError
     from pickgraph.proto.errors import CodedError
     from pickgraph.proto.motion import MotionRefusal
