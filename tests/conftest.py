@@ -1,45 +1,113 @@
-"""Shared pytest fixtures."""
+"""Shared pytest fixtures, and the markers of the tests that start zenoh or another program.
 
-# ==== Planner service fixtures (tests/test_service.py, tests/test_client.py) =====================
-# Real zenoh sessions on free loopback ports with multicast scouting off: nothing leaves the machine
-# and parallel test runs do not meet. Add other fixtures below the end marker.
+Helpers that test modules import live in tests/helpers.py, not here."""
 
 from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
-import threading
-import time
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
 import pytest
+import zenoh
 
-from pickgraph.proto.frames import RgbdFrame
-from pickgraph.proto.geometry import quaternion_to_matrix
-from pickgraph.proto.messages import CameraInfo, EntityMsg, Intrinsics, Pose, SceneGraph
+from pickgraph.proto.messages import SceneGraph
 
-REPO = Path(__file__).resolve().parents[1]
-EXAMPLES = REPO / "pickgraph" / "examples"
+# The `X as X` names are re-exported until the test modules import them from tests.helpers (a
+# one-line change each); delete them then.
+from tests.helpers import DOWNWARD_CAMERA as DOWNWARD_CAMERA
+from tests.helpers import EXAMPLES as EXAMPLES
+from tests.helpers import REPO as REPO
+from tests.helpers import MarkerPerception, ServeProcess, endpoint, free_port, unique_fleet
+from tests.helpers import client_for as client_for
+from tests.helpers import example_scene as example_scene
+from tests.helpers import render_markers as render_markers
+
+# ==== Markers: `zenoh` (opens a zenoh session in the test process) and `subprocess` (runs another
+# program). Given by the fixtures a test uses and by the list below; a test that starts either
+# without its marker fails at teardown, naming what it started.
+
+FIXTURE_MARKS = {"service_factory": "zenoh", "router": "zenoh", "serve_process": "subprocess"}
+"""Every test using one of these fixtures (directly or through another fixture) gets its marker."""
+
+MARKS: dict[str, tuple[str, ...]] = {
+    # Whole modules: most of their tests start zenoh or programs without those fixtures.
+    "test_bad_invocations": ("subprocess",),
+    "test_cli_errors": ("subprocess",),
+    "test_client": ("zenoh", "subprocess"),
+    "test_closed_loop": ("zenoh",),
+    "test_episode": ("zenoh",),
+    "test_fleet": ("zenoh", "subprocess"),
+    "test_fleet_hosts": ("zenoh", "subprocess"),
+    "test_frames_fuzz": ("zenoh",),
+    "test_plugin_template": ("subprocess",),
+    "test_recording_demo": ("zenoh",),
+    "test_rollout": ("zenoh",),
+    "test_ros2_bridge": ("zenoh", "subprocess"),
+    "test_security": ("zenoh", "subprocess"),
+    "test_serve": ("zenoh", "subprocess"),
+    "test_service": ("zenoh",),
+    "test_viewing": ("zenoh",),
+    # Single tests (MODULE::FUNCTION) in modules of tests that start nothing.
+    "test_commands::test_eval_refuses_a_broken_model_file_with_a_message": ("subprocess",),
+    "test_operations::test_serve_mistakes_are_one_line_errors": ("subprocess",),
+    "test_physical::test_the_service_takes_the_cube_edge_from_its_cell_or_the_scene": ("zenoh", "subprocess"),
+    "test_sapien::test_the_demo_completes_a_task_with_physics": ("zenoh",),
+}
+"""Tests that start zenoh or programs without those fixtures, by module (its file name) or by
+``module::function``. Test modules of one's own may say it with ``@pytest.mark.zenoh`` instead."""
+
+QUICK_PROGRAMS = {"git"}
+"""Programs not counted as a subprocess: the model card's commit lookup (policy.checkpoint.code_version)."""
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1].removesuffix(".py")
+        function = getattr(item, "originalname", item.name)  # without the parameters
+        marks = {*MARKS.get(module, ()), *MARKS.get(f"{module}::{function}", ())}
+        marks |= {mark for fixture, mark in FIXTURE_MARKS.items() if fixture in item.fixturenames}
+        for mark in sorted(marks):
+            item.add_marker(mark)
 
 
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
+@pytest.fixture(autouse=True)
+def starts_only_what_it_is_marked_for(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Fail a test that opened zenoh or ran a program without the marker that says so."""
+    started: set[str] = set()
+    open_zenoh, execute_child = zenoh.open, subprocess.Popen._execute_child  # type: ignore[attr-defined]
+
+    def counted_open(*args, **kwargs):  # type: ignore[no-untyped-def]
+        started.add("zenoh")
+        return open_zenoh(*args, **kwargs)
+
+    def counted_child(popen, args, *rest, **kwargs):  # type: ignore[no-untyped-def]
+        program = args if isinstance(args, str | bytes | os.PathLike) else args[0]
+        if Path(os.fsdecode(program)).name not in QUICK_PROGRAMS:
+            started.add("subprocess")
+        return execute_child(popen, args, *rest, **kwargs)
+
+    # Patched by hand, not with monkeypatch: a test's own monkeypatch.undo() must not lift it.
+    zenoh.open = counted_open
+    subprocess.Popen._execute_child = counted_child  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        zenoh.open = open_zenoh
+        subprocess.Popen._execute_child = execute_child  # type: ignore[attr-defined]
+    unmarked = sorted(started - {mark.name for mark in request.node.iter_markers()})
+    if unmarked:
+        pytest.fail(
+            f"this test starts {' and '.join(unmarked)} but is not marked so: add it (or its module) "
+            "to MARKS in tests/conftest.py, or mark it",
+            pytrace=False,
+        )
 
 
-def example_scene(name: str = "stacks_18") -> SceneGraph:
-    return SceneGraph.model_validate_json((EXAMPLES / f"{name}.json").read_bytes())
+# ==== Planner service fixtures: real zenoh sessions on free loopback ports with multicast scouting
+# off, so nothing leaves the machine and parallel test runs do not meet.
 
 
 @pytest.fixture(scope="session")
@@ -65,66 +133,12 @@ def planner(model_path: Path | None):
     return Planner.load(model_path, guard=True)
 
 
-# --- a perception plugin the tests define: marker pixels back-projected through the camera --------
-
-DOWNWARD_CAMERA = CameraInfo(
-    intrinsics=Intrinsics(fx=200.0, fy=200.0, cx=160.0, cy=120.0),
-    # Looking straight down from 0.6 m above the table centre: camera x = world x, y = -y, z = -z.
-    pose=Pose(position=(0.5, 0.0, 0.8), orientation=(0.0, 1.0, 0.0, 0.0)),
-)
-
-
-class MarkerPerception:
-    """Every pixel with red > 0 is a cube of type ``red - 1`` at its back-projected depth."""
-
-    def __init__(self) -> None:
-        self.calls = 0
-
-    def perceive(self, frame: RgbdFrame) -> SceneGraph:
-        self.calls += 1
-        k, pose = frame.camera.intrinsics, frame.camera.pose
-        rotation, origin = quaternion_to_matrix(pose.orientation), np.asarray(pose.position)
-        depth = frame.depth_m()
-        entities = []
-        for v, u in zip(*np.nonzero(frame.colour[:, :, 0]), strict=True):
-            d = float(depth[v, u])
-            camera_point = np.array([(u - k.cx) / k.fx * d, (v - k.cy) / k.fy * d, d])
-            x, y, z = (rotation @ camera_point + origin).tolist()
-            entities.append(
-                EntityMsg(
-                    id=f"c{len(entities)}",
-                    kind="object",
-                    type=int(frame.colour[v, u, 0]) - 1,
-                    position=(x, y, z),
-                )
-            )
-        return SceneGraph(entities=entities)
-
-
-def render_markers(graph: SceneGraph, camera: CameraInfo = DOWNWARD_CAMERA, size=(240, 320)) -> RgbdFrame:
-    """The frame MarkerPerception reads back as ``graph``'s cubes (to a fraction of a millimetre)."""
-    k, pose = camera.intrinsics, camera.pose
-    world_to_camera = quaternion_to_matrix(pose.orientation).T
-    colour = np.zeros((*size, 3), np.uint8)
-    depth = np.zeros(size, np.uint16)
-    for e in graph.entities:
-        x, y, z = world_to_camera @ (np.asarray(e.position) - np.asarray(pose.position))
-        u, v = round(k.fx * x / z + k.cx), round(k.fy * y / z + k.cy)
-        colour[v, u] = (e.type + 1, 255, 255)
-        depth[v, u] = round(z * 1e4)
-    return RgbdFrame(colour, depth, camera, depth_unit_m=1e-4)
-
-
 @pytest.fixture
 def marker_perception() -> MarkerPerception:
     return MarkerPerception()
 
 
 # --- services ---------------------------------------------------------------------------------------
-
-
-def unique_fleet() -> str:
-    return f"t{uuid.uuid4().hex[:8]}"
 
 
 @pytest.fixture
@@ -154,13 +168,6 @@ def service(service_factory, marker_perception):
     return service_factory(perception=marker_perception, instance="inproc-a")
 
 
-def client_for(service, **options):
-    from pickgraph.clients.client import PickgraphClient
-
-    settings = service.settings
-    return PickgraphClient(fleet=settings.fleet, connect=list(settings.listen), **options)
-
-
 @pytest.fixture
 def router() -> Iterator[str]:
     """A zenoh router on a free loopback port (services and clients then run in client mode)."""
@@ -178,46 +185,6 @@ def router() -> Iterator[str]:
         session.close()
 
 
-class ServeProcess:
-    """``pickgraph serve`` in a subprocess; ``ready`` when it printed its ready line."""
-
-    def __init__(self, args: list[str], model_path: Path | None, env: dict[str, str] | None = None):
-        command = [sys.executable, "-m", "pickgraph", "serve", *args]
-        if model_path is not None:
-            command += ["--model", str(model_path)]
-        env = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
-        self.process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO
-        )
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            self.lines.append(line.rstrip())
-            if line.startswith("pickgraph serve: ready"):
-                self._ready.set()
-
-    def wait_ready(self, timeout: float = 30.0) -> None:
-        if not self._ready.wait(timeout):
-            self.stop()
-            raise AssertionError("pickgraph serve did not get ready:\n" + "\n".join(self.lines))
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 5.0) -> float:
-        """Send ``sig``; seconds until the process was gone."""
-        start = time.monotonic()
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        return time.monotonic() - start
-
-
 @pytest.fixture
 def serve_process(model_path) -> Iterator:
     """Start ``pickgraph serve`` subprocesses: ``serve_process(*args, env=...)``; all are killed afterwards.
@@ -233,9 +200,6 @@ def serve_process(model_path) -> Iterator:
     yield start
     for process in processes:
         process.stop(signal.SIGKILL)
-
-
-# ==== end of planner service fixtures ==============================================================
 
 
 # --- one rendering SAPIEN cell for every test that renders -------------------------------------------

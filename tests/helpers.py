@@ -1,17 +1,38 @@
-"""Hand-built scenes for the tests: stacks given bottom up as lists of types."""
+"""Shared test helpers: the repository's paths, hand-built scenes, plugin and cell helpers, and the
+pieces of the service tests (free loopback ports, a perception plugin the tests define, ``pickgraph
+serve`` subprocesses). Test modules import them from here; the fixtures live in conftest.py."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pickgraph.plugins import registry
 from pickgraph.policy.scene import Entity, Scene
-from pickgraph.proto.messages import EntityMsg, SceneGraph
+from pickgraph.proto.frames import RgbdFrame
+from pickgraph.proto.geometry import quaternion_to_matrix
+from pickgraph.proto.messages import CameraInfo, EntityMsg, Intrinsics, Pose, SceneGraph
 from pickgraph.proto.motion import MotionRequest
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO / "pickgraph" / "examples"
+
+
+def example_scene(name: str = "stacks_18") -> SceneGraph:
+    return SceneGraph.model_validate_json((EXAMPLES / f"{name}.json").read_bytes())
+
 
 Z0 = TABLE_Z_M + CUBE_EDGE_M / 2
 """Centre height of a cube lying on the table."""
@@ -84,10 +105,124 @@ TEMPLATE_PLUGINS = {
 
 def install_template(monkeypatch: pytest.MonkeyPatch) -> None:
     """The template distribution's plugins as if installed, beside the real ones."""
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "examples" / "plugins"))
+    monkeypatch.syspath_prepend(str(REPO / "examples" / "plugins"))
 
     def with_template(group: str) -> list[EntryPoint]:
         ours = [EntryPoint(name, value, group) for name, value in TEMPLATE_PLUGINS.get(group, {}).items()]
         return [*entry_points(group=group), *ours]
 
     monkeypatch.setattr(registry, "entry_points", with_template)
+
+
+# --- a perception plugin the tests define: marker pixels back-projected through the camera --------
+
+DOWNWARD_CAMERA = CameraInfo(
+    intrinsics=Intrinsics(fx=200.0, fy=200.0, cx=160.0, cy=120.0),
+    # Looking straight down from 0.6 m above the table centre: camera x = world x, y = -y, z = -z.
+    pose=Pose(position=(0.5, 0.0, 0.8), orientation=(0.0, 1.0, 0.0, 0.0)),
+)
+
+
+class MarkerPerception:
+    """Every pixel with red > 0 is a cube of type ``red - 1`` at its back-projected depth."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def perceive(self, frame: RgbdFrame) -> SceneGraph:
+        self.calls += 1
+        k, pose = frame.camera.intrinsics, frame.camera.pose
+        rotation, origin = quaternion_to_matrix(pose.orientation), np.asarray(pose.position)
+        depth = frame.depth_m()
+        entities = []
+        for v, u in zip(*np.nonzero(frame.colour[:, :, 0]), strict=True):
+            d = float(depth[v, u])
+            camera_point = np.array([(u - k.cx) / k.fx * d, (v - k.cy) / k.fy * d, d])
+            x, y, z = (rotation @ camera_point + origin).tolist()
+            entities.append(
+                EntityMsg(
+                    id=f"c{len(entities)}",
+                    kind="object",
+                    type=int(frame.colour[v, u, 0]) - 1,
+                    position=(x, y, z),
+                )
+            )
+        return SceneGraph(entities=entities)
+
+
+def render_markers(graph: SceneGraph, camera: CameraInfo = DOWNWARD_CAMERA, size=(240, 320)) -> RgbdFrame:
+    """The frame MarkerPerception reads back as ``graph``'s cubes (to a fraction of a millimetre)."""
+    k, pose = camera.intrinsics, camera.pose
+    world_to_camera = quaternion_to_matrix(pose.orientation).T
+    colour = np.zeros((*size, 3), np.uint8)
+    depth = np.zeros(size, np.uint16)
+    for e in graph.entities:
+        x, y, z = world_to_camera @ (np.asarray(e.position) - np.asarray(pose.position))
+        u, v = round(k.fx * x / z + k.cx), round(k.fy * y / z + k.cy)
+        colour[v, u] = (e.type + 1, 255, 255)
+        depth[v, u] = round(z * 1e4)
+    return RgbdFrame(colour, depth, camera, depth_unit_m=1e-4)
+
+
+# --- services: real zenoh sessions on free loopback ports, multicast scouting off -------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def unique_fleet() -> str:
+    return f"t{uuid.uuid4().hex[:8]}"
+
+
+def client_for(service, **options):
+    from pickgraph.clients.client import PickgraphClient
+
+    settings = service.settings
+    return PickgraphClient(fleet=settings.fleet, connect=list(settings.listen), **options)
+
+
+class ServeProcess:
+    """``pickgraph serve`` in a subprocess; ``ready`` when it printed its ready line."""
+
+    def __init__(self, args: list[str], model_path: Path | None, env: dict[str, str] | None = None):
+        command = [sys.executable, "-m", "pickgraph", "serve", *args]
+        if model_path is not None:
+            command += ["--model", str(model_path)]
+        env = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
+        self.process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip())
+            if line.startswith("pickgraph serve: ready"):
+                self._ready.set()
+
+    def wait_ready(self, timeout: float = 30.0) -> None:
+        if not self._ready.wait(timeout):
+            self.stop()
+            raise AssertionError("pickgraph serve did not get ready:\n" + "\n".join(self.lines))
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 5.0) -> float:
+        """Send ``sig``; seconds until the process was gone."""
+        start = time.monotonic()
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        return time.monotonic() - start
