@@ -1,5 +1,6 @@
 """Deployment files, checked without docker or systemd: each names commands and flags that exist,
-the image installs what the repository has, the wheel carries ``py.typed``, files are readable."""
+the image installs what the repository has, the wheel carries ``py.typed`` and the licence, files
+are readable."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import pytest
 import yaml
 
 from pickgraph.cli import COMMANDS, build_parser
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 def assert_pickgraph_command(argv: list[str]) -> None:
@@ -82,13 +83,6 @@ def test_systemd_units_name_existing_commands(unit):
     assert service["User"] == "pickgraph" and parser["Install"]["WantedBy"] == "multi-user.target"
 
 
-def test_license_is_the_apache_license_that_pyproject_names():
-    assert 'license = { text = "Apache-2.0" }' in (REPO / "pyproject.toml").read_text()
-    text = (REPO / "LICENSE").read_text()
-    assert text.lstrip().startswith("Apache License\n") and "Version 2.0, January 2004" in text
-    assert "END OF TERMS AND CONDITIONS" in text
-
-
 def test_changelog_has_this_version():
     from pickgraph import __version__
 
@@ -96,7 +90,8 @@ def test_changelog_has_this_version():
     assert "## [Unreleased]" in changelog and f"## [{__version__}]" in changelog
 
 
-def test_the_wheel_carries_py_typed(tmp_path):
+@pytest.mark.subprocess
+def test_the_wheel_carries_py_typed_and_its_licence(tmp_path):
     """Built from a copy of the sources (a build in the work tree would leave build/ behind)."""
     source = tmp_path / "src"
     source.mkdir()
@@ -117,7 +112,12 @@ def test_the_wheel_carries_py_typed(tmp_path):
     ]
     subprocess.run([*build, "."], cwd=source, check=True, capture_output=True, timeout=300)
     (wheel,) = tmp_path.glob("pickgraph-*.whl")
-    assert "pickgraph/py.typed" in zipfile.ZipFile(wheel).namelist()
+    files = zipfile.ZipFile(wheel)
+    assert "pickgraph/py.typed" in files.namelist()
+    (metadata,) = [name for name in files.namelist() if name.endswith(".dist-info/METADATA")]
+    assert "\nLicense: Apache-2.0\n" in files.read(metadata).decode()
+    (licence,) = [name for name in files.namelist() if name.endswith("LICENSE")]
+    assert files.read(licence) == (REPO / "LICENSE").read_bytes()
 
 
 def test_model_files_are_as_readable_as_any_other_output(tmp_path):

@@ -8,6 +8,7 @@ import pytest
 
 from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
 from pickgraph.policy.scene import Layout, Scene, SceneError, _row_bits
+from tests.helpers import stacks
 
 
 @pytest.mark.parametrize("width", [0, 1, 61, 62, 63, 130])
@@ -39,7 +40,14 @@ def test_layout_of_seventy_objects_matches_the_resting_relation() -> None:
         assert [bool(layout.object_blockers[i] >> j & 1) for j in range(scene.n_objects)] == list(
             on_objects[:, i]
         )
-    assert max(layout.object_blockers + layout.object_supports).bit_length() > 0
+
+
+def test_layout_of_hand_built_stacks_is_their_bitmasks() -> None:
+    layout = Layout.of(stacks([[0, 1, 2], [3]], [[0], [1, 2, 3]]))  # bottom up
+    assert layout.object_supports == (0, 1 << 0, 1 << 1, 0)
+    assert layout.object_blockers == (1 << 1, 1 << 2, 0, 0)
+    assert layout.goal_supports == (0, 0, 1 << 1, 1 << 2)
+    assert layout.goal_carries == (0, 1 << 2, 1 << 3, 0)
 
 
 def test_a_cube_pushed_into_its_neighbour_is_still_refused() -> None:

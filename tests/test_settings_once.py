@@ -1,8 +1,9 @@
-"""Each setting defined once: CLI flags built from typed settings, and shared helpers in one place."""
+"""Each setting defined once: CLI flags built from typed settings; zenoh's errors told one way."""
 
 from __future__ import annotations
 
 import argparse
+import socket
 import subprocess
 import sys
 
@@ -16,6 +17,7 @@ from pickgraph.policy.commands import evaluate
 from pickgraph.policy.commands.evaluate import EvalSettings
 from pickgraph.proto.flags import add_flag
 from pickgraph.proto.transport import zenoh_reason
+from tests.helpers import endpoint, free_port
 
 
 def _eval_parser() -> argparse.ArgumentParser:
@@ -64,6 +66,7 @@ def test_an_unknown_scenario_is_refused_by_the_settings_too():
         (["--plot", "out.png"], ["--plot draws a sweep"]),
     ],
 )
+@pytest.mark.subprocess
 def test_eval_mistakes_are_one_line_errors(flags, words, tmp_path):
     done = subprocess.run(
         [sys.executable, "-m", "pickgraph", "eval", "--scenario", "table1", *flags],
@@ -88,6 +91,7 @@ def test_a_field_without_a_default_is_a_required_flag(capsys):
     assert parser.parse_args(["--name", "x"]).name == "x"
 
 
+@pytest.mark.zenoh
 def test_zenoh_reason_drops_the_rust_location_and_folds_the_caret_diagram():
     import zenoh
 
@@ -105,11 +109,28 @@ def test_zenoh_reason_drops_the_rust_location_and_folds_the_caret_diagram():
     )
 
 
-def test_the_client_and_the_router_use_the_one_zenoh_reason():
-    from pickgraph.clients import client
-    from pickgraph.service.commands import router
+@pytest.mark.zenoh
+@pytest.mark.subprocess
+def test_the_client_and_the_router_report_zenohs_failure_in_one_line_without_its_source_location():
+    from pickgraph.clients.client import PickgraphClient, PickgraphError
 
-    assert client.zenoh_reason is zenoh_reason and router.zenoh_reason is zenoh_reason
+    with socket.socket() as taken:  # a port something listens on: the router cannot take it
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        router = subprocess.run(
+            [sys.executable, "-m", "pickgraph", "router", "--listen", endpoint(taken.getsockname()[1])],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert router.returncode == 1 and router.stderr.count("\n") == 1, router.stderr
+    assert "cannot open the router: " in router.stderr and " at /" not in router.stderr, router.stderr
+
+    nobody = endpoint(free_port())
+    with pytest.raises(PickgraphError) as refused:
+        PickgraphClient(mode="client", connect=[nobody]).open()
+    message = str(refused.value)
+    assert refused.value.code == "unavailable"
+    assert f"Unable to connect to any of [Single({nobody})]" in message
+    assert " at /" not in message and "\n" not in message, message
 
 
 def test_training_leaves_the_process_thread_settings_alone():
@@ -164,6 +185,7 @@ def test_demo_help_shows_each_fields_help():
         (["--rgbd", "--render", "--cell", "kinematic"], ["'kinematic'", "<CellDescription>", "'render'"]),
     ],
 )
+@pytest.mark.subprocess
 def test_demo_mistakes_are_one_line_errors(flags, words):
     done = subprocess.run(
         [sys.executable, "-m", "pickgraph", "demo", *flags], capture_output=True, text=True, timeout=120
