@@ -68,7 +68,8 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         module = item.nodeid.split("::", 1)[0].rsplit("/", 1)[-1].removesuffix(".py")
         function = getattr(item, "originalname", item.name)  # without the parameters
         marks = {*MARKS.get(module, ()), *MARKS.get(f"{module}::{function}", ())}
-        marks |= {mark for fixture, mark in FIXTURE_MARKS.items() if fixture in item.fixturenames}
+        fixtures = getattr(item, "fixturenames", ())  # test functions have them, other items not
+        marks |= {mark for fixture, mark in FIXTURE_MARKS.items() if fixture in fixtures}
         for mark in sorted(marks):
             item.add_marker(mark)
 

@@ -134,7 +134,7 @@ class MarkerPerception:
         k, pose = frame.camera.intrinsics, frame.camera.pose
         rotation, origin = quaternion_to_matrix(pose.orientation), np.asarray(pose.position)
         depth = frame.depth_m()
-        entities = []
+        entities: list[EntityMsg] = []
         for v, u in zip(*np.nonzero(frame.colour[:, :, 0]), strict=True):
             d = float(depth[v, u])
             camera_point = np.array([(u - k.cx) / k.fx * d, (v - k.cy) / k.fy * d, d])
