@@ -10,10 +10,11 @@ from pickgraph.policy.generator import TaskSpec, sample_unfiltered_task
 from pickgraph.policy.geometry import SceneError
 from pickgraph.policy.rules import Layout, row_bits
 from pickgraph.policy.scene import Scene
+from tests.helpers import stacks
 
 
 @pytest.mark.parametrize("width", [0, 1, 61, 62, 63, 130])
-def testrow_bits_are_the_rows_as_integers_at_any_width(width: int) -> None:
+def test_row_bits_are_the_rows_as_integers_at_any_width(width: int) -> None:
     flags = np.random.default_rng(width).random((width + 3, width)) < 0.3
     expected = tuple(sum(1 << j for j in range(width) if flags[i, j]) for i in range(len(flags)))
     got = row_bits(flags)
@@ -41,7 +42,14 @@ def test_layout_of_seventy_objects_matches_the_resting_relation() -> None:
         assert [bool(layout.object_blockers[i] >> j & 1) for j in range(scene.n_objects)] == list(
             on_objects[:, i]
         )
-    assert max(layout.object_blockers + layout.object_supports).bit_length() > 0
+
+
+def test_layout_of_hand_built_stacks_is_their_bitmasks() -> None:
+    layout = Layout.of(stacks([[0, 1, 2], [3]], [[0], [1, 2, 3]]))  # bottom up
+    assert layout.object_supports == (0, 1 << 0, 1 << 1, 0)
+    assert layout.object_blockers == (1 << 1, 1 << 2, 0, 0)
+    assert layout.goal_supports == (0, 0, 1 << 1, 1 << 2)
+    assert layout.goal_carries == (0, 1 << 2, 1 << 3, 0)
 
 
 def test_a_cube_pushed_into_its_neighbour_is_still_refused() -> None:
