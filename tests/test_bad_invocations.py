@@ -27,7 +27,7 @@ import pytest
 from pickgraph.cli import COMMANDS, build_parser
 from pickgraph.clients.commands.common import instance_name
 from pickgraph.cmdline import flags
-from tests.conftest import EXAMPLES, REPO
+from tests.helpers import EXAMPLES, REPO
 
 RGBD = EXAMPLES / "rgbd"
 MODEL = str(REPO / "pickgraph" / "models" / "default")

@@ -15,7 +15,7 @@ import cv2
 import pytest
 
 from pickgraph.proto import messages as m
-from tests.conftest import DOWNWARD_CAMERA, EXAMPLES, REPO, endpoint, free_port, render_markers
+from tests.helpers import DOWNWARD_CAMERA, EXAMPLES, REPO, endpoint, free_port, render_markers
 
 SCENE = str(EXAMPLES / "stacks_18.json")
 

@@ -12,7 +12,7 @@ import pytest
 
 from pickgraph.clients.client import PickgraphClient, PickgraphError
 from pickgraph.proto import messages as m
-from tests.conftest import (
+from tests.helpers import (
     DOWNWARD_CAMERA,
     EXAMPLES,
     REPO,

@@ -20,8 +20,8 @@ import zenoh
 from pickgraph.proto import messages as m
 from pickgraph.proto.codes import ERROR_CODES
 from pickgraph.proto.transport import FRAMES_ENCODING
-from tests.conftest import endpoint, free_port, unique_fleet
 from tests.frame_cases import FAMILIES, bad_case, field_matches, good_cases, good_tasks, user_case
+from tests.helpers import endpoint, free_port, unique_fleet
 
 SEED = 21
 RANDOM_CASES = 80

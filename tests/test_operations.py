@@ -18,7 +18,7 @@ from pickgraph.clients.client import PickgraphError
 from pickgraph.plugins import registry
 from pickgraph.proto import messages as m
 from pickgraph.proto.transport import METRICS_ENCODING, deadline_attachment
-from tests.conftest import REPO, client_for, example_scene, render_markers
+from tests.helpers import REPO, client_for, example_scene, render_markers
 
 
 @pytest.fixture

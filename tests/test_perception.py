@@ -21,7 +21,7 @@ from pickgraph.proto.geometry import quaternion_to_matrix, wrap_quarter_turn, ya
 from pickgraph.proto.plugins import PerceptionPlugin
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 from pickgraph.service.convert import graph_of
-from tests.conftest import client_for
+from tests.helpers import client_for
 
 NOISY = RayCastCamera(default_camera(), colour_noise=2.0, depth_noise_m=0.0005)
 

@@ -183,7 +183,7 @@ def test_the_service_takes_the_cube_edge_from_its_cell_or_the_scene():
     from pickgraph.service.convert import graph_of
     from pickgraph.service.server import PlannerService
     from pickgraph.service.settings import ServiceSettings
-    from tests.conftest import endpoint, free_port, unique_fleet
+    from tests.helpers import endpoint, free_port, unique_fleet
 
     low, high = 0.22, 0.26  # centres of 4 cm cubes on the table (0.2) and on one of them
     big = Scene(

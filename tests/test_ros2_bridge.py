@@ -18,7 +18,7 @@ from pickgraph.clients.ros2 import convert, images, rmw
 from pickgraph.clients.ros2.bridge import Bridge, BridgeSettings
 from pickgraph.clients.ros2.node import RosError, RosNode
 from pickgraph.proto import messages as m
-from tests.conftest import DOWNWARD_CAMERA, REPO, client_for, render_markers
+from tests.helpers import DOWNWARD_CAMERA, REPO, client_for, render_markers
 
 DOMAIN = 7
 _KEEP = 50
@@ -311,7 +311,7 @@ class _Planner:
     """Records what the bridge asks; perceives the marker frames as MarkerPerception would."""
 
     def __init__(self) -> None:
-        from tests.conftest import MarkerPerception
+        from tests.helpers import MarkerPerception
 
         self.calls: list[tuple[str, Any]] = []
         self._perception = MarkerPerception()

@@ -16,7 +16,7 @@ from pickgraph.clients.ros2.interfaces import (
 )
 from pickgraph.proto import messages as m
 from pickgraph.proto.motion import GripperCommand, JointTrajectory, Segment
-from tests.conftest import DOWNWARD_CAMERA, render_markers
+from tests.helpers import DOWNWARD_CAMERA, render_markers
 
 # RIHS01 hashes published by ROS's own tools (rosidl_generator_type_description), each with where.
 DESIGN_DOC = "ros2/rmw_zenoh docs/design.md (commit 2feea92b), key expression examples"

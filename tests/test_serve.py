@@ -17,7 +17,7 @@ import pytest
 
 from pickgraph.clients.client import PickgraphClient, PickgraphError
 from pickgraph.proto import messages as m
-from tests.conftest import REPO, endpoint, example_scene, free_port, render_markers, unique_fleet
+from tests.helpers import REPO, endpoint, example_scene, free_port, render_markers, unique_fleet
 
 
 def _json5(path: Path, body: str) -> Path:

@@ -13,7 +13,7 @@ from pickgraph.clients.client import PickgraphError
 from pickgraph.proto import messages as m
 from pickgraph.proto.transport import FRAMES_ENCODING
 from pickgraph.service.convert import scene_of
-from tests.conftest import EXAMPLES, client_for, example_scene, render_markers
+from tests.helpers import EXAMPLES, client_for, example_scene, render_markers
 
 
 @pytest.fixture

@@ -170,7 +170,7 @@ def test_the_budget_bounds_the_search_and_the_outlook_says_what_it_proved():
 def test_the_service_answers_a_set_aside_with_its_target_and_the_outlook(service_factory):
     from pickgraph.clients.client import PickgraphError
     from pickgraph.service.convert import graph_of
-    from tests.conftest import client_for
+    from tests.helpers import client_for
 
     tiny = Planner.random(n_types=4, seed=1)
     tiny.table = TableArea(clearance_m=0.5, preferred_clearance_m=0.6)
@@ -229,7 +229,7 @@ def test_moves_the_cell_cannot_carry_out_are_avoided():
 def test_the_service_avoids_the_moves_a_request_names(service_factory):
     from pickgraph.proto.messages import AvoidMove
     from pickgraph.service.convert import graph_of
-    from tests.conftest import client_for
+    from tests.helpers import client_for
 
     graph = graph_of(stacks([[0], [0]], [[0]]))
     with client_for(service_factory()) as client:
@@ -244,7 +244,7 @@ def test_a_cube_implied_by_the_executed_moves_is_inferred_and_flagged(service_fa
     a decision on it says so."""
     from pickgraph.looking import infer_placed
     from pickgraph.proto.messages import EntityMsg, SceneGraph
-    from tests.conftest import client_for
+    from tests.helpers import client_for
 
     seen = SceneGraph(entities=[EntityMsg(id="c0", kind="object", type=1, position=(0.4, -0.1, 0.21))])
     placed = [(0, (0.5, 0.1, 0.21)), (1, (0.4, -0.1, 0.21))]  # the type-1 one is seen where it was put
@@ -377,7 +377,7 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
 def test_the_service_takes_the_build_order_and_the_cubes_cleared_for(service_factory):
     from pickgraph.proto.messages import AvoidMove
     from pickgraph.service.convert import graph_of
-    from tests.conftest import client_for
+    from tests.helpers import client_for
 
     lower = graph_of(stacks([[0], [0], [1]], [[1, 0], [0]]).move(2, 0))
     refused = graph_of(stacks([[0], [0]], [[0]]))
