@@ -119,22 +119,34 @@ class ModelChanges:
 
     def pushed(self, serving: Planner, job: Job) -> Planner:
         """The model a push job carries, loaded and checked (ProtocolError ``bad_model`` or
-        ``incompatible_model`` otherwise); in the store it becomes ``current``."""
+        ``incompatible_model`` otherwise); in the store it becomes ``current``. A push of the model
+        already served changes nothing: ``serving`` stays, and so does the model a rollback returns to."""
         push, data = decode(m.ModelPush, job)
         if data is None:
             raise ProtocolError("bad_model", f"a model push needs the encoding {FRAMES_ENCODING}")
         weights = data.blob(push.weights, "weights")
         if self.store is None:
             with tempfile.TemporaryDirectory() as scratch:
-                return _checked(serving, write_model(Path(scratch) / "model", weights, push.card))
+                planner = _checked(serving, write_model(Path(scratch) / "model", weights, push.card))
+            return self._replaced(serving, planner)
         stem = self.store.write_incoming(weights, push.card)
         try:
             planner = _checked(serving, stem)
         except BaseException:
             self.store.discard_incoming()
             raise
-        self.store.commit_incoming()
-        return planner
+        if planner.model_id == serving.model_id:
+            self.store.discard_incoming()
+        else:
+            self.store.commit_incoming()
+        return self._replaced(serving, planner)
+
+    def _replaced(self, serving: Planner, pushed: Planner) -> Planner:
+        """The model to serve after a checked push; ``serving`` is kept for a rollback if it differs."""
+        if pushed.model_id == serving.model_id:
+            return serving
+        self.previous = serving
+        return pushed
 
     def rolled_back(self, serving: Planner, job: Job) -> Planner:
         """The model before ``serving`` (ProtocolError ``no_previous_model`` when there is none); in
@@ -152,6 +164,7 @@ class ModelChanges:
             raise ProtocolError("no_previous_model", "this instance has no earlier model to go back to")
         if self.store is not None and self.store.has("previous"):
             self.store.swap_back()
+        self.previous = serving  # a second rollback goes forward again
         return previous
 
 

@@ -414,8 +414,7 @@ class PlannerService:
             start = time.perf_counter()
             previous = self.planner
             change = self.models.pushed if is_frames(job) else self.models.rolled_back
-            planner = change(previous, job)
-            self.models.previous, self.planner = previous, planner
+            self.planner = planner = change(previous, job)
             log.warning("model %s replaces %s", planner.model_id, previous.model_id)
             reply = m.ModelReply(
                 model_id=planner.model_id,

@@ -186,6 +186,18 @@ def test_rollback_returns_to_the_previous_model(fleet, nudged_default, capsys):
     assert {s.planner.model_id for s in services} == {DEFAULT_ID}
 
 
+def test_pushing_the_model_already_served_keeps_the_rollback_target(fleet, nudged_default, capsys):
+    name, where, services = fleet
+    stem, new_id = nudged_default
+    push = ["rollout", "--model", str(stem), "--to", "a", "--no-canary", *_connection(name, where)]
+    assert main(push) == 0
+    assert main(push) == 0  # again: a is on that model already
+    assert main(["rollout", "--rollback", "--to", "a", *_connection(name, where)]) == 0
+    out = capsys.readouterr().out
+    assert f"a: {new_id} -> {new_id}" in out and f"a: {new_id} -> {DEFAULT_ID}" in out, out
+    assert services[0].planner.model_id == DEFAULT_ID
+
+
 def test_an_instance_takes_models_only_when_told_to(service_factory):
     plain = service_factory(instance="plain")
     client = PickgraphClient(fleet=plain.settings.fleet, connect=list(plain.settings.listen))
@@ -216,6 +228,7 @@ def test_a_restarted_instance_comes_back_with_its_last_model(serve_process, nudg
     first.wait_ready()
     connection = ["--fleet", fleet, "--connect", endpoint(port), "--no-canary"]
     assert main(["rollout", "--model", str(stem), *connection]) == 0
+    assert main(["rollout", "--model", str(stem), *connection]) == 0  # a re-push keeps the one before
     assert first.stop() < 2.0
     for path in store.iterdir():  # readable like any other output, not 0600
         assert stat.S_IMODE(path.stat().st_mode) & 0o044 == 0o044, (path, oct(path.stat().st_mode))
