@@ -7,8 +7,10 @@
   router hosts (and localhost);
 - ``users.txt``: the routers' ``user:password`` dictionary, one random password per role;
 - ``router.json5``: TLS only (no plain TCP), the dictionary, and access control, default deny;
-- ``instance.json5`` (user ``service``): may serve every endpoint of the namespace;
-- ``robot.json5`` (user ``robot``): may decide, perceive, ask info and see the fleet, not push models;
+- ``instance.json5`` (user ``service``): may serve every endpoint of the namespace and put load
+  reports (``<ns>/<fleet>/<instance>/load``; instances share the user, so any instance's key);
+- ``robot.json5`` (user ``robot``): may decide, perceive, ask info, see the fleet and hear the load
+  reports (``--balance least_loaded``), not push models;
 - ``operator.json5`` (user ``operator``): as robot, and may push models (``pickgraph rollout``) and
   read each instance's metrics key.
 
@@ -168,23 +170,32 @@ def _access_control(namespace: str) -> dict:
         f"{ns}/*/*/info",
     ]
     alive = [f"{ns}/*/*/alive"]
+    load = [f"{ns}/*/*/load"]
     both = ["ingress", "egress"]
     everything = ["put", "delete", "declare_subscriber", "declare_queryable", *_CLIENT_MESSAGES]
     rules = [
         {"id": "routers", "messages": everything, "key_exprs": ["**"]},
         {"id": "serve", "messages": _SERVICE_MESSAGES, "key_exprs": [f"{ns}/**"]},
+        # Load reports, one way: instances put them (and must hear that someone subscribes, or they
+        # send nothing); a least_loaded client subscribes and receives, but cannot put one.
+        {"id": "report_load", "messages": ["put"], "key_exprs": load, "flows": ["ingress"]},
+        {"id": "load_listeners", "messages": ["declare_subscriber"], "key_exprs": load, "flows": ["egress"]},
+        {"id": "hear_load", "messages": ["declare_subscriber"], "key_exprs": load, "flows": ["ingress"]},
+        {"id": "receive_load", "messages": ["put"], "key_exprs": load, "flows": ["egress"]},
         {"id": "ask", "messages": _CLIENT_MESSAGES, "key_exprs": queries + alive},
         {"id": "push_models", "messages": ["query", "reply"], "key_exprs": [f"{ns}/*/*/model"]},
         {"id": "watch", "messages": ["query", "reply"], "key_exprs": [f"{ns}/*/*/metrics"]},
     ]
     for rule in rules:
-        rule |= {"flows": both, "permission": "allow"}
+        rule.setdefault("flows", both)
+        rule["permission"] = "allow"
     subjects = [{"id": role, "usernames": [role]} for role in ROLES]
+    asking = ["ask", "hear_load", "receive_load"]
     policies = [
         {"id": "routers", "subjects": ["router"], "rules": ["routers"]},
-        {"id": "service", "subjects": ["service"], "rules": ["serve"]},
-        {"id": "robot", "subjects": ["robot"], "rules": ["ask"]},
-        {"id": "operator", "subjects": ["operator"], "rules": ["ask", "push_models", "watch"]},
+        {"id": "service", "subjects": ["service"], "rules": ["serve", "report_load", "load_listeners"]},
+        {"id": "robot", "subjects": ["robot"], "rules": asking},
+        {"id": "operator", "subjects": ["operator"], "rules": [*asking, "push_models", "watch"]},
     ]
     return {
         "enabled": True,

@@ -66,22 +66,36 @@ def test_init_security_writes_private_secrets_and_says_how_to_use_them(tmp_path)
         assert mistake[1] in wrong.stderr or "'*'" in wrong.stderr
 
 
-def test_without_the_password_nobody_decides_or_pushes(tmp_path, router_process, serve_process):  # noqa: F811
+@pytest.fixture
+def secure_fleet(tmp_path, router_process, serve_process):  # noqa: F811
+    """A router and one instance ``secure`` (taking models) on the generated configs:
+    (files, router port, fleet)."""
     port, fleet = free_port(), unique_fleet()
     files = write_security(tmp_path / "sec", [f"tls/localhost:{port}"])
     router_process(
         "--zenoh-config", str(files.router_config), "--listen", f"tls/127.0.0.1:{port}"
     ).wait_ready()
     instance = serve_process(
-        "--zenoh-config",
-        str(files.instance_config),
-        "--fleet",
-        fleet,
-        "--instance",
-        "secure",
-        "--accept-models",
-    )
+        "--zenoh-config", str(files.instance_config),
+        "--fleet", fleet, "--instance", "secure", "--accept-models",
+    )  # fmt: skip
     instance.wait_ready()
+    return files, port, fleet
+
+
+def test_a_least_loaded_client_hears_the_load_reports(secure_fleet):
+    files, _, fleet = secure_fleet
+    for config in (files.robot_config, files.operator_config):
+        with PickgraphClient(fleet=fleet, zenoh_config=config, wait=5.0, balance="least_loaded") as robot:
+            assert robot.decide(example_scene()).instance == "secure"
+            give_up = time.monotonic() + 5.0  # reports come every LOAD_INTERVAL_S
+            while robot.load_of("secure") is None and time.monotonic() < give_up:
+                time.sleep(0.05)
+            assert robot.load_of("secure") is not None, config.name
+
+
+def test_without_the_password_nobody_decides_or_pushes(tmp_path, secure_fleet):
+    files, port, fleet = secure_fleet
 
     def client(config, **options) -> PickgraphClient:
         return PickgraphClient(fleet=fleet, zenoh_config=config, **options)
