@@ -18,7 +18,6 @@ many requests failed, and the survivors' shares.
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import subprocess
 import sys
@@ -30,39 +29,20 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.fleet_setup
+
+from benchmarks.fleet_setup import SCENE_FILE, free_endpoint, kill_all, start_instance, start_router
 from pickgraph.clients.client import PickgraphClient, PickgraphError
 from pickgraph.proto.messages import SceneGraph
 
-REPO = Path(__file__).resolve().parents[1]
-SCENE = SceneGraph.model_validate_json((REPO / "pickgraph" / "examples" / "stacks_18.json").read_bytes())
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def start(*args: str, ready: str) -> subprocess.Popen:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pickgraph", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    assert process.stdout is not None
-    for line in process.stdout:
-        if line.startswith(ready):
-            return process
-    raise RuntimeError(f"pickgraph {args[0]} exited before it was ready")
+SCENE = SceneGraph.model_validate_json(SCENE_FILE.read_bytes())
 
 
 def spread(n_clients: int, balance: str, decisions: int) -> None:
     """Shares per instance, then one instance killed: the clients' wait for their next decision."""
     router, fleet, names = free_endpoint(), f"spread{int(time.time())}", ("alpha", "beta", "gamma")
-    members = [start("router", "--listen", router, ready="pickgraph router: ready")]
-    serve = ("serve", "--mode", "client", "--connect", router, "--fleet", fleet)
-    instances = {name: start(*serve, "--instance", name, ready="pickgraph serve: ready") for name in names}
+    members = [start_router(router)]
+    instances = {name: start_instance(fleet, name, [router]) for name in names}
     members += instances.values()
     log: list[tuple[int, float, float, str]] = []  # client, started, ended, instance or error code
     stop = threading.Event()
@@ -100,9 +80,7 @@ def spread(n_clients: int, balance: str, decisions: int) -> None:
             for thread in threads:
                 thread.join()
     finally:
-        for process in members:
-            process.kill()
-            process.wait()
+        kill_all(members)
 
     def shares(entries: list[tuple[int, float, float, str]]) -> str:
         counts = Counter(outcome for *_, outcome in entries)
@@ -142,16 +120,11 @@ def main() -> None:
     routers = [free_endpoint(), free_endpoint()]
     fleet = f"bench{int(time.time())}"
 
-    def start_router(k: int) -> subprocess.Popen:
-        return start(
-            "router", "--listen", routers[k], "--connect", routers[1 - k], ready="pickgraph router: ready"
-        )
-
-    def start_instance(name: str) -> subprocess.Popen:
-        return start(
-            "serve", "--mode", "client", "--connect", routers[0], "--connect", routers[1],
-            "--fleet", fleet, "--instance", name, ready="pickgraph serve: ready",
-        )  # fmt: skip
+    def start_member(name: str) -> subprocess.Popen:
+        if name.startswith("router"):
+            k = "ab".index(name[-1])
+            return start_router(routers[k], [routers[1 - k]])
+        return start_instance(fleet, name, routers)
 
     def new_client() -> PickgraphClient:
         return PickgraphClient(fleet=fleet, mode="client", connect=routers, timeout=2.0, wait=2.0)
@@ -160,8 +133,7 @@ def main() -> None:
         with new_client() as client:
             return client.discover()
 
-    members = {"router-a": start_router(0), "router-b": start_router(1)}
-    members |= {name: start_instance(name) for name in ("alpha", "beta")}
+    members = {name: start_member(name) for name in ("router-a", "router-b", "alpha", "beta")}
     instances = {"alpha", "beta"}
     results: dict[str, dict[str, list[float]]] = {}
     try:
@@ -187,24 +159,18 @@ def main() -> None:
                 row["first"].append(first_decision * 1e3)
                 row["failures"].append(failures)
                 row["settled"].append(settled * 1e3)
-                members[victim] = (
-                    start_router("ab".index(victim[-1]))
-                    if victim.startswith("router")
-                    else (start_instance(victim))
-                )
+                members[victim] = start_member(victim)
                 while set(listing()) != instances:
                     time.sleep(0.05)
     finally:
-        for process in members.values():
-            process.kill()
-            process.wait()
+        kill_all(members.values())
     print(f"\n{args.rounds} kills of each member; a new client session per attempt (times from the SIGKILL)")
     header = ("killed", "first decision ms (median, max)", "failed attempts", "listing settled ms")
     print(f"{header[0]:10} {header[1]:32} {header[2]:16} {header[3]}")
     for victim, row in results.items():
-        first = f"{statistics.median(row['first']):.0f}, {max(row['first']):.0f}"
-        settled = f"{statistics.median(row['settled']):.0f}, {max(row['settled']):.0f}"
-        print(f"{victim:10} {first:32} {max(row['failures']):<16.0f} {settled}")
+        first_text = f"{statistics.median(row['first']):.0f}, {max(row['first']):.0f}"
+        settled_text = f"{statistics.median(row['settled']):.0f}, {max(row['settled']):.0f}"
+        print(f"{victim:10} {first_text:32} {max(row['failures']):<16.0f} {settled_text}")
 
 
 if __name__ == "__main__":

@@ -32,9 +32,7 @@ import math
 import os
 import random
 import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -44,8 +42,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-REPO = Path(__file__).resolve().parents[1]
-SCENE_FILE = REPO / "pickgraph" / "examples" / "stacks_18.json"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks.fleet_setup
+
+from benchmarks.fleet_setup import SCENE_FILE, free_endpoint, kill_all, start_instance, start_router
+
 ROBOTS = (100, 1_000, 10_000)
 
 
@@ -132,27 +132,6 @@ def run_clients(args: argparse.Namespace) -> int:
 # --- measure: CPU per decision, sustained rate, the table ---------------------------------------------
 
 
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def start(*args: str, ready: str) -> subprocess.Popen:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pickgraph", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    assert process.stdout is not None
-    for line in process.stdout:
-        if line.startswith(ready):
-            threading.Thread(target=process.stdout.read, daemon=True).start()  # keep the pipe drained
-            return process
-    raise RuntimeError(f"pickgraph {args[0]} exited before it was ready")
-
-
 def cpu_s(pid: int) -> float:
     """A process's user + system CPU time so far (all its threads), from /proc."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -166,7 +145,8 @@ def machine_load() -> str:
         values = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
         return sum(values) - values[3] - values[4], sum(values)
 
-    (b0, t0), _ = busy(), time.sleep(1.0)
+    b0, t0 = busy()
+    time.sleep(1.0)
     b1, t1 = busy()
     return f"load average {os.getloadavg()[0]:.2f}, CPUs {100 * (b1 - b0) / max(t1 - t0, 1):.0f} % busy"
 
@@ -274,9 +254,7 @@ def measure(args: argparse.Namespace) -> int:
     router = free_endpoint()
     fleet = f"load{os.getpid()}"
     print(f"machine before: {machine_load()}", flush=True)
-    processes = [start("router", "--listen", router, ready="pickgraph router: ready")]
-    serve = ("serve", "--mode", "client", "--connect", router, "--fleet", fleet, "--instance", "solo")
-    processes.append(start(*serve, ready="pickgraph serve: ready"))
+    processes = [start_router(router), start_instance(fleet, "solo", [router])]
     router_pid, instance_pid = processes[0].pid, processes[1].pid
     results: dict[str, Any] = {}
     try:
@@ -340,9 +318,7 @@ def measure(args: argparse.Namespace) -> int:
         results["open_loop"] = steps
         results["sustained_per_s"] = sustained
     finally:
-        for process in processes:
-            process.kill()
-            process.wait()
+        kill_all(processes)
     print(f"machine after: {machine_load()}")
     print(json.dumps(results))
     table(results, args)
