@@ -9,7 +9,9 @@ fleet listing held every live instance again; then restart the member. Figures, 
 With --spread: one router, three instances and --clients clients (threads, each its own session)
 deciding in a loop with each --balance policy: the share of the decisions each instance answered,
 then one instance SIGKILLed: how long each client waited for its first decision after the kill, how
-many requests failed, and the survivors' shares.
+many requests failed, and the survivors' shares. Before the kill the clients pause once, with nothing
+under way, to count the decide requests the instances received beyond those asked for (hedged
+copies, retries elsewhere).
 
     .venv/bin/python benchmarks/bench_fleet.py [--rounds 3]
     .venv/bin/python benchmarks/bench_fleet.py --spread [--clients 12] [--balance round_robin least_loaded]
@@ -46,10 +48,16 @@ def spread(n_clients: int, balance: str, decisions: int) -> None:
     members += instances.values()
     log: list[tuple[int, float, float, str]] = []  # client, started, ended, instance or error code
     stop = threading.Event()
+    asked, asking = [0], threading.Lock()  # decisions the clients asked for (a hedge asks twice)
+    going = threading.Event()  # cleared: the clients pause between two decisions
+    going.set()
 
     def loop(k: int, client: PickgraphClient) -> None:
         while not stop.is_set():
+            going.wait()
             started = time.monotonic()
+            with asking:
+                asked[0] += 1
             try:
                 outcome = client.decide(SCENE, scores=False).instance
             except PickgraphError as exc:
@@ -72,11 +80,22 @@ def spread(n_clients: int, balance: str, decisions: int) -> None:
                 thread.start()
             while len(log) < decisions:
                 time.sleep(0.02)
+            watcher = stack.enter_context(PickgraphClient(fleet=fleet, mode="client", connect=[router]))
+            going.clear()
+            paused = time.monotonic()
+            while asked[0] > len(log):  # until no decision is under way
+                time.sleep(0.01)
+            received = sum(watcher.info(name).requests.get("decide", 0) for name in names)
+            extra, asked_before = received - asked[0], asked[0]
+            going.set()
+            paused = time.monotonic() - paused
+            time.sleep(0.5)  # the kill comes under load again
             instances["gamma"].kill()
             killed = time.monotonic()
             while len(log) < 2 * decisions or time.monotonic() < killed + 1.5:
                 time.sleep(0.02)
             stop.set()
+            going.set()
             for thread in threads:
                 thread.join()
     finally:
@@ -90,9 +109,13 @@ def spread(n_clients: int, balance: str, decisions: int) -> None:
     after = [e for e in log if e[1] >= killed + 1.0]
     waits = [min(e[2] for e in log if e[0] == k and e[2] > killed) - killed for k in range(n_clients)]
     errors = Counter(e[3] for e in log if e[3].startswith("error"))
-    rate = len(before) / (killed - began)
+    rate = len(before) / (killed - began - paused)
     print(f"\n{balance}: {n_clients} clients, 3 instances, {len(before)} decisions ({rate:.0f}/s)")
     print(f"  shares: {shares(before)}")
+    print(
+        f"  before the kill, decide requests the instances got beyond the {asked_before} asked for "
+        f"(hedged copies, retries elsewhere): {extra}"
+    )
     print(
         f"  gamma SIGKILLed: first decision after it per client: median "
         f"{1e3 * statistics.median(waits):.1f} ms, max {1e3 * max(waits):.1f} ms; "
