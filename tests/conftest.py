@@ -14,16 +14,7 @@ import pytest
 import zenoh
 
 from pickgraph.proto.messages import SceneGraph
-
-# The `X as X` names are re-exported until the test modules import them from tests.helpers (a
-# one-line change each); delete them then.
-from tests.helpers import DOWNWARD_CAMERA as DOWNWARD_CAMERA
-from tests.helpers import EXAMPLES as EXAMPLES
-from tests.helpers import REPO as REPO
 from tests.helpers import MarkerPerception, ServeProcess, endpoint, free_port, unique_fleet
-from tests.helpers import client_for as client_for
-from tests.helpers import example_scene as example_scene
-from tests.helpers import render_markers as render_markers
 
 # ==== Markers: `zenoh` (opens a zenoh session in the test process) and `subprocess` (runs another
 # program). Given by the fixtures a test uses and by the list below; a test that starts either

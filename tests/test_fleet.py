@@ -20,7 +20,7 @@ from contextlib import ExitStack
 import pytest
 
 from pickgraph.proto import messages as m
-from tests.conftest import EXAMPLES, REPO, endpoint, free_port, unique_fleet
+from tests.helpers import EXAMPLES, REPO, endpoint, free_port, unique_fleet
 
 pytestmark = pytest.mark.slow
 
