@@ -296,7 +296,9 @@ def test_replayed_trajectory_is_consistent_and_grasps_at_the_cube(planner: Panda
     assert trajectory.segment("descend").t_start < close[0].t <= arrival
     height = tcp_at(close[0].t)[0][2] - tcp_at(arrival)[0][2]
     assert 0.0 <= height <= planner.grasp_lead + 2e-4
-    assert trajectory.segment("close").t_end - close[0].t == pytest.approx(planner.gripper_time, abs=2e-3)
+    assert trajectory.segment("close").t_end - close[0].t == pytest.approx(planner.grasp_time, abs=2e-3)
+    # The arm lifts away once the fingers are off the placed cube's faces, not once fully open.
+    assert trajectory.segment("open").t_end - opens[1].t == pytest.approx(planner.release_time, abs=2e-3)
     assert opens[0].t == 0.0 and opens[0].width > CUBE  # open before reaching the cube
     release = [command for command in opens if command.t > close[0].t]
     assert len(release) == 1 and release[0].t == pytest.approx(trajectory.segment("open").t_start)
@@ -850,3 +852,18 @@ def test_the_averaged_time_law_is_consistent_and_bounds_jerk() -> None:
     np.testing.assert_allclose(state[[0, -1], 1:3], 0.0, atol=1e-9)
     spread = law.law.u.max() - law.law.u.min()
     assert np.max(np.abs(state[:, 3])) <= spread / law.tau + 1e-6
+
+
+def test_the_gripper_waits_are_the_franka_hands_travel_and_settle() -> None:
+    """The waits follow the Franka Hand's model (``gripper.FRANKA_HAND``): the grasp its fingers'
+    travel from the opening to the cube at 0.1 m/s and a settle, the release 2 mm a side and a
+    settle; a given ``gripper_time`` is a fixed wait for both, as before."""
+    from pickgraph.plugins.motion.gripper import FRANKA_HAND
+
+    planner = PandaPickAndPlace()
+    travel = (planner.open_width - CUBE) / FRANKA_HAND.width_speed
+    assert planner.grasp_time == pytest.approx(travel + FRANKA_HAND.settle)
+    assert planner.release_time == pytest.approx(0.004 / FRANKA_HAND.width_speed + FRANKA_HAND.settle)
+    assert planner.release_time < planner.grasp_time < 0.3
+    fixed = PandaPickAndPlace(gripper_time=0.3)
+    assert fixed.grasp_time == fixed.release_time == 0.3

@@ -292,5 +292,25 @@ def test_the_fixed_camera_sees_past_the_arm(rendering_cell):
     assert not seen < z + 0.1, (seen, z)
 
 
-def _camera_position(cell, link_pose):  # type: ignore[no-untyped-def]
-    return cell.cell.camera("wrist").camera_info(link_pose).pose.position
+def test_the_fingers_move_at_the_franka_hands_speed():
+    """The simulated fingers close at ``FRANKA_HAND``'s speed, from where they are, not at once:
+    the planner's grasp and release waits are what the cell's gripper takes."""
+    from pickgraph.plugins.motion.gripper import FRANKA_HAND
+    from pickgraph.plugins.sim.sapien_cell import TIMESTEP_S, _FingerRamp
+
+    cell = cell_with("sapien", [])
+    fingers = cell._rig.gripper
+    names = [joint.name for joint in cell._robot.active_joints]
+    index = [names.index(joint.name) for joint in fingers]
+
+    def where() -> np.ndarray:
+        return np.asarray(cell._robot.get_qpos())[index]
+
+    ramp = _FingerRamp(fingers, cell._rig.finger_speed)
+    gaps = []
+    for _ in range(round(0.1 / TIMESTEP_S)):  # 10 mm of a 32 mm opening: on air, no contact
+        ramp.step(cell._rig.targets(0.0, False), where)
+        cell._scene.step()
+        gaps.append(float(where().sum()))
+    speed = (gaps[0] - gaps[-1]) / ((len(gaps) - 1) * TIMESTEP_S)
+    assert speed == pytest.approx(FRANKA_HAND.width_speed, rel=0.1)

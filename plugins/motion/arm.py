@@ -1,9 +1,10 @@
 """What the top-down pick-and-place planner needs to know of a robot arm and its gripper.
 
-An ``Arm`` gives the joints (names, position limits, ``Limits`` for the timing, a ready pose), the
-tool centre point's forward kinematics and geometric Jacobian (base frame), the frames of the
-bodies of its collision model with the sphere cover of ``clearance`` over them, which bodies are
-fingers, and the body a grasped cube is held by. Inverse kinematics (damped least squares from a
+An ``Arm`` gives the joints (names, position limits, ``Limits`` for the timing, a ready pose), its
+gripper's widest opening and (where known) how fast its fingers move, the tool centre point's
+forward kinematics and geometric Jacobian (base frame), the frames of the bodies of its collision
+model with the sphere cover of ``clearance`` over them, which bodies are fingers, and the body a
+grasped cube is held by. Inverse kinematics (damped least squares from a
 seed) and the null-space pull towards mid-range are generic here, so any serial arm gets them.
 
 ``PANDA`` is the Franka Panda of ``kinematics``; ``plugins.motion.urdf`` builds arms from URDFs.
@@ -20,6 +21,7 @@ import numpy as np
 
 from pickgraph.plugins.motion import kinematics
 from pickgraph.plugins.motion.clearance import PANDA_COVER, SphereCover
+from pickgraph.plugins.motion.gripper import FRANKA_HAND, GripperMotion
 from pickgraph.plugins.motion.kinematics import (
     DEFAULT_IK,
     FloatArray,
@@ -40,6 +42,8 @@ class Arm(Protocol):
     limits: Limits
     ready: FloatArray
     gripper_max_width: float
+    gripper_motion: GripperMotion | None
+    """How long its fingers take to grasp and let go; None: not known (the planner waits a fixed time)."""
     link_names: tuple[str, ...]
     hand: int
     tcp_in_hand: FloatArray
@@ -69,6 +73,7 @@ class PandaArm:
     limits = kinematics.LIMITS
     ready = kinematics.READY
     gripper_max_width = kinematics.GRIPPER_MAX_WIDTH
+    gripper_motion: GripperMotion | None = FRANKA_HAND
     link_names = kinematics.LINK_NAMES
     hand = kinematics.HAND
     tcp_in_hand = np.array(  # the hand's frame is the TCP's, HAND_TCP_D up its z axis

@@ -305,21 +305,28 @@ def pieces_clearance(
             worst[samples[chosen]] = margins[chosen]
             worst_cube[samples[chosen]] = pair_cubes[chosen]
             worst_link[samples[chosen]] = link
+    return _worst_per_piece(len(pieces), owner, worst, worst_cube, worst_link, robot.link_names)
+
+
+def _worst_per_piece(
+    count: int,
+    owner: np.ndarray,
+    worst: FloatArray,
+    worst_cube: np.ndarray,
+    worst_link: np.ndarray,
+    link_names: tuple[str, ...],
+) -> list[Clearance]:
+    """Each piece's smallest margin (its samples are those ``owner`` gives it), with the cube, the
+    sample within the piece and the link; ``CLEAR`` where no sample came near a cube."""
     results = []
-    for k in range(len(pieces)):
+    for k in range(count):
         mine = np.nonzero(owner == k)[0]
         if len(mine) == 0 or not np.isfinite(worst[mine]).any():
             results.append(CLEAR)
             continue
         at = int(mine[np.argmin(worst[mine])])
-        results.append(
-            Clearance(
-                float(worst[at]),
-                int(worst_cube[at]),
-                at - int(mine[0]),
-                robot.link_names[int(worst_link[at])],
-            )
-        )
+        link = link_names[int(worst_link[at])]
+        results.append(Clearance(float(worst[at]), int(worst_cube[at]), at - int(mine[0]), link))
     return results
 
 

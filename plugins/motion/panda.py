@@ -22,7 +22,10 @@ height), and TOPP-RA times each motion within the arm's velocity and acceleratio
 bounded as ``timing`` says. A rounded motion that does not keep clear is planned again with the arm
 stopping at the corners (each segment from rest to rest): the motion the candidates' checks saw.
 The fingers start closing as the hand arrives: the grasp command comes when the hand is
-``grasp_lead`` above the grasp, and the arm holds still ``gripper_time`` from that command.
+``grasp_lead`` above the grasp, and the arm holds still until ``grasp_time`` after that command
+(the fingers' travel onto the cube at the gripper's speed and a settle, ``gripper.GripperMotion``);
+at the release it holds ``release_time``, until the fingers are clear of the placed cube's faces,
+and lifts away as they open on.
 ``timing="double_s"``: every segment from rest to rest with a double-S profile
 (``primitive.DoubleS``), the grasp commanded once the hand has stopped. The transfer height puts
 the held cube's bottom ``clearance`` above the tallest thing in the scene. Grasps are top-down, the
@@ -109,19 +112,15 @@ DIP = 0.01  # m the joint-space approach may sink below the lower of its ends
 COARSE_STEP = 0.02  # rad between joint samples of a first clearance check of a candidate path
 CHECK_STEP = 0.004  # rad between them when the first check failed
 CHECK_MARGIN = 0.0005
-"""The fingers and the held cube are planned clear by this much more than ``keep_clear`` (m): a
-check of the played trajectory on its own samples of their surfaces (tests/clearance_check.py,
-1 kHz, 1 mm grid) understates distances by up to 0.7 mm; with no margin it flagged 2 of 1000
-crowded plans, by at most 0.33 mm. The capsules (hand and links) get none: the planner's distance
-to a capsule is exact (the check's, its axis sampled every 1 mm, at most 0.5 mm short), and with
-0.5 mm on them too a pick beside a neighbour was refused 0.4 mm short (demo --rgbd --objects 18
---types 5 --seed 22)."""
+"""The fingers and the held cube are planned clear by this much more than ``keep_clear`` (m), so
+that an independent check of the played trajectory on samples of their surfaces
+(tests/clearance_check.py, 1 kHz, 1 mm grid, which understates distances by up to 0.7 mm) finds
+them clear too. The capsules (hand and links) get none: the planner's distance to a capsule is
+exact. Why these values: docs/results.md, "#24 motion"."""
 DEFAULT_SPEED = {"descend": 0.7}
 """Speed scales of the plugin where a request gives none: the straight descent onto the cube to
-pick at 0.7 of full speed. At full speed the sapien cell's arm, still settling from its joint-space
-approach, knocked over the three cubes under the top one of a 5-cube stack it was picking from a
-pose seen 0.7 mm and 1° off (demo --rgbd --objects 18 --types 5 --seed 9, step 3, replayed on the
-saved state); with the descent at 0.7 or 0.5, or the approach at 0.7, it did not."""
+pick at 0.7 of full speed, so that an arm still settling from its joint-space approach meets a
+cube seen slightly off without pushing the stack under it (docs/results.md, "#24 motion")."""
 TRANSFER_RAISE = 0.06  # m: the second transfer height tried, above the first
 RELEASE_DROP = 0.002
 """The held cube is let go this far above its goal: it drops onto the cube below rather than
@@ -129,6 +128,8 @@ pressing it down and sideways (pressed, a support slid 3.7 mm in the SAPIEN cell
 SUPPORT_GAP = 0.004
 """The fingers' sphere cover ends this far above the grasped cube's bottom (the boxes: ~6 mm)."""
 TIMINGS = ("toppra", "double_s")
+FIXED_GRIPPER_S = 0.3
+"""The wait for the fingers to close, and to open, of an arm that states no ``gripper_motion``."""
 BLEND_M = 0.03
 """How far before and after a via point (m, along the TCP's path) a TOPP-RA motion leaves the
 straight lines: the held cube dips at most this much below the transfer height, within this much
@@ -290,7 +291,8 @@ class PickAndPlace:
     ``support_clearance`` (m) between the arm and the cubes under the pick and the goal,
     ``sample_rate_hz`` of the returned trajectory, ``open_width`` and ``grasp_force`` of the
     gripper, ``gripper_time`` (s) from a grasp command until the arm lifts, and held still while
-    the fingers open, ``limit_margin`` the fraction of the joint limits the timing aims at,
+    the fingers open (None: as the arm's ``gripper_motion`` takes, see ``grasp_time``, else
+    ``FIXED_GRIPPER_S``), ``limit_margin`` the fraction of the joint limits the timing aims at,
     ``speed`` default scales, ``timing`` (``toppra`` or ``double_s``, see the module's docstring),
     ``blend`` (m) how far before and after each via point the TOPP-RA motions leave the straight
     lines (0: stop at every via point), ``grasp_lead`` (m) how high above the grasp the hand is when
@@ -307,7 +309,7 @@ class PickAndPlace:
         sample_rate_hz: float = 250.0,
         open_width: float | None = None,
         grasp_force: float = 20.0,
-        gripper_time: float = 0.3,
+        gripper_time: float | None = None,
         limit_margin: float = 0.98,
         speed: SpeedScales | dict[str, float] | None = None,
         cell: CellDescription | None = None,
@@ -334,7 +336,13 @@ class PickAndPlace:
             raise ValueError(f"open_width must be in ({cube_size}, {widest}] m, got {open_width}")
         self.open_width = open_width
         self.grasp_force = grasp_force
-        self.gripper_time = gripper_time
+        fingers = arm.gripper_motion if gripper_time is None else None
+        fixed = FIXED_GRIPPER_S if gripper_time is None else gripper_time
+        self.grasp_time = fixed if fingers is None else fingers.grasp_time(open_width, cube_size)
+        """Seconds from the grasp command until the arm lifts the cube."""
+        self.release_time = fixed if fingers is None else fingers.release_time()
+        """Seconds the arm holds still at the release, from the open command."""
+        self._fingers = fingers
         self.limit_margin = limit_margin
         self.speed = SpeedScales.model_validate(speed or DEFAULT_SPEED)
         self.timing = timing
@@ -347,6 +355,8 @@ class PickAndPlace:
         self._held = held_cube_cover(cube_size, self.grasp_lift, arm.hand, arm.tcp_in_hand)
         self._timed_cache: dict[tuple[bytes, tuple[tuple[str, float, float], ...]], Timed] = {}
         """TOPP-RA motions timed in this ``plan`` (the candidates share their approach and lift)."""
+        self._reach_cache: dict[tuple[float, ...], Reach] = {}
+        """``can_reach``'s answers, by rounded pose."""
 
     def can_reach(
         self, position: Sequence[float], orientation: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
@@ -357,19 +367,27 @@ class PickAndPlace:
         The checks ``plan`` makes before its clearance checks, with its codes and its IK: the cube
         is above the table top and rests on a face, and the pose above it at the lowest transfer
         height (``clearance`` over the cube itself), with the straight descent onto it, is reached
-        within the joint limits from the ready pose turned towards it, at some wrist angle.
+        within the joint limits from the ready pose turned towards it, at some wrist angle. Poses
+        within 0.05 mm and 0.5 mrad (of yaw, modulo a quarter turn) of one asked before get its
+        answer (the loop asks about every cube at every step).
         """
         pick = np.asarray(position, dtype=float)
         try:
             self._above_the_table("pick", pick)
             yaw = cube_yaw(np.asarray(orientation, dtype=float))
-            grasp = pick + np.array([0.0, 0.0, self.grasp_lift])
-            lowest = pick[2] + self.cube_size + self.clearance + self.grasp_lift  # _safe_height, alone
-            above = np.array([grasp[0], grasp[1], lowest])
-            self._descent_options(self.arm.ready.copy(), above, grasp, yaw, np.eye(4), np.eye(4))
+            key = (*np.round(pick, 4).tolist(), round(yaw % QUARTER_TURN, 3))
+            if key not in self._reach_cache:
+                grasp = pick + np.array([0.0, 0.0, self.grasp_lift])
+                lowest = pick[2] + self.cube_size + self.clearance + self.grasp_lift  # _safe_height, alone
+                above = np.array([grasp[0], grasp[1], lowest])
+                try:
+                    self._descent_options(self.arm.ready.copy(), above, grasp, yaw, np.eye(4), np.eye(4))
+                    self._reach_cache[key] = Reach(ok=True)
+                except MotionError as refusal:
+                    self._reach_cache[key] = Reach(ok=False, code=refusal.code, reason=refusal.message)
+            return self._reach_cache[key]
         except MotionError as refusal:
             return Reach(ok=False, code=refusal.code, reason=refusal.message)
-        return Reach(ok=True)
 
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
@@ -896,18 +914,28 @@ class PickAndPlace:
         carry = [timed(path, transfer[0]) for path in motions[1]]
         away = [timed(path, descend_place[0]) for path in motions[2]]
         before_descent = next(start for name, start, _ in _spans(to_grasp) if name == "descend")
-        if gripper_width < self.open_width - 1e-3 and before_descent < self.gripper_time:
+        opening = self._opening_time(gripper_width)
+        if before_descent < opening:
             # The fingers must be open before the hand goes down to the cube.
-            to_grasp.insert(0, dwell("pre_grasp", q_start, self.gripper_time - before_descent))
-        lead = min(self._arrival_lead(to_grasp[-1], base), self.gripper_time)
+            to_grasp.insert(0, dwell("pre_grasp", q_start, opening - before_descent))
+        lead = min(self._arrival_lead(to_grasp[-1], base), self.grasp_time)
         segments = [
             *to_grasp,
-            dwell("close", descend[-1], self.gripper_time - lead),
+            dwell("close", descend[-1], self.grasp_time - lead),
             *carry,
-            dwell("open", descend_place[-1], self.gripper_time),
+            dwell("open", descend_place[-1], self.release_time),
             *away,
         ]
         return segments, lead
+
+    def _opening_time(self, gripper_width: float) -> float:
+        """How long the fingers take to open from ``gripper_width`` to ``open_width`` (none if they
+        are within 1 mm of it; the fixed wait where the fingers' motion is not known)."""
+        if gripper_width >= self.open_width - 1e-3:
+            return 0.0
+        if self._fingers is None:
+            return self.grasp_time
+        return self._fingers.travel_time(gripper_width, self.open_width)
 
     def _arrival_lead(self, arriving: Timed, base: FloatArray) -> float:
         """How long before ``arriving`` ends its TCP comes within ``grasp_lead`` of where it ends
@@ -932,12 +960,13 @@ class PickAndPlace:
             return time_parametrize(name, waypoints, scale, self.limit_margin, self.arm.limits)
 
         pre_grasp = timed("pre_grasp", np.stack([q_start, descend[0]]), speed.pre_grasp)
-        if gripper_width < self.open_width - 1e-3 and pre_grasp.duration < self.gripper_time:
+        opening = self._opening_time(gripper_width)
+        if pre_grasp.duration < opening:
             # The fingers must be open before they reach the cube.
             pre_grasp = (
-                dwell("pre_grasp", q_start, self.gripper_time)
+                dwell("pre_grasp", q_start, opening)
                 if pre_grasp.path is None
-                else pre_grasp.stretched(self.gripper_time / pre_grasp.duration)
+                else pre_grasp.stretched(opening / pre_grasp.duration)
             )
         down = timed("descend", descend, speed.descend)
         # Lifting retraces the descent; time-reversing a time-optimal profile is time-optimal.
@@ -953,11 +982,11 @@ class PickAndPlace:
         segments = [
             pre_grasp,
             down,
-            dwell("close", descend[-1], self.gripper_time),
+            dwell("close", descend[-1], self.grasp_time),
             lift,
             timed("transfer", transfer, speed.transfer),
             down_place,
-            dwell("open", descend_place[-1], self.gripper_time),
+            dwell("open", descend_place[-1], self.release_time),
             retreat,
         ]
         return [enforce_limits(segment, check_rate_hz=1000.0, arm=self.arm) for segment in segments]

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from pickgraph.plugins.motion.clearance import SphereCover
+from pickgraph.plugins.motion.gripper import GripperMotion
 from pickgraph.plugins.motion.kinematics import FloatArray
 from pickgraph.plugins.motion.limits import Limits
 from pickgraph.plugins.motion.panda import PickAndPlace
@@ -68,7 +69,8 @@ class GripperDescription:
 class RobotDescription:
     """A URDF (``package``'s file ``path``, meshes under ``mesh_root`` of the same package) and
     what it cannot say: the arm's joints in order, their acceleration and jerk limits, a ready
-    pose (the fingers pointing down), and the gripper."""
+    pose (the fingers pointing down), a pose out of the way of a camera in front of the workspace
+    (``park``: turned away behind the base), and the gripper."""
 
     name: str
     package: str
@@ -78,6 +80,7 @@ class RobotDescription:
     acceleration: tuple[float, ...]
     jerk: tuple[float, ...]
     ready: tuple[float, ...]
+    park: tuple[float, ...]
     gripper: GripperDescription
 
     def urdf_path(self) -> Path:
@@ -94,11 +97,13 @@ ROBOTS: dict[str, RobotDescription] = {
         path="xarm/xarm6_with_gripper.urdf",
         mesh_root="xarm",
         arm_joints=tuple(f"joint{i}" for i in range(1, 7)),
-        # The URDF gives velocity limits (3.14 rad/s) only. These are the description's choice,
-        # not a datasheet's: a jerk of 500 times the acceleration, as Franka's limits have.
+        # ASSUMED, not UFactory's figures (none found): the URDF gives the velocity limits
+        # (3.14 rad/s) only; 10 rad/s² for every joint, and a jerk of 500 times it, the ratio of
+        # Franka's published limits. A real xArm's controller limits must replace them.
         acceleration=(10.0,) * 6,
         jerk=(5000.0,) * 6,
         ready=(0.0, -0.3, -1.3, 0.0, 1.6, 0.0),
+        park=(2.6, -0.3, -1.3, 0.0, 1.6, 0.0),
         gripper=GripperDescription(
             joints=(
                 ("drive_joint", 1.0),
@@ -170,6 +175,7 @@ class UrdfArm:
     limits: Limits = field(default_factory=lambda: Limits(np.zeros(0), np.zeros(0), np.zeros(0)))
     ready: FloatArray = field(default_factory=lambda: np.zeros(0))
     gripper_max_width: float = 0.0
+    gripper_motion: GripperMotion | None = None  # no description states its fingers' speed
     link_names: tuple[str, ...] = ()
     hand: int = 0
     tcp_in_hand: FloatArray = field(default_factory=lambda: np.eye(4))

@@ -8,7 +8,8 @@ the hand and the fingers collide with the cubes and the table (not with each oth
 that touches a cube other than the one it picks moves it, as it would in the world; the report of
 ``execute`` names every such cube (``knocked``). Trajectories are tracked at 240 Hz by joint drives
 with the planned velocities fed forward; the fingers are prismatic joints driven towards the
-commanded width, a grasp beyond it (they keep squeezing), and a cube moves only by contact.
+commanded width at the Franka Hand's speed (``gripper.FRANKA_HAND``), a grasp beyond it (they keep
+squeezing), and a cube moves only by contact.
 
 Pictures (``picture``): with ``render=True`` SAPIEN's renderer draws the fixed and wrist cameras of
 the cell description (colour, and depth from the camera-frame position); the goal markers are
@@ -26,7 +27,9 @@ Other robots (``robot``, a shipped ``plugins.motion.urdf`` description such as `
 cell loads the description's URDF with SAPIEN's URDF loader (meshes as their convex hulls, mimic
 joints as SAPIEN builds them), drives its arm joints as the Panda's and each gripper joint to the
 angle of the commanded width (a grasp to the width less twice ``URDF_SQUEEZE_M``), and takes the TCP
-from the description; pictures (``render``) need the Panda's hand for the wrist camera.
+from the description; the cell description's wrist camera on the hand (``HAND_LINK``) is mounted
+on the link that holds the TCP, ``HAND_TCP_D`` up the TCP's axis as on the Panda, and the arm parks
+in the description's ``park`` pose for fixed cameras' pictures.
 
 Faults, seeded by ``fault_seed``: ``knock()`` pushes the top cube of a stack off it; ``drop_next()``
 makes the next ``execute`` open the fingers halfway through the move between grasp and release.
@@ -47,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from pickgraph.plugins.motion.gripper import FRANKA_HAND
 from pickgraph.plugins.motion.kinematics import (
     CAPSULES,
     DH_A,
@@ -64,7 +68,7 @@ from pickgraph.plugins.motion.kinematics import (
 )
 from pickgraph.plugins.sim.camera import RayCastCamera
 from pickgraph.plugins.sim.kinematic import READY_Q
-from pickgraph.proto.cell import CameraSpec, CellDescription, pose_matrix
+from pickgraph.proto.cell import HAND_LINK, CameraSpec, CellDescription, matrix_pose, pose_matrix
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.messages import EntityMsg, Pose, SceneGraph
 from pickgraph.proto.motion import ExecutionReport, JointTrajectory
@@ -185,16 +189,58 @@ def _srgb(linear: np.ndarray) -> np.ndarray:
 @dataclass
 class _Rig:
     """The loaded robot as ``execute`` drives it: its arm joints in the planner's order, and for a
-    width the target of each gripper joint; ``tcp_link`` and ``tcp_offset`` place the TCP."""
+    width the target of each gripper joint; ``tcp_link`` and ``tcp_offset`` place the TCP;
+    ``finger_speed`` how fast the gripper joints' targets move (their units a second; None: at
+    once); ``reach`` the arm's joint positions for a TCP pose (from a seed; ``MotionError`` where
+    there are none); ``park`` the arm's pose out of the fixed cameras' view. The cell description's
+    hand (``HAND_LINK``, where wrist cameras are mounted) is the frame ``HAND_TCP_D`` up the TCP's z
+    axis, as on the Panda, whatever the robot."""
 
     arm: list[Any]
     gripper: list[Any]
     targets: Any  # (width m, squeeze: bool) -> one target per gripper joint
     tcp_link: str
     tcp_offset: np.ndarray
+    reach: Any  # (tcp 4x4, seed) -> joint positions
+    park: Sequence[float]
+    finger_speed: float | None = None
+
+    @property
+    def hand_in_link(self) -> np.ndarray:
+        """The hand's frame in ``tcp_link``'s."""
+        hand = np.eye(4)
+        hand[:3, 3] = self.tcp_offset - np.array([0.0, 0.0, HAND_TCP_D])
+        return hand
 
     def open_targets(self) -> list[float]:
         return list(self.targets(1.0, False))
+
+
+@dataclass
+class _FingerRamp:
+    """The gripper joints' drive targets moving towards the commanded ones at ``speed`` (None: set
+    at once), each command's ramp starting from where the joints are (a real gripper moves its
+    fingers from where they stand, at its speed), the ramp's rate fed forward as their velocity."""
+
+    joints: list[Any]
+    speed: float | None
+    wanted: list[float] | None = None
+    target: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def step(self, wanted: list[float], where: Any) -> None:
+        """Drive towards ``wanted`` for one physics step; ``where()`` reads the joints' positions."""
+        if self.speed is None:
+            for joint, target in zip(self.joints, wanted, strict=True):
+                joint.set_drive_target(target)
+            return
+        if wanted != self.wanted:
+            self.wanted, self.target = wanted, where()
+        reach = self.speed * TIMESTEP_S
+        change = np.clip(np.asarray(wanted) - self.target, -reach, reach)
+        self.target = self.target + change
+        for joint, target, rate in zip(self.joints, self.target, change / TIMESTEP_S, strict=True):
+            joint.set_drive_target(float(target))
+            joint.set_drive_velocity_target(float(rate))
 
 
 @dataclass
@@ -319,22 +365,25 @@ class SapienCell:
 
     def _add_cameras(self, sapien: Any, scene: Any) -> dict[str, Any]:
         """SAPIEN cameras for the cell description's: pinhole intrinsics as given (SAPIEN counts
-        pixel centres half a pixel off OpenCV, hence the +0.5), OpenCV axes turned into SAPIEN's."""
-        hand = next(link for link in self._robot.links if link.name == "panda_hand")
+        pixel centres half a pixel off OpenCV, hence the +0.5), OpenCV axes turned into SAPIEN's; a
+        wrist camera on the hand (``HAND_LINK``) is mounted on the link that holds the TCP."""
         cameras = {}
         for spec in self.cell.cameras:
             k = spec.intrinsics
             fovy = 2 * math.atan(spec.height / (2 * k.fy))
             rotation = _pose_matrix(spec.mount_pose if spec.is_wrist else spec.pose)
             rotation[:3, :3] = rotation[:3, :3] @ CV_TO_SAPIEN_CAMERA
-            pose = sapien.Pose(rotation)
             if spec.is_wrist:
+                on_hand = spec.mount_link == HAND_LINK
+                name = self._rig.tcp_link if on_hand else spec.mount_link
+                link = next(link for link in self._robot.links if link.name == name)
+                mount = (self._rig.hand_in_link if on_hand else np.eye(4)) @ rotation
                 camera = scene.add_mounted_camera(
-                    spec.name, hand.entity, pose, spec.width, spec.height, fovy, 0.01, 10.0
+                    spec.name, link.entity, sapien.Pose(mount), spec.width, spec.height, fovy, 0.01, 10.0
                 )
             else:
                 camera = scene.add_camera(spec.name, spec.width, spec.height, fovy, 0.01, 10.0)
-                camera.entity.set_pose(pose)
+                camera.entity.set_pose(sapien.Pose(rotation))
             camera.set_focal_lengths(k.fx, k.fy)
             camera.set_principal_point(k.cx + 0.5, k.cy + 0.5)
             cameras[spec.name] = camera
@@ -359,48 +408,16 @@ class SapienCell:
                 joints[:7],
                 joints[7:],
                 lambda width, squeeze: [min(FINGER_TRAVEL, width / 2) - (SQUEEZE_M if squeeze else 0.0)] * 2,
-                "panda_hand",
+                HAND_LINK,
                 np.array([0.0, 0.0, HAND_TCP_D]),
+                solve_ik,
+                PARK_Q,
+                FRANKA_HAND.width_speed / 2,  # each finger moves half the gap's change
             )
             gripper_gains = FINGER_DRIVE
         else:
-            from pickgraph.plugins.motion.urdf import ROBOTS, load_arm
-
-            if self.robot not in ROBOTS:
-                raise ValueError(f"unknown robot {self.robot!r}; known: panda, {', '.join(sorted(ROBOTS))}")
-            description, arm = ROBOTS[self.robot], load_arm(self.robot)
-            for finger in description.gripper.fingers:
-                loader.set_link_material(finger, FINGER_FRICTION, FINGER_FRICTION, 0.0)
-            with tempfile.TemporaryDirectory() as scratch:
-                path = Path(scratch) / f"{self.robot}.urdf"
-                text = description.urdf_path().read_text()
-                path.write_text(
-                    _simulated_urdf(text, description.package_dirs()[0], self.renderer == "sapien")
-                )
-                builders, _, _ = loader.parse(str(path))
-                # Each gripper joint gets its own drive to its mimic's angle: SAPIEN's tendons for
-                # mimic joints, stiff on the gripper's light links, shake the whole arm.
-                robot = builders[0].build(build_mimic_joints=False)
-            start_q = description.ready if tuple(self.start_q) == tuple(READY_Q) else self.start_q
-            by_name = {joint.name: joint for joint in robot.active_joints}
-            names = [name for name, _ in description.gripper.joints]
-
-            def targets(width: float, squeeze: bool) -> list[float]:
-                wanted = min(width, arm.gripper_max_width) - (2 * URDF_SQUEEZE_M if squeeze else 0.0)
-                return [position for _, position in arm.gripper_positions(wanted)]
-
-            self._rig = _Rig(
-                [by_name[name] for name in description.arm_joints],
-                [by_name[name] for name in names],
-                targets,
-                description.gripper.tcp_link,
-                np.asarray(description.gripper.tcp_xyz, dtype=float),
-            )
+            robot, start_q = self._urdf_robot(loader)
             gripper_gains = URDF_GRIPPER_DRIVE
-            for joint in robot.active_joints:
-                # The URDF's joint friction and damping are a real arm's, which its controller
-                # overcomes; here they only make the drives lag (1-3 cm at the wrist).
-                joint.set_friction(0.0)
         for link in robot.links:
             link.disable_gravity = True  # the drives hold the arm; gravity would make it sag
             for shape in link.get_collision_shapes():
@@ -419,6 +436,48 @@ class SapienCell:
             joint.set_drive_properties(*(gripper_gains if joint in rig.gripper else ARM_DRIVE))
             joint.set_drive_target(target)
         return robot
+
+    def _urdf_robot(self, loader: Any) -> tuple[Any, Sequence[float]]:
+        """A ``plugins.motion.urdf`` description's robot (``robot``) and its start pose; sets
+        ``self._rig``."""
+        from pickgraph.plugins.motion.arm import solve_ik as solve_arm_ik
+        from pickgraph.plugins.motion.urdf import ROBOTS, load_arm
+
+        if self.robot not in ROBOTS:
+            raise ValueError(f"unknown robot {self.robot!r}; known: panda, {', '.join(sorted(ROBOTS))}")
+        description, arm = ROBOTS[self.robot], load_arm(self.robot)
+        for finger in description.gripper.fingers:
+            loader.set_link_material(finger, FINGER_FRICTION, FINGER_FRICTION, 0.0)
+        with tempfile.TemporaryDirectory() as scratch:
+            path = Path(scratch) / f"{self.robot}.urdf"
+            text = description.urdf_path().read_text()
+            path.write_text(_simulated_urdf(text, description.package_dirs()[0], self.renderer == "sapien"))
+            builders, _, _ = loader.parse(str(path))
+            # Each gripper joint gets its own drive to its mimic's angle: SAPIEN's tendons for
+            # mimic joints, stiff on the gripper's light links, shake the whole arm.
+            robot = builders[0].build(build_mimic_joints=False)
+        start_q = description.ready if tuple(self.start_q) == tuple(READY_Q) else self.start_q
+        by_name = {joint.name: joint for joint in robot.active_joints}
+        names = [name for name, _ in description.gripper.joints]
+
+        def targets(width: float, squeeze: bool) -> list[float]:
+            wanted = min(width, arm.gripper_max_width) - (2 * URDF_SQUEEZE_M if squeeze else 0.0)
+            return [position for _, position in arm.gripper_positions(wanted)]
+
+        self._rig = _Rig(
+            [by_name[name] for name in description.arm_joints],
+            [by_name[name] for name in names],
+            targets,
+            description.gripper.tcp_link,
+            np.asarray(description.gripper.tcp_xyz, dtype=float),
+            lambda tcp, seed: solve_arm_ik(arm, tcp, seed),
+            description.park,
+        )
+        for joint in robot.active_joints:
+            # The URDF's joint friction and damping are a real arm's, which its controller
+            # overcomes; here they only make the drives lag (1-3 cm at the wrist).
+            joint.set_friction(0.0)
+        return robot, start_q
 
     def goal_configuration(self) -> SceneGraph:
         return SceneGraph(entities=self._goals)
@@ -445,14 +504,18 @@ class SapienCell:
         return [float(qpos[index[joint.name]]) for joint in self._rig.arm]
 
     def link_pose(self, name: str) -> Pose:
-        """The world pose of one of the robot's links (a wrist camera's mount)."""
+        """The world pose of one of the robot's links, or of its hand (``HAND_LINK``: a wrist
+        camera's mount, see ``_Rig``)."""
+        if name == HAND_LINK:
+            return matrix_pose(self._link_matrix(self._rig.tcp_link) @ self._rig.hand_in_link)
+        return matrix_pose(self._link_matrix(name))
+
+    def _link_matrix(self, name: str) -> np.ndarray:
         link = next(link for link in self._robot.links if link.name == name)
-        pose = link.entity_pose
-        return Pose(position=tuple(float(v) for v in pose.p), orientation=tuple(float(v) for v in pose.q))  # type: ignore[arg-type]
+        return np.asarray(link.entity_pose.to_transformation_matrix(), dtype=float)
 
     def _tcp(self) -> np.ndarray:
-        hand = self.link_pose(self._rig.tcp_link)
-        return _pose_matrix(hand) @ np.append(self._rig.tcp_offset, 1.0)
+        return self._link_matrix(self._rig.tcp_link) @ np.append(self._rig.tcp_offset, 1.0)
 
     def _between_fingers(self) -> _Cube | None:
         """The cube whose centre is within half an edge of the tool centre point (sideways) and an
@@ -493,16 +556,20 @@ class SapienCell:
             drop_step = (grasp_step + release_step) // 2
             self._drop_next = False
         grasped = carried = None
+        ramp = _FingerRamp(fingers, self._rig.finger_speed)
+        finger_index = [[j.name for j in self._robot.active_joints].index(j.name) for j in fingers]
+
+        def where() -> np.ndarray:
+            return np.asarray(self._robot.get_qpos(), dtype=float)[finger_index]
+
         for step in range(steps):
             for k, joint in enumerate(arm):
                 joint.set_drive_target(float(q[step, k]))
                 joint.set_drive_velocity_target(float(qd[step, k]))
             if drop_step is not None and step >= drop_step and step < release_step:
-                for joint, target in zip(fingers, opened, strict=True):
-                    joint.set_drive_target(target)
+                ramp.step(opened, where)
             elif due[step] >= 0:
-                for joint, target in zip(fingers, fingers_at[due[step]], strict=True):
-                    joint.set_drive_target(target)
+                ramp.step(fingers_at[due[step]], where)
             if step == grasp_step:
                 grasped = self._between_fingers()
             if step == release_step and grasped is not None:
@@ -585,7 +652,7 @@ class SapienCell:
             graph = self.goal_configuration() if goal else self.observe()
             return RayCastCamera.of(self.cell, camera, link_pose).render(graph)
         if link_pose is None and not spec.is_wrist:
-            return self._posed(PARK_Q, spec, goal)
+            return self._posed(self._rig.park, spec, goal)
         if link_pose is None:
             return self._rendered(spec, goal)
         assert spec.mount_link is not None
@@ -594,7 +661,10 @@ class SapienCell:
     def _posed(self, arm: Sequence[float] | np.ndarray, spec: CameraSpec, goal: bool) -> RgbdFrame:
         """The picture with the arm's joints at ``arm`` (no physics step: no cube moves), then back."""
         here = self._robot.get_qpos()
-        self._robot.set_qpos(np.concatenate([np.asarray(arm, dtype=float), here[7:]]))
+        posed = np.array(here, dtype=float)
+        names = [joint.name for joint in self._robot.active_joints]
+        posed[[names.index(joint.name) for joint in self._rig.arm]] = arm
+        self._robot.set_qpos(posed)
         try:
             return self._rendered(spec, goal)
         finally:
@@ -602,11 +672,11 @@ class SapienCell:
 
     def _arm_reaching(self, link: str, pose: Pose) -> np.ndarray:
         """Joint positions that put ``link`` (the hand) at ``pose``, from the arm's own."""
-        if link != "panda_hand":
-            raise ValueError(f"a wrist camera on {link!r}: the cell moves cameras on panda_hand only")
+        if link != HAND_LINK:
+            raise ValueError(f"a wrist camera on {link!r}: the cell moves cameras on {HAND_LINK} only")
         tcp = _pose_matrix(pose)
         tcp[:3, 3] += HAND_TCP_D * tcp[:3, 2]  # the tool centre point, down the hand's z axis
-        return solve_ik(tcp, np.asarray(self._robot.get_qpos()[:7], dtype=float))
+        return np.asarray(self._rig.reach(tcp, np.asarray(self.joint_positions, dtype=float)))
 
     def _rendered(self, spec: CameraSpec, goal: bool) -> RgbdFrame:
         import sapien
@@ -634,9 +704,8 @@ class SapienCell:
 PARK_Q = (2.6, -0.5, 0.0, -2.5, 0.0, 1.571, 0.785)
 """The arm turned away behind its base, out of the fixed cameras' view: rendered pictures of a fixed
 camera are taken with the arm there, as a cell moves it out of the way before a picture (the move
-itself is not simulated). With the arm where its last move left it, above the last goal, the
-rendered closed loop completed 20 of 30 12-cube tasks; the failures replayed (seeds 7, 9, 10, 11)
-missed a cube behind the hand, and completed with the arm parked."""
+itself is not simulated), so that the arm hides no cube from them (docs/results.md, "#24
+motion")."""
 
 
 def _pose_matrix(pose: Pose | None) -> np.ndarray:
