@@ -73,7 +73,7 @@ __all__ = [
 _FLAGS = {
     "--objects": "objects", "--types": "types", "--seed": "seed", "--filtered": "filtered", "--cell": "cell",
     "--cell-option": "cell_option", "--cell-file": "cell_file", "--motion": "motion",
-    "--motion-option": "motion_option", "--perception": "perception",
+    "--motion-option": "motion_option", "--robot": "robot", "--perception": "perception",
     "--perception-option": "perception_option",
     "--model": "model", "--no-guard": "guard", "--rgbd": "rgbd", "--render": "render", "--fault": "fault",
     "--fault-step": "fault_step", "--record": "record", "--view": "view", "--gif": "gif", "--still": "still",

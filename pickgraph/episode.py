@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from pickgraph.pickable import Pickable, Unpickable, blocked, short_types, without
@@ -83,6 +83,25 @@ of steps; ``plugin_failed`` a plugin raised something other than a refusal, retu
 type, or took longer than its budget."""
 
 
+@dataclasses.dataclass(frozen=True)
+class RobotPreset:
+    """What ``--robot NAME`` stands for: the motion plugin and its options, and the options of the
+    cells that can hold the robot (by cell plugin name)."""
+
+    motion: str
+    motion_options: tuple[str, ...] = ()
+    cell_options: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+
+
+ROBOT_PRESETS = {
+    "panda": RobotPreset("panda"),
+    "xarm6": RobotPreset("urdf", ('robot="xarm6"',), {"sapien": ('robot="xarm6"',)}),
+}
+"""The robots ``--robot`` names: the Franka Panda (the default plugins), and UFactory's xArm 6 from
+its URDF (``plugins.motion.urdf``; needs the ``urdf`` extra)."""
+RobotName = Literal["panda", "xarm6"]
+
+
 class DemoSettings(BaseModel):
     """Everything an episode (``pickgraph demo``) is run with: the one definition of each flag's
     default and help."""
@@ -114,6 +133,12 @@ class DemoSettings(BaseModel):
     motion: str = Field("panda", description="motion backend: a pickgraph.motion plugin")
     motion_option: tuple[str, ...] = Field(
         (), description="an option for the motion plugin's factory, KEY=VALUE; repeatable"
+    )
+    robot: RobotName | None = Field(
+        None,
+        description="the robot: its motion plugin with its options, and the cell's option that loads "
+        "it (xarm6: --motion urdf, robot=xarm6 for the plugin and the sapien cell; needs "
+        "pickgraph[urdf]); --motion-option and --cell-option add to them",
     )
     perception: str = Field(
         "hsv", description="with --rgbd: the pickgraph.perception plugin that reads the pictures"
@@ -160,6 +185,36 @@ class DemoSettings(BaseModel):
         "cubes outlined and the move drawn, beside a top view with the scores",
     )
     still: Path | None = Field(None, description="draw the first step, as --gif does, into this PNG")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _robot_preset(cls, data: Any) -> Any:
+        """``robot`` fills in its preset's motion plugin and options (``_robot_fits`` refuses a
+        different ``motion``)."""
+        if not isinstance(data, dict) or data.get("robot") not in ROBOT_PRESETS:
+            return data
+        preset = ROBOT_PRESETS[data["robot"]]
+        if data.get("motion", preset.motion) not in (preset.motion, cls.model_fields["motion"].default):
+            return data
+        cell = data.get("cell", cls.model_fields["cell"].default)
+        return {
+            **data,
+            "motion": preset.motion,
+            "motion_option": (*preset.motion_options, *data.get("motion_option", ())),
+            "cell_option": (*preset.cell_options.get(cell, ()), *data.get("cell_option", ())),
+        }
+
+    @field_validator("robot")
+    @classmethod
+    def _robot_fits(cls, robot: RobotName | None, info: ValidationInfo) -> RobotName | None:
+        motion = info.data.get("motion")
+        if robot is not None and motion is not None and motion != ROBOT_PRESETS[robot].motion:
+            raise PydanticCustomError(
+                "robot_motion",
+                "{robot} is planned by --motion {wanted}, not {motion}",
+                {"robot": robot, "wanted": ROBOT_PRESETS[robot].motion, "motion": motion},
+            )
+        return robot
 
     @field_validator("types")
     @classmethod
@@ -277,11 +332,19 @@ class EpisodeReport:
 
 
 def draw_task(
-    options: DemoSettings, description: CellDescription, n_types: int, stack_room_m: float | None
+    options: DemoSettings,
+    description: CellDescription,
+    n_types: int,
+    stack_room_m: float | None,
+    reach: ReachCheck | None = None,
 ) -> Scene:
-    """The task of ``options`` as a user would set it up in the cell: no stack taller than the arm
-    reaches, stacks as far apart as the hand needs to reach down between two (``stack_room_m``, a
-    motion plugin's; the generator's spacing where it says none). Raises SetUpError."""
+    """The task of ``options`` as a user would set it up in the cell: no stack taller than the
+    cell's ``max_stack_m``, stacks as far apart as the hand needs to reach down between two
+    (``stack_room_m``, a motion plugin's; the generator's spacing where it says none), and with a
+    motion plugin's ``reach``, every cube and goal where its arm can pick (or place) one, from above
+    the task's tallest stack (``_within_reach``): tasks are
+    drawn from the seed's generator until one fits (the first, for an arm that reaches the whole
+    workspace), at most ``MAX_TASK_DRAWS``. Raises SetUpError."""
     from pickgraph.policy.generator import TaskSpec, sample_task, sample_unfiltered_task
 
     spec = TaskSpec(
@@ -295,10 +358,33 @@ def draw_task(
         stack_spacing=max(TaskSpec.stack_spacing, stack_room_m or 0.0),
     )
     draw = sample_task if options.filtered else sample_unfiltered_task
-    try:
-        return draw(spec, np.random.default_rng(options.seed))
-    except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
-        raise SetUpError(f"{exc} (the cell's max_stack_m is {description.max_stack_m} m)") from None
+    rng = np.random.default_rng(options.seed)
+    for _ in range(MAX_TASK_DRAWS):
+        try:
+            task = draw(spec, rng)
+        except ValueError as exc:  # e.g. more cubes than the cell's stacks can hold
+            raise SetUpError(f"{exc} (the cell's max_stack_m is {description.max_stack_m} m)") from None
+        if reach is None or _within_reach(task, reach):
+            return task
+    raise SetUpError(f"no task of {MAX_TASK_DRAWS} drawn lies within the arm's reach")
+
+
+MAX_TASK_DRAWS = 500
+"""Tasks ``draw_task`` draws for an arm at most before it gives up: an arm whose reach ends inside
+the workspace (the xArm 6's, near its far edge, sooner above tall stacks) needs several."""
+
+
+def _within_reach(task: Scene, reach: ReachCheck) -> bool:
+    """Whether the arm can pick every cube and goal of ``task`` where it lies, and reach above
+    each stack at the height of the task's tallest (a cube there, as ``can_reach`` asks it: the
+    motions carry cubes over the tallest stack, so an arm whose reach shrinks with height must
+    come down onto every stack from there). The highest first: what an arm fails soonest."""
+    cubes = sorted((*task.objects, *task.goals), key=lambda e: -e.position[2])
+    top = cubes[0].position[2]
+    sites = {(e.position[0], e.position[1], top): e.orientation for e in cubes}
+    return all(reach.can_reach(site, orientation).ok for site, orientation in sites.items()) and all(
+        reach.can_reach(cube.position, cube.orientation).ok for cube in cubes
+    )
 
 
 def _free_port() -> int:
@@ -382,7 +468,8 @@ class Episode:
         motion = self._load("motion", o.motion, o.motion_option, "--motion-option")
         if self.task is None:
             room = motion.stack_room_m if isinstance(motion, StatesHandRoom) else None
-            self.task = draw_task(o, self.description, self.planner.n_types, room)
+            reach = motion if isinstance(motion, ReachCheck) else None
+            self.task = draw_task(o, self.description, self.planner.n_types, room, reach)
         extra = {"fault_seed": o.seed} if o.fault else {}
         cell = self._load(
             "sim", o.cell, o.cell_option, "--cell-option", **extra, **({"render": True} if o.render else {})

@@ -207,6 +207,47 @@ def test_demo_tasks_keep_the_hands_room_between_stacks():
             assert max(stacks.values()) <= cell.max_stack_cubes
 
 
+def test_demo_tasks_lie_within_the_arms_reach():
+    """With a motion plugin's ``ReachCheck``, every cube and goal of the drawn task is where the
+    arm reaches (here a made-up arm that reaches no farther than x = 0.6 m, nor above z = 0.33 m);
+    an arm that reaches everywhere gets the task drawn without it; one that reaches nothing is a
+    set-up error."""
+    from pickgraph.proto.cell import CellDescription
+    from pickgraph.proto.plugins import Reach
+
+    class Short:
+        def __init__(self, x_max: float, z_max: float) -> None:
+            self.x_max, self.z_max = x_max, z_max
+
+        def can_reach(self, position, orientation=(1.0, 0.0, 0.0, 0.0)) -> Reach:
+            ok = position[0] <= self.x_max and position[2] <= self.z_max
+            return Reach(ok=ok, code=None if ok else "unreachable")
+
+    cell = CellDescription.default()
+    for seed in range(5):
+        options = demo.DemoSettings(seed=seed)
+        task = demo.draw_task(options, cell, 5, None, Short(0.6, 0.33))
+        assert all(e.position[0] <= 0.6 and e.position[2] <= 0.33 for e in task.entities)
+        anywhere = demo.draw_task(options, cell, 5, None, Short(1.0, 1.0))
+        assert anywhere.entities == demo.draw_task(options, cell, 5, None).entities
+    with pytest.raises(demo.SetUpError, match="reach"):
+        demo.draw_task(demo.DemoSettings(), cell, 5, None, Short(0.0, 0.0))
+
+
+def test_a_robot_preset_names_its_motion_plugin_and_cell_option():
+    """``--robot xarm6`` is ``--motion urdf`` with ``robot="xarm6"`` for the plugin and the sapien
+    cell (options given besides come after); another motion plugin with it is refused."""
+    import pydantic
+
+    settings = demo.DemoSettings(robot="xarm6", motion_option=("blend=0.02",))
+    assert settings.motion == "urdf"
+    assert settings.motion_option == ('robot="xarm6"', "blend=0.02")
+    assert settings.cell_option == ('robot="xarm6"',)
+    assert demo.DemoSettings(robot="xarm6", cell="kinematic").cell_option == ()
+    with pytest.raises(pydantic.ValidationError, match="urdf"):
+        demo.DemoSettings(robot="xarm6", motion="gantry")
+
+
 Cube = (
     tuple[str, int, tuple[float, float, float]]
     | tuple[str, int, tuple[float, float, float], tuple[float, ...]]
