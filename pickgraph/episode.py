@@ -470,6 +470,8 @@ class Episode:
             room = motion.stack_room_m if isinstance(motion, StatesHandRoom) else None
             reach = motion if isinstance(motion, ReachCheck) else None
             self.task = draw_task(o, self.description, self.planner.n_types, room, reach)
+        self.top_z = max(e.position[2] for e in self.task.entities)
+        """The centre height of the task's highest cube or goal (where ``_within_reach`` asks)."""
         extra = {"fault_seed": o.seed} if o.fault else {}
         cell = self._load(
             "sim", o.cell, o.cell_option, "--cell-option", **extra, **({"render": True} if o.render else {})
@@ -694,6 +696,8 @@ class Episode:
     def _plan(self, reply: DecideReply, around: SceneGraph) -> JointTrajectory:
         """The motion plugin's trajectory for ``reply``'s move; raises its refusal."""
         assert reply.object is not None and reply.target is not None
+        if reply.goal is None:
+            self._set_aside_reachable(reply.target.position)
         picked = Pose(position=reply.object.position, orientation=reply.object.orientation)
         put = Pose(position=reply.target.position, orientation=reply.target.orientation)
         request = MotionRequest.among(picked, put, self.plugins.cell.joint_positions, around)
@@ -701,6 +705,22 @@ class Episode:
         trajectory = guarded("motion", self.options.motion, "plan", self.plugins.motion.plan, request)
         self.report.plan_ms.append((time.perf_counter() - t0) * 1e3)
         return trajectory
+
+    def _set_aside_reachable(self, spot: tuple[float, float, float]) -> None:
+        """Refuse (``MotionRefusal``, at the place) a set-aside spot from which the arm (a
+        ``ReachCheck``) could not pick the cube again from above the task's tallest stack, as
+        ``draw_task`` asks of the task's own cubes: a cube set down out of that reach would be
+        stranded once the stacks are tall."""
+        reach = self.pickable.reach
+        if reach is None:
+            return
+        answer = reach.can_reach((spot[0], spot[1], self.top_z))
+        if not answer.ok:
+            raise MotionRefusal(
+                answer.code or "unreachable",
+                f"the cube could not be picked there again over the task's tallest stack ({answer.reason})",
+                stage="place",
+            )
 
     def _refused(self, reply: DecideReply, exc: BaseException) -> AvoidMove:
         """Say what the motion plugin refused; the move to avoid from now on."""

@@ -355,8 +355,6 @@ class PickAndPlace:
         self._held = held_cube_cover(cube_size, self.grasp_lift, arm.hand, arm.tcp_in_hand)
         self._timed_cache: dict[tuple[bytes, tuple[tuple[str, float, float], ...]], Timed] = {}
         """TOPP-RA motions timed in this ``plan`` (the candidates share their approach and lift)."""
-        self._reach_cache: dict[tuple[float, ...], Reach] = {}
-        """``can_reach``'s answers, by rounded pose."""
 
     def can_reach(
         self, position: Sequence[float], orientation: Sequence[float] = (1.0, 0.0, 0.0, 0.0)
@@ -367,27 +365,19 @@ class PickAndPlace:
         The checks ``plan`` makes before its clearance checks, with its codes and its IK: the cube
         is above the table top and rests on a face, and the pose above it at the lowest transfer
         height (``clearance`` over the cube itself), with the straight descent onto it, is reached
-        within the joint limits from the ready pose turned towards it, at some wrist angle. Poses
-        within 0.05 mm and 0.5 mrad (of yaw, modulo a quarter turn) of one asked before get its
-        answer (the loop asks about every cube at every step).
+        within the joint limits from the ready pose turned towards it, at some wrist angle.
         """
         pick = np.asarray(position, dtype=float)
         try:
             self._above_the_table("pick", pick)
             yaw = cube_yaw(np.asarray(orientation, dtype=float))
-            key = (*np.round(pick, 4).tolist(), round(yaw % QUARTER_TURN, 3))
-            if key not in self._reach_cache:
-                grasp = pick + np.array([0.0, 0.0, self.grasp_lift])
-                lowest = pick[2] + self.cube_size + self.clearance + self.grasp_lift  # _safe_height, alone
-                above = np.array([grasp[0], grasp[1], lowest])
-                try:
-                    self._descent_options(self.arm.ready.copy(), above, grasp, yaw, np.eye(4), np.eye(4))
-                    self._reach_cache[key] = Reach(ok=True)
-                except MotionError as refusal:
-                    self._reach_cache[key] = Reach(ok=False, code=refusal.code, reason=refusal.message)
-            return self._reach_cache[key]
+            grasp = pick + np.array([0.0, 0.0, self.grasp_lift])
+            lowest = pick[2] + self.cube_size + self.clearance + self.grasp_lift  # _safe_height, alone
+            above = np.array([grasp[0], grasp[1], lowest])
+            self._descent_options(self.arm.ready.copy(), above, grasp, yaw, np.eye(4), np.eye(4))
         except MotionError as refusal:
             return Reach(ok=False, code=refusal.code, reason=refusal.message)
+        return Reach(ok=True)
 
     def plan(self, request: MotionRequest) -> JointTrajectory:
         """The whole pick-and-place as a ``JointTrajectory``; raises ``MotionError`` to refuse."""
