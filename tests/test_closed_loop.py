@@ -207,21 +207,25 @@ def test_demo_tasks_keep_the_hands_room_between_stacks():
             assert max(stacks.values()) <= cell.max_stack_cubes
 
 
+class Short:
+    """A made-up arm's ``ReachCheck``: it reaches no farther than ``x_max`` nor higher than ``z_max``."""
+
+    def __init__(self, x_max: float, z_max: float) -> None:
+        self.x_max, self.z_max = x_max, z_max
+
+    def can_reach(self, position, orientation=(1.0, 0.0, 0.0, 0.0)):  # type: ignore[no-untyped-def]
+        from pickgraph.proto.plugins import Reach
+
+        ok = position[0] <= self.x_max and position[2] <= self.z_max
+        return Reach(ok=ok, code=None if ok else "unreachable", reason="" if ok else "too far")
+
+
 def test_demo_tasks_lie_within_the_arms_reach():
     """With a motion plugin's ``ReachCheck``, every cube and goal of the drawn task is where the
     arm reaches (here a made-up arm that reaches no farther than x = 0.6 m, nor above z = 0.33 m);
     an arm that reaches everywhere gets the task drawn without it; one that reaches nothing is a
     set-up error."""
     from pickgraph.proto.cell import CellDescription
-    from pickgraph.proto.plugins import Reach
-
-    class Short:
-        def __init__(self, x_max: float, z_max: float) -> None:
-            self.x_max, self.z_max = x_max, z_max
-
-        def can_reach(self, position, orientation=(1.0, 0.0, 0.0, 0.0)) -> Reach:
-            ok = position[0] <= self.x_max and position[2] <= self.z_max
-            return Reach(ok=ok, code=None if ok else "unreachable")
 
     cell = CellDescription.default()
     for seed in range(5):
@@ -232,6 +236,26 @@ def test_demo_tasks_lie_within_the_arms_reach():
         assert anywhere.entities == demo.draw_task(options, cell, 5, None).entities
     with pytest.raises(demo.SetUpError, match="reach"):
         demo.draw_task(demo.DemoSettings(), cell, 5, None, Short(0.0, 0.0))
+
+
+def test_a_set_aside_spot_the_arm_could_not_pick_from_again_is_refused():
+    """A set-aside spot is refused (at the place) where the arm could not come down onto it from
+    above the task's tallest stack, and taken where it could."""
+    from pickgraph.episode import Episode
+    from pickgraph.pickable import Pickable
+    from pickgraph.proto.cell import CellDescription
+    from pickgraph.proto.motion import MotionRefusal
+
+    cell = CellDescription.default()
+    episode = Episode(demo.DemoSettings(), cell, planner=None)  # type: ignore[arg-type]
+    episode.pickable, episode.top_z = Pickable(cell, Short(0.6, 0.35)), 0.33
+    episode._set_aside_reachable((0.55, 0.1, Z0))
+    with pytest.raises(MotionRefusal, match="tallest stack") as refused:
+        episode._set_aside_reachable((0.65, 0.1, Z0))
+    assert refused.value.code == "unreachable" and refused.value.stage == "place"
+    episode.top_z = 0.37  # taller stacks: the spot the arm reached before is out of reach now
+    with pytest.raises(MotionRefusal):
+        episode._set_aside_reachable((0.55, 0.1, Z0))
 
 
 def test_a_robot_preset_names_its_motion_plugin_and_cell_option():
