@@ -182,3 +182,25 @@ def test_the_sapien_cell_runs_the_urdf_arm_without_knocking_anything() -> None:
         landed = next(e for e in cell.observe().entities if e.id == cube).position
         assert landed == pytest.approx(place, abs=3e-3)
     cell.close()
+
+
+def test_the_cells_hand_on_the_xarm_is_its_tcp_raised_as_on_the_panda() -> None:
+    """The cell description's wrist camera rides on the hand (``HAND_LINK``): on the xArm, the
+    frame ``HAND_TCP_D`` up its TCP's axis (as the Panda's hand is above its TCP), and the cell
+    puts the hand where it is asked (a look from another pose) with the xArm's own IK."""
+    from pickgraph.plugins.motion.kinematics import HAND_TCP_D
+    from pickgraph.proto.cell import HAND_LINK, matrix_pose, pose_matrix
+
+    arm = load_arm("xarm6")
+    cell = registry.load("sim", "sapien", robot="xarm6")
+    cell.reset(SceneGraph(entities=[]))
+    raised = np.eye(4)
+    raised[2, 3] = -HAND_TCP_D
+    hand = pose_matrix(cell.link_pose(HAND_LINK))
+    tcp = arm.forward_kinematics(np.asarray(cell.joint_positions))
+    np.testing.assert_allclose(hand, tcp @ raised, atol=2e-3)
+    wanted = hand.copy()
+    wanted[:3, 3] += (0.05, -0.08, 0.06)
+    q = cell._arm_reaching(HAND_LINK, matrix_pose(wanted))
+    np.testing.assert_allclose(arm.forward_kinematics(q) @ raised, wanted, atol=1e-3)
+    cell.close()
