@@ -371,7 +371,8 @@ def draw_task(
 
 MAX_TASK_DRAWS = 500
 """Tasks ``draw_task`` draws for an arm at most before it gives up: an arm whose reach ends inside
-the workspace (the xArm 6's, near its far edge, sooner above tall stacks) needs several."""
+the workspace (the xArm 6's, near its far edge, sooner above tall stacks) needs several (docs/
+results.md, "#24 motion")."""
 
 
 def _within_reach(task: Scene, reach: ReachCheck) -> bool:
