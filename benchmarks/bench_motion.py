@@ -311,7 +311,10 @@ def main() -> None:
         "--plans", type=int, default=200, help="random requests planned with each timing (200)"
     )
     parser.add_argument(
-        "--gripper-time", type=float, default=None, help="the planners' gripper_time, s (theirs: 0.3)"
+        "--gripper-time",
+        type=float,
+        default=None,
+        help="a fixed gripper_time, s (default: the Franka Hand's modelled waits)",
     )
     parser.add_argument(
         "--crowded", type=int, default=1000, help="crowded requests checked for clearance (1000)"
