@@ -47,6 +47,7 @@ declare -A FOLDER=(
   [test_ros2_bridge]=clients
   [test_ros2_recording]=clients
   [test_ros2_types]=clients
+  [test_rotation]=clients
 
   [test_motion]=plugins
   [test_perception]=plugins
