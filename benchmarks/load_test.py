@@ -18,7 +18,7 @@ fleet's layout, one member of each) and measures, on the example scene stacks_18
 request as one JSON line (``client``, ``start``, ``end`` in wall-clock seconds, ``outcome``: the
 instance that answered or ``error CODE``) until SIGTERM/SIGINT or --seconds; the last line is a
 summary ``{"started": N, "finished": N, "lost": N}`` (lost: never ended, even with an error).
-tests/test_fleet_hosts.py runs it inside network namespaces.
+tests/service/test_fleet_hosts.py runs it inside network namespaces.
 
     .venv/bin/python benchmarks/load_test.py measure [--decisions 2000] [--p99-ms 50]
     .venv/bin/python benchmarks/load_test.py clients --fleet F --mode client --connect E --out FILE

@@ -5,7 +5,7 @@ requests, every bad one answered with its code, RSS flat after warm-up.
     nice -n 10 .venv/bin/python benchmarks/soak_frames.py --minutes 10
     .venv/bin/python benchmarks/soak_frames.py --user-case      # issue 21's frame, once, measured
 
-The frames come from ``tests/frame_cases.py``, which the frames fuzzer (``tests/test_frames_fuzz.py``)
+The frames come from ``tests/frame_cases.py``, which the frames fuzzer (``tests/service/test_frames_fuzz.py``)
 uses too: good ones are ray-cast table scenes ``hsv`` reads whole (a perceive of the current
 cubes, the same as a FrameSet of one view, a decide on the goal and current frames); bad ones a
 pool of ``--pool`` cases, one of each family and the rest at random (depth in the wrong unit, noise,

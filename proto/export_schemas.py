@@ -1,6 +1,6 @@
 """Write the JSON Schema of every wire message to proto/schemas/.
 
-Run ``python -m pickgraph.proto.export_schemas``; the files are committed, and tests/test_proto.py fails
+Run ``python -m pickgraph.proto.export_schemas``; the files are committed, and tests/proto/test_proto.py fails
 when they drift from the models.
 """
 

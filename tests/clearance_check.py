@@ -8,7 +8,7 @@ half the spacing along an axis (0.5 mm) or half a grid diagonal on a surface (1.
 is taken off, and at each sample half of how far the shape's link moves to the next: the check
 can only understate a clearance. ``settled_clearance`` repeats a check that failed on the same
 request sampled at 1 kHz with a 1 mm surface grid, where the slack is a third as large. Used by
-tests/test_motion.py and benchmarks/bench_motion.py.
+tests/plugins/test_motion.py and benchmarks/bench_motion.py.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Good and bad RGB-D frame requests, drawn from a seed: the frames fuzzer
-(``tests/test_frames_fuzz.py``) and the frames soak (``benchmarks/soak_frames.py``) share them.
+(``tests/service/test_frames_fuzz.py``) and the frames soak (``benchmarks/soak_frames.py``) share them.
 
 A ``FrameCase`` is a whole frames payload for ``perceive`` or ``decide`` and what the service must
 answer: a good case a reply (a scene, a decision), a bad one the refusal ``code`` naming ``field``

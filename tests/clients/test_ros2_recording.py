@@ -16,8 +16,8 @@ from pickgraph.clients.ros2 import recording
 from pickgraph.clients.ros2.interfaces import interfaces
 from pickgraph.clients.ros2.recording import EpisodeRecorder, RecordingError, recorded_decisions
 from pickgraph.proto import messages as m
+from tests.clients.test_ros2_types import _trajectory
 from tests.helpers import client_for, render_markers
-from tests.test_ros2_types import _trajectory
 
 STEPS = 3
 EVERY_TOPIC = {

@@ -245,7 +245,7 @@ def test_bridge_is_in_the_ros_graph(ros):
 
 
 def test_trajectory_is_published(ros):
-    from tests.test_ros2_types import _trajectory
+    from tests.clients.test_ros2_types import _trajectory
 
     viewer, bridge = ros["viewer"], ros["bridge"]
     got: list[Any] = []

@@ -17,7 +17,7 @@ from pickgraph.clients.client import PickgraphClient, PickgraphError
 from pickgraph.proto import messages as m
 from pickgraph.service.security import write_security
 from tests.helpers import REPO, example_scene, free_port, unique_fleet
-from tests.test_fleet import router_process  # noqa: F401 (a fixture)
+from tests.service.test_fleet import router_process  # noqa: F401 (a fixture)
 
 pytestmark = pytest.mark.slow
 SHIPPED_MODEL = REPO / "pickgraph" / "models" / "default"

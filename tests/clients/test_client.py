@@ -158,7 +158,7 @@ def test_plain_zenoh_example(service):
 def test_cli_rgbd_inputs(service, tmp_path):
     import cv2
 
-    from tests.test_service import _flat_scene
+    from tests.service.test_service import _flat_scene
 
     goal, current = _flat_scene()
     paths = {}

@@ -37,7 +37,7 @@ def assert_one_line_error(result: subprocess.CompletedProcess, code: int, *words
 @pytest.fixture
 def frames(tmp_path: Path) -> dict[str, str]:
     """A goal and a current frame the tests' marker perception plugin reads back, and their camera."""
-    from tests.test_service import _flat_scene
+    from tests.service.test_service import _flat_scene
 
     paths = {}
     for name, graph in zip(("goal", "current"), _flat_scene(), strict=True):

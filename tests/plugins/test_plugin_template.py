@@ -17,7 +17,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-TEMPLATE = Path(__file__).resolve().parents[1] / "examples" / "plugins"
+TEMPLATE = Path(__file__).resolve().parents[2] / "examples" / "plugins"
 
 BAD_PYPROJECT = """\
 [build-system]

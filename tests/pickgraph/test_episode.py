@@ -17,7 +17,7 @@ from pickgraph.plugins.sim.kinematic import KinematicCell
 from pickgraph.proto.messages import SceneGraph
 from pickgraph.proto.motion import JointTrajectory, MotionRefusal, MotionRequest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 class DividingMotion:

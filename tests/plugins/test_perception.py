@@ -176,7 +176,7 @@ def test_the_shipped_example_frames_show_the_example_scenes():
     """pickgraph/examples/rgbd: the 4-cube example scenes as the default camera sees them."""
     from pickgraph.clients.inputs import load_frame
 
-    examples = Path(__file__).resolve().parents[1] / "pickgraph" / "examples"
+    examples = Path(__file__).resolve().parents[2] / "pickgraph" / "examples"
     perception = HsvDepthPerception(types=5)
     for name, scene in (("goal", "goal_configuration_4.json"), ("current", "current_4.json")):
         rgbd = examples / "rgbd"
