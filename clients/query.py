@@ -79,7 +79,9 @@ class Query:
         # over as it arrives rather than after the query's end.
         session.get(
             key,
-            zenoh.handlers.Callback(on_reply, on_drop),
+            # Run on zenoh's own thread: they only hand the reply over, and a hop to another thread
+            # would cost each request about a millisecond here.
+            zenoh.handlers.Callback(on_reply, on_drop, indirect=False),
             payload=payload,
             encoding=zenoh.Encoding(encoding),
             attachment=deadline_attachment(timeout),  # the service drops work we stopped waiting for
