@@ -46,8 +46,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.clearance_
 
 from pickgraph.plugins.motion import MotionError, PandaPickAndPlace, check_trajectory
 from pickgraph.plugins.motion.kinematics import LIMITS, READY
-from pickgraph.plugins.motion.panda import SampledTrajectory
 from pickgraph.plugins.motion.timing import TimedPath, time_optimal_bound
+from pickgraph.plugins.motion.trajectory import SampledTrajectory
 from pickgraph.proto.geometry import yaw_quaternion
 from pickgraph.proto.messages import Pose
 from pickgraph.proto.motion import MotionRequest

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from pickgraph.plugins.motion import PandaPickAndPlace, SampledTrajectory
 from pickgraph.plugins.motion.kinematics import (
     CAPSULES,
     FINGER_BOXES,
@@ -26,7 +27,6 @@ from pickgraph.plugins.motion.kinematics import (
     READY,
     link_frames,
 )
-from pickgraph.plugins.motion.panda import PandaPickAndPlace, SampledTrajectory
 from pickgraph.proto.geometry import quaternion_to_matrix, yaw_quaternion
 from pickgraph.proto.motion import MotionRequest
 

@@ -30,7 +30,7 @@ from pickgraph.plugins.motion.clearance import SphereCover
 from pickgraph.plugins.motion.gripper import GripperMotion
 from pickgraph.plugins.motion.kinematics import FloatArray
 from pickgraph.plugins.motion.limits import Limits
-from pickgraph.plugins.motion.panda import PickAndPlace
+from pickgraph.plugins.motion.pick_and_place import PickAndPlace
 from pickgraph.proto.cell import CellDescription
 from pickgraph.proto.world import CUBE_EDGE_M
 

@@ -25,7 +25,7 @@ from pickgraph.plugins.motion.kinematics import (
     jacobian,
     solve_ik,
 )
-from pickgraph.plugins.motion.panda import RELEASE_DROP
+from pickgraph.plugins.motion.pick_and_place import RELEASE_DROP
 from pickgraph.proto.geometry import matrix_to_quaternion, quaternion_to_matrix, yaw_quaternion
 from pickgraph.proto.motion import FailureCode, JointTrajectory, MotionFailure, MotionRequest
 from tests.clearance_check import crowded_request, independent_clearance, settled_clearance

@@ -16,7 +16,7 @@ pytest.importorskip("pybullet_data")
 
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.kinematics import MotionError
-from pickgraph.plugins.motion.panda import check_trajectory
+from pickgraph.plugins.motion.trajectory import check_trajectory
 from pickgraph.plugins.motion.urdf import ROBOTS, UrdfPickAndPlace, load_arm
 from pickgraph.proto.geometry import yaw_quaternion
 from pickgraph.proto.messages import EntityMsg, SceneGraph
