@@ -280,7 +280,7 @@ def test_the_fixed_camera_sees_past_the_arm(rendering_cell):
     """A fixed camera's picture is taken with the arm parked out of its view, and the arm put back:
     where the hand is, the picture shows what lies beyond it."""
     from pickgraph.plugins.motion.kinematics import Q_MAX, Q_MIN
-    from pickgraph.plugins.sim.sapien_cell import PARK_Q
+    from pickgraph.plugins.sim.sapien_robot import PARK_Q
 
     assert np.all((Q_MIN <= PARK_Q) & (PARK_Q <= Q_MAX))
     rendering_cell.reset(SceneGraph(entities=[]))
@@ -296,7 +296,7 @@ def test_the_fingers_move_at_the_franka_hands_speed():
     """The simulated fingers close at ``FRANKA_HAND``'s speed, from where they are, not at once:
     the planner's grasp and release waits are what the cell's gripper takes."""
     from pickgraph.plugins.motion.gripper import FRANKA_HAND
-    from pickgraph.plugins.sim.sapien_cell import TIMESTEP_S, _FingerRamp
+    from pickgraph.plugins.sim.sapien_robot import TIMESTEP_S, FingerRamp
 
     cell = cell_with("sapien", [])
     fingers = cell._rig.gripper
@@ -306,7 +306,7 @@ def test_the_fingers_move_at_the_franka_hands_speed():
     def where() -> np.ndarray:
         return np.asarray(cell._robot.get_qpos())[index]
 
-    ramp = _FingerRamp(fingers, cell._rig.finger_speed)
+    ramp = FingerRamp(fingers, cell._rig.finger_speed)
     gaps = []
     for _ in range(round(0.1 / TIMESTEP_S)):  # 10 mm of a 32 mm opening: on air, no contact
         ramp.step(cell._rig.targets(0.0, False), where)
