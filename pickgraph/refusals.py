@@ -2,7 +2,7 @@
 
 A motion plugin refuses a move when a cube is in the way (``MotionRefusal`` with ``entity``, the
 cube in the way). The refusal would come again while both cubes stay put, so it is kept
-(``Standing``) and sent with every request; placements that would wall the refused site in are
+(``StandingRefusals``) and sent with every request; placements that would wall the refused site in are
 deferred. When the guard sets a placed cube aside to clear the way, the cube is held back
 (``HeldBack``) until the refused cube has moved, or the guard would build straight back what was in
 the way. Cubes are found again by where they are: a camera's ids are its own from one picture to
@@ -52,7 +52,7 @@ class HeldBack:
     held: list[HeldCube] = field(default_factory=list)
 
     def hold(
-        self, reply: DecideReply, shown: SceneGraph, refused: list[AvoidMove], cubes: SceneGraph, edge: float
+        self, reply: DecideReply, goals: SceneGraph, refused: list[AvoidMove], cubes: SceneGraph, edge: float
     ) -> None:
         """After a set-aside: hold the cube back if it came out of a goal, for the ``refused`` moves
         (of the ``cubes`` as they were) that named something in the way."""
@@ -66,7 +66,7 @@ class HeldBack:
             for m in refused
             if m.blocker is not None and m.object in where and m.object != reply.object.id
         )
-        for goal in shown.entities:
+        for goal in goals.entities:
             if np.linalg.norm(np.asarray(goal.position) - here) < edge / 2 and waiting:
                 self.held.append(
                     HeldCube(reply.target.position, GOAL_ID_PREFIX + goal.id, goal.type, waiting)
@@ -104,7 +104,7 @@ class StandingRefusal:
 
 
 @dataclass
-class Standing:
+class StandingRefusals:
     """Motions the cell refused because a cube was in the way, kept from step to step while that
     cube and the refused one stay put (the refusal would come again), and the goals each would wall
     in: a refused placement into a goal (or a refused pick) defers placements into the unfilled goals
@@ -139,18 +139,18 @@ class Standing:
         self.refusals = kept
         return out
 
-    def deferred(self, cubes: SceneGraph, shown: SceneGraph, edge: float) -> list[AvoidMove]:
-        """Placements into the unfilled goals that would wall in a standing refused goal."""
-        goals = {GOAL_ID_PREFIX + g.id: g for g in shown.entities}
+    def deferred(self, cubes: SceneGraph, goals: SceneGraph, edge: float) -> list[AvoidMove]:
+        """Placements into the unfilled ``goals`` that would wall in a standing refused goal."""
+        by_id = {GOAL_ID_PREFIX + g.id: g for g in goals.entities}
         walled: list[tuple[str, Position]] = []  # (what was refused, the site)
         for refusal in self.refusals:
             move = refusal.move
             if move.stage == "pick":  # the refused cube's site, while it is there
                 walled.append((f"the pick of {move.object}", refusal.position))
-            elif move.goal in goals and cube_at(cubes, goals[move.goal].position, edge) is None:
-                walled.append((f"goal {goals[move.goal].id}", goals[move.goal].position))
+            elif move.goal in by_id and cube_at(cubes, by_id[move.goal].position, edge) is None:
+                walled.append((f"goal {by_id[move.goal].id}", by_id[move.goal].position))
         out = []
-        for goal in shown.entities:
+        for goal in goals.entities:
             if cube_at(cubes, goal.position, edge) is not None:
                 continue
             for what, site in walled:

@@ -14,6 +14,7 @@ from pickgraph import demo, episode
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.panda import PandaPickAndPlace
 from pickgraph.plugins.sim.kinematic import KinematicCell
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.messages import SceneGraph
 from pickgraph.proto.motion import JointTrajectory, MotionRefusal, MotionRequest
 
@@ -146,6 +147,18 @@ def _raise(exc: BaseException) -> None:
     raise exc
 
 
+def test_a_refusal_is_a_coded_error_with_a_motion_failure_code():
+    class CodedAttribute(RuntimeError):
+        code = "no_clearance"
+
+    assert episode.is_refusal(MotionRefusal("no_clearance", "a cube is in the way"))
+    assert episode.is_refusal(CodedError("unreachable", "too far"))  # the earlier releases' contract
+    assert not episode.is_refusal(CodedError("malformed_json", "not a failure code"))
+    assert not episode.is_refusal(CodedAttribute())  # a code attribute alone is duck typing
+    with pytest.raises(episode.PluginFailure, match="raised CodedAttribute"):
+        episode.guarded("motion", "x", "plan", _raise, CodedAttribute())
+
+
 def test_options_reach_every_plugin_and_bad_ones_are_set_up_errors(installed, planner):
     report, _ = _play(planner, motion_option=("keep_clear=0.012",))
     assert report.completed
@@ -156,11 +169,11 @@ def test_options_reach_every_plugin_and_bad_ones_are_set_up_errors(installed, pl
 
 
 def test_the_panda_states_its_capabilities_through_the_protocols():
-    from pickgraph.proto.plugins import ReachCheck, StatesHandRoom
+    from pickgraph.proto.plugins import InjectsFaults, ReachCheck, StatesHandRoom
 
     panda = PandaPickAndPlace()
     assert isinstance(panda, StatesHandRoom) and isinstance(panda, ReachCheck)
-    assert not isinstance(KinematicCell(), episode.InjectsFaults)
+    assert not isinstance(KinematicCell(), InjectsFaults)
 
 
 def test_nothing_under_pickgraph_imports_a_shipped_plugin_by_module_path():
@@ -168,8 +181,8 @@ def test_nothing_under_pickgraph_imports_a_shipped_plugin_by_module_path():
     shipped = {ep.value.split(":")[0] for group in registry.GROUPS for ep in entry_points(group=group)}
     shipped = {module for module in shipped if module.startswith("pickgraph.")}
     assert {"pickgraph.plugins.perception.hsv", "pickgraph.plugins.motion.panda"} <= shipped
-    for path in (REPO / "pickgraph").glob("*.py"):
+    for path in (REPO / "pickgraph").rglob("*.py"):
         tree = ast.parse(path.read_text())
         imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
         imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-        assert not imported & shipped, (path.name, imported & shipped)
+        assert not imported & shipped, (str(path.relative_to(REPO)), imported & shipped)

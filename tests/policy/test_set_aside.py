@@ -354,7 +354,7 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
     it stands, placements into the unfilled goals above its goal's level, within the hand's
     footprint, are deferred."""
     from pickgraph.proto.messages import AvoidMove, SceneGraph
-    from pickgraph.refusals import Standing
+    from pickgraph.refusals import StandingRefusals
     from pickgraph.service.convert import graph_of
 
     # Goal g0 alone at x = 0.35; a stack g1 (type 0) < g2 (type 1) at x = 0.41, 6 cm away.
@@ -362,12 +362,13 @@ def test_refusals_stand_while_their_blocker_stays_and_defer_the_goals_that_would
     objects = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "object"])
     shown = SceneGraph(entities=[e for e in graph_of(scene).entities if e.kind == "goal"])
     refused = AvoidMove(object="o0", goal="goal/g0", blocker="o1", reason="no_clearance")
-    standing = Standing(footprint=0.114)
+    standing = StandingRefusals(footprint=0.114)
     standing.add([refused, refused, AvoidMove(object="o2", goal="goal/g1", reason="no blocker")], objects)
     assert [(m.object, m.goal) for m in standing.moves(objects, scene.edge)] == [("o0", "goal/g0")]
     deferred = standing.deferred(objects, shown, scene.edge)
     assert {(m.object, m.goal) for m in deferred} == {("o1", "goal/g2")}  # above g0's level, 6 cm away
-    assert Standing(footprint=0.05, refusals=standing.refusals).deferred(objects, shown, scene.edge) == []
+    narrower = StandingRefusals(footprint=0.05, refusals=standing.refusals)
+    assert narrower.deferred(objects, shown, scene.edge) == []
     # The blocker moved: the refusal is gone, and so are the deferrals.
     moved = scene.moved(1, (0.6, 0.15, scene.objects[1].position[2]), scene.objects[1].orientation)
     after = SceneGraph(entities=[e for e in graph_of(moved).entities if e.kind == "object"])
