@@ -32,29 +32,6 @@ COMMANDS = {
     "replay": "pickgraph.clients.commands.replay",
 }
 
-# demo's texts stay here until pickgraph/demo.py defines them as HELP and DESCRIPTION.
-DEMO_HELP = "run one pick-and-place task in closed loop through the decision service"
-DEMO_DESCRIPTION = """\
-Run one pick-and-place task in closed loop: a planner service on a loopback port, a robot
-cell (the sapien physics cell by default) with a task laid out in it, and a loop that asks
-the service which cube to pick and where to put it (a goal, or a free spot to set it aside),
-plans the move with a motion plugin and executes it, until every goal is filled. Each step
-is printed; the end compares the cell with the goal configuration.
-
-Main options: --objects, --types, --seed, --filtered (the task drawn), --cell, --motion,
---perception (the plugins, each with --*-option KEY=VALUE), --rgbd (the service sees only
-camera pictures), --no-guard, --fault knock|drop, --record FOLDER (a rosbag2 bag),
---view FILE.rrd, --gif FILE.gif, --still FILE.png (pictures of every step).
-
-Exit status: 0 every goal filled, 3 a person must help (needs_help), 4 a plugin failed,
-1 the loop stopped otherwise, 2 a set-up error.
-
-examples:
-  pickgraph demo
-  pickgraph demo --objects 8 --types 3 --cell kinematic --rgbd --gif episode.gif
-"""
-HELD_TEXTS = {"demo": (DEMO_HELP, DEMO_DESCRIPTION)}
-
 
 class _Parser(argparse.ArgumentParser):
     """argparse with its mistakes on one line: the usage of a command with thirty flags hides the
@@ -77,11 +54,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)
-        help_line, description = HELD_TEXTS.get(name) or (module.HELP, module.DESCRIPTION)
         sub_parser = sub.add_parser(
             name,
-            help=help_line,
-            description=description,
+            help=module.HELP,
+            description=module.DESCRIPTION,
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         if command is None or name == command:

@@ -70,6 +70,27 @@ __all__ = [
     "SetUpError", "add_arguments", "draw_task", "play", "run", "settings_of",
 ]  # fmt: skip
 
+HELP = "run one pick-and-place task in closed loop through the decision service"
+DESCRIPTION = """\
+Run one pick-and-place task in closed loop: a planner service on a loopback port, a robot
+cell (the sapien physics cell by default) with a task laid out in it, and a loop that asks
+the service which cube to pick and where to put it (a goal, or a free spot to set it aside),
+plans the move with a motion plugin and executes it, until every goal is filled. Each step
+is printed; the end compares the cell with the goal configuration.
+
+Main options: --objects, --types, --seed, --filtered (the task drawn), --cell, --motion,
+--perception (the plugins, each with --*-option KEY=VALUE), --rgbd (the service sees only
+camera pictures), --no-guard, --fault knock|drop, --record FOLDER (a rosbag2 bag),
+--view FILE.rrd, --gif FILE.gif, --still FILE.png (pictures of every step).
+
+Exit status: 0 every goal filled, 3 a person must help (needs_help), 4 a plugin failed,
+1 the loop stopped otherwise, 2 a set-up error.
+
+examples:
+  pickgraph demo
+  pickgraph demo --objects 8 --types 3 --cell kinematic --rgbd --gif episode.gif
+"""
+
 _FLAGS = {
     "--objects": "objects", "--types": "types", "--seed": "seed", "--filtered": "filtered", "--cell": "cell",
     "--cell-option": "cell_option", "--cell-file": "cell_file", "--motion": "motion",
