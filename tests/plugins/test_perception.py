@@ -16,6 +16,7 @@ from pickgraph.policy.generator import TaskSpec, sample_task
 from pickgraph.policy.scenarios import pyramid_goals
 from pickgraph.proto import messages as m
 from pickgraph.proto.cell import CellDescription, TypeColour, look_at
+from pickgraph.proto.errors import ProtocolError
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.geometry import quaternion_to_matrix, wrap_quarter_turn, yaw_quaternion
 from pickgraph.proto.plugins import PerceptionPlugin
@@ -687,7 +688,6 @@ def test_footprints_are_the_same_on_the_grid_and_without_it():
 def _checked(frame: RgbdFrame, **header_changes):
     """``frame`` through a frames payload (its header's ``a__b`` set to the value given) and the
     service's checks (``scene_frame``): the frame, or the ProtocolError."""
-    from pickgraph.proto.errors import ProtocolError
     from pickgraph.proto.frames import decode_frames
     from tests.frame_cases import perceive_payload
 
@@ -734,7 +734,7 @@ def test_depth_that_cannot_show_a_table_scene_is_refused_naming_the_field(depth,
         "counts": rng.integers(0, 65536, frame.depth.shape).astype(np.uint16),
     }[depth]
     error = _checked(RgbdFrame(frame.colour, values, frame.camera, depth_unit_m=1.0), depth_unit_m=unit)
-    assert getattr(error, "code", None) == code, error
+    assert isinstance(error, ProtocolError) and error.code == code, error
     assert error.field.startswith("depth") or error.field.startswith("frame.depth"), error.field
     assert words in error.message
 
@@ -764,7 +764,8 @@ def test_depth_that_cannot_show_a_table_scene_is_refused_naming_the_field(depth,
 def test_cameras_and_arrays_that_cannot_be_are_refused_naming_the_field(changes, code, field):
     frame = NOISY.render(m.SceneGraph(entities=[cube("a", 1, 0.5, 0.0)]))
     error = _checked(frame, **changes)
-    assert (getattr(error, "code", None), getattr(error, "field", None)) == (code, field), error
+    assert isinstance(error, ProtocolError), error
+    assert (error.code, error.field) == (code, field), error
 
 
 def test_a_good_frame_passes_and_a_nearly_unit_camera_quaternion_is_normalised():

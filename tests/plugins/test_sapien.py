@@ -8,6 +8,7 @@ import pytest
 from pickgraph import demo
 from pickgraph.plugins import registry
 from pickgraph.plugins.motion.kinematics import HAND_TCP_D, Q_MAX, Q_MIN, READY, forward_kinematics
+from pickgraph.proto.errors import CodedError
 from pickgraph.proto.geometry import quaternion_to_matrix
 from pickgraph.proto.messages import EntityMsg, SceneGraph
 from pickgraph.proto.world import CUBE_EDGE_M
@@ -100,7 +101,7 @@ def test_a_stack_in_the_hands_way_is_knocked_and_reported():
     # Told of them, the planner refuses rather than knock them.
     with pytest.raises(Exception) as refusal:
         motion.plan(pick_and_place(cell, (0.45, -0.1, Z0), (0.55, 0.1, Z0)))
-    assert getattr(refusal.value, "code", None) == "no_clearance"
+    assert isinstance(refusal.value, CodedError) and refusal.value.code == "no_clearance"
 
 
 def test_faults_knock_a_stack_and_drop_a_cube_the_same_way_for_a_seed():
