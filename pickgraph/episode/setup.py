@@ -105,7 +105,7 @@ class EpisodeSetUp:
             reach = motion if isinstance(motion, ReachCheck) else None
             self.task = draw_task(o, self.description, self.planner.n_types, room, reach)
         self.top_z = max(e.position[2] for e in self.task.entities)
-        """The centre height of the task's highest cube or goal (where ``_within_reach`` asks)."""
+        """The centre height of the task's highest cube or goal (where ``draw_task`` checks the reach)."""
         extra = {"fault_seed": o.seed} if o.fault else {}
         cell = self._load(
             "sim", o.cell, o.cell_option, "--cell-option", **extra, **({"render": True} if o.render else {})
