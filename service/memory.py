@@ -11,7 +11,6 @@ glibc it does nothing. Measurements: docs/results.md, "Protocol/service notes mo
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import gc
 import logging
 
@@ -25,9 +24,8 @@ GC_YOUNG_THRESHOLD = 20_000
 hundred objects and frees them itself, almost none in cycles, so the default's collections under
 load are wasted (docs/results.md)."""
 
-_libc_name = ctypes.util.find_library("c")
-try:
-    _malloc_trim = ctypes.CDLL(_libc_name).malloc_trim if _libc_name else None
+try:  # the process's own symbols: glibc's, without asking ldconfig where libc is
+    _malloc_trim = ctypes.CDLL(None).malloc_trim
 except (OSError, AttributeError):  # not glibc
     _malloc_trim = None
 
