@@ -28,6 +28,7 @@ from pickgraph.policy.planner import Planner
 from pickgraph.policy.rules import TaskState
 from pickgraph.policy.training import TrainConfig, train
 from pickgraph.policy.training_data import DataConfig
+from tests.helpers import REPO
 
 PLOTS = {"table1": ["table1_heatmap.png"], "fig4": ["fig4.png"], "ablations": ["training_curves.png"]}
 
@@ -239,7 +240,7 @@ def test_a_model_spec_trains_with_the_training_defaults_but_the_papers_four_type
     assert spec.train_config() == paper_types
 
 
-COMMITTED = Path(__file__).parent.parent / "docs" / "results" / "experiments"
+COMMITTED = REPO / "docs" / "results" / "experiments"
 
 
 @pytest.mark.parametrize("name", list(EXPERIMENTS))
