@@ -204,3 +204,22 @@ def test_the_cells_hand_on_the_xarm_is_its_tcp_raised_as_on_the_panda() -> None:
     q = cell._arm_reaching(HAND_LINK, matrix_pose(wanted))
     np.testing.assert_allclose(arm.forward_kinematics(q) @ raised, wanted, atol=1e-3)
     cell.close()
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+@pytest.mark.parametrize("path", ["scene graphs", "rgbd"])
+def test_the_xarm_closes_the_loop_through_the_service(capsys, path: str) -> None:
+    """``pickgraph demo --robot xarm6``: the urdf motion plugin and the sapien cell with the xArm,
+    deciding through the service from scene graphs or from the cell's (ray-cast) camera frames; every
+    goal filled, nothing knocked."""
+    import argparse
+
+    from pickgraph import demo
+
+    parser = argparse.ArgumentParser()
+    demo.add_arguments(parser)
+    flags = ["--robot", "xarm6", "--cell", "sapien", "--objects", "6", "--types", "3", "--seed", "1"]
+    assert demo.run(parser.parse_args([*flags, *(["--rgbd"] if path == "rgbd" else [])])) == 0
+    out = capsys.readouterr().out
+    assert "6/6 goals filled" in out and "knocked" not in out, out[-2000:]
