@@ -108,6 +108,17 @@ def zenoh_reason(exc: BaseException) -> str:
     return " ".join(line for line in lines if line.strip("^-"))
 
 
+def lease_entries(lease_ms: int) -> dict[str, str]:
+    """Zenoh config entries for a lease of ``lease_ms``: the lease itself, and the longest a message
+    that must not be dropped may wait for room on a link before the link is closed, the same time
+    (zenoh's own is 5 s: a router whose link to a cut-off host fills up would hold every message it
+    routes for that long, whatever the lease)."""
+    return {
+        "transport/link/tx/lease": str(lease_ms),
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": str(lease_ms * 1000),  # µs
+    }
+
+
 def session_entries(
     mode: str | None, listen: list[str] | None, connect: list[str] | None, *, defaults: bool
 ) -> dict[str, str]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import logging
+from collections.abc import Callable
 
 log = logging.getLogger("pickgraph.service")
 
@@ -24,6 +25,7 @@ GC_YOUNG_THRESHOLD = 20_000
 hundred objects and frees them itself, almost none in cycles, so the default's collections under
 load are wasted (docs/results.md)."""
 
+_malloc_trim: Callable[[int], int] | None
 try:  # the process's own symbols: glibc's, without asking ldconfig where libc is
     _malloc_trim = ctypes.CDLL(None).malloc_trim
 except (OSError, AttributeError):  # not glibc

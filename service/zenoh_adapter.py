@@ -15,7 +15,13 @@ from typing import Any
 
 import zenoh
 
-from pickgraph.proto.transport import DEFAULT_ENDPOINT, JSON_ENCODING, SHARED_ENDPOINTS, session_entries
+from pickgraph.proto.transport import (
+    DEFAULT_ENDPOINT,
+    JSON_ENCODING,
+    SHARED_ENDPOINTS,
+    lease_entries,
+    session_entries,
+)
 from pickgraph.service.jobs import Job
 from pickgraph.service.settings import TRANSPORT_MAX_MESSAGE_BYTES, ServiceSettings
 
@@ -39,7 +45,7 @@ def zenoh_config(settings: ServiceSettings) -> zenoh.Config:
         defaults=not from_file,
     )
     if settings.lease_ms is not None:
-        entries["transport/link/tx/lease"] = str(settings.lease_ms)
+        entries |= lease_entries(settings.lease_ms)
     entries["transport/link/rx/max_message_size"] = str(TRANSPORT_MAX_MESSAGE_BYTES)
     for key, value in entries.items():
         config.insert_json5(key, value)

@@ -71,14 +71,14 @@ def router_config(
 ):  # -> zenoh.Config (zenoh is imported late: --help stays fast)
     import zenoh
 
-    from pickgraph.proto.transport import session_entries
+    from pickgraph.proto.transport import lease_entries, session_entries
 
     config = zenoh.Config.from_file(str(config_file)) if config_file is not None else zenoh.Config()
     if listen is None and config_file is None:
         listen = [DEFAULT_ENDPOINT]
     entries = session_entries("router", listen, connect, defaults=config_file is None)
     if lease_ms is not None:
-        entries["transport/link/tx/lease"] = str(lease_ms)
+        entries |= lease_entries(lease_ms)
     for key, value in entries.items():
         config.insert_json5(key, value)
     return config

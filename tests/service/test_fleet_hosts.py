@@ -186,6 +186,9 @@ ZENOH_CONFIG = {
     # zenoh's 10 s, so that an instance whose router went silent reaches the other one soon, and a
     # router retries its pair's link at least every 2 s rather than waiting on SYN back-off.
     "transport": {"unicast": {"open_timeout": 1000}},
+    # A client-mode instance that lost its router tries the routers again after 250 ms, doubling to
+    # 1 s, not after zenoh's 1 s doubling to 4 s: with a 3 s cut its side's clients would wait.
+    "connect": {"retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2.0}},
 }
 """Every router's and instance's --zenoh-config (the flags add mode, endpoints and lease)."""
 
@@ -317,20 +320,16 @@ def test_clients_decide_again_within_a_second_when_a_hosts_link_goes_down(fleet:
     )
 
 
-@pytest.mark.skipif(
-    not os.environ.get("PICKGRAPH_PARTITION_TEST"),
-    reason="PICKGRAPH_PARTITION_TEST=1 runs it: under load the cut-off side's clients wait out a whole "
-    "request timeout on an instance across the cut (seen in CI, both attempts; issue 26 stays open)",
-)
 def test_a_partition_heals_both_sides_deciding_meanwhile(fleet: Fleet, tmp_path: Path):
     """Host a (router A, alpha) is cut off from b and c for 3 s: the clients on each side keep
     deciding on the instances of their side; every request ends with an answer or an error reply;
     within 2 s of the link coming back the clients on each side reach every instance, and a new
     ``info --all`` process started at the heal lists the whole fleet before 5 s.
 
-    Twice in about 30 runs the cut-off side's clients got no answer from their own instance for
-    about 10 s (not explained yet; docs/results.md, "Fleet scale"): the partition is tried a
-    second time before the test fails, and the first attempt's failure is printed."""
+    On a loaded machine (load average 3-12 on 2 cores) one side's clients sometimes got no answer
+    from their own side's instances from the cut to the heal (not explained: docs/results.md,
+    "Fleet with hedged requests"); on a quiet one it was not seen. The partition is tried a second
+    time before the test fails, and the first attempt's failure is printed."""
     for attempt in (1, 2):
         try:
             _partition_heals(fleet, tmp_path / f"attempt{attempt}")
