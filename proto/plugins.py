@@ -156,6 +156,16 @@ class ReachCheck(Protocol):
     ) -> Reach: ...
 
 
+@runtime_checkable
+class StatesReadyJoints(Protocol):
+    """An optional capability of a motion plugin: joints its arm may start a motion from (radians,
+    in the plugin's own joint order; the fingers pointing down, clear of the workspace). Checks
+    that have no cell of this arm plan from them (``pickgraph plugin check``)."""
+
+    @property
+    def ready_joints(self) -> tuple[float, ...]: ...
+
+
 # --- cells ----------------------------------------------------------------------------------------
 
 

@@ -23,7 +23,7 @@ from pickgraph.proto.motion import (
     MotionRefusal,
     MotionRequest,
 )
-from pickgraph.proto.plugins import Reach, ReachCheck, StatesHandRoom
+from pickgraph.proto.plugins import Reach, ReachCheck, StatesHandRoom, StatesReadyJoints
 
 FAILURE_CODES = frozenset(typing.get_args(FailureCode))
 GRASP_TOL_EDGES = 0.4
@@ -76,11 +76,14 @@ def _cells_first(name: str) -> list[str]:
 def _start_joints(
     plugin: Any, name: str, layout: Layout, context: Mapping[str, Any], joints: Sequence[float] | None
 ) -> tuple[list[float], str]:
-    """The joints the motions start from: ``--joints``, or the joints of the first installed cell
-    (after reset) that the plugin plans from. A cell whose joints made ``plan`` fail with anything
-    but a refusal is used too: the plan rows then show the failure."""
+    """The joints the motions start from: ``--joints``, the plugin's own (``StatesReadyJoints``),
+    or the joints of the first installed cell (after reset) that the plugin plans from. A cell
+    whose joints made ``plan`` fail with anything but a refusal is used too: the plan rows then
+    show the failure."""
     if joints is not None:
         return list(joints), f"--joints ({len(joints)} values)"
+    if isinstance(plugin, StatesReadyJoints):
+        return list(plugin.ready_joints), f"the plugin's ready joints ({len(plugin.ready_joints)} values)"
     buggy: tuple[list[float], str] | None = None
     tried = []
     for cell_name in _cells_first(name):

@@ -362,8 +362,8 @@ def load_arm(robot: str) -> UrdfArm:
 class UrdfPickAndPlace(PickAndPlace):
     """Entry point ``urdf`` of ``pickgraph.motion``: the primitive of ``panda`` for the arm of a
     shipped ``RobotDescription`` (option ``robot``, default ``xarm6``); the other options are
-    ``PickAndPlace``'s. Its ``stack_room_m``, ``footprint_radius_m`` (``StatesHandRoom``) and
-    ``can_reach`` (``ReachCheck``) are its own arm's."""
+    ``PickAndPlace``'s. Its ``stack_room_m``, ``footprint_radius_m`` (``StatesHandRoom``),
+    ``can_reach`` (``ReachCheck``) and ``ready_joints`` (``StatesReadyJoints``) are its own arm's."""
 
     def __init__(
         self,
@@ -390,6 +390,11 @@ class UrdfPickAndPlace(PickAndPlace):
                 tcp = world @ to_tcp[:3, :3].T + to_tcp[:3, 3]
                 reach = max(reach, float((np.hypot(tcp[:, 0], tcp[:, 1]) + radii).max()))
         return reach
+
+    @property
+    def ready_joints(self) -> tuple[float, ...]:
+        """``StatesReadyJoints``: the robot description's ready pose."""
+        return tuple(float(q) for q in self.arm.ready)
 
     @property
     def footprint_radius_m(self) -> float:

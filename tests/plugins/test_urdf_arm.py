@@ -223,3 +223,15 @@ def test_the_xarm_closes_the_loop_through_the_service(capsys, path: str) -> None
     assert demo.run(parser.parse_args([*flags, *(["--rgbd"] if path == "rgbd" else [])])) == 0
     out = capsys.readouterr().out
     assert "6/6 goals filled" in out and "knocked" not in out, out[-2000:]
+
+
+def test_the_urdf_plugin_passes_plugin_check_from_its_own_ready_joints(planner: UrdfPickAndPlace) -> None:
+    """No installed cell has the xArm's six joints: the check plans from the joints the plugin
+    states (``StatesReadyJoints``), the robot description's ready pose."""
+    from pickgraph.plugin_check import check_plugin
+    from pickgraph.proto.plugins import StatesReadyJoints
+
+    assert isinstance(planner, StatesReadyJoints) and planner.ready_joints == ROBOTS["xarm6"].ready
+    report = check_plugin("motion", "urdf")
+    report.assert_ok()
+    assert "the plugin's ready joints (6 values)" in str(report)
