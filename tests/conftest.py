@@ -14,13 +14,18 @@ import pytest
 import zenoh
 
 from pickgraph.proto.messages import SceneGraph
-from tests.helpers import MarkerPerception, ServeProcess, endpoint, free_port, unique_fleet
+from tests.helpers import MarkerPerception, RouterProcess, ServeProcess, endpoint, free_port, unique_fleet
 
 # ==== Markers: `zenoh` (opens a zenoh session in the test process) and `subprocess` (runs another
 # program). Given by the fixtures a test uses and by the list below; a test that starts either
 # without its marker fails at teardown, naming what it started.
 
-FIXTURE_MARKS = {"service_factory": "zenoh", "router": "zenoh", "serve_process": "subprocess"}
+FIXTURE_MARKS = {
+    "service_factory": "zenoh",
+    "router": "zenoh",
+    "serve_process": "subprocess",
+    "router_process": "subprocess",
+}
 """Every test using one of these fixtures (directly or through another fixture) gets its marker."""
 
 MARKS: dict[str, tuple[str, ...]] = {
@@ -210,3 +215,17 @@ def rendering_cell():
         pytest.skip("no Vulkan device: SAPIEN's renderer needs Mesa >= 24.3 (./dev setup installs it)")
     yield cell
     cell.close()
+
+
+@pytest.fixture
+def router_process() -> Iterator:
+    started: list[RouterProcess] = []
+
+    def start(*args: str) -> RouterProcess:
+        started.append(RouterProcess(*args))
+        return started[-1]
+
+    yield start
+    for router in started:
+        if router.process.poll() is None:
+            router.kill()

@@ -23,7 +23,7 @@ from pickgraph.policy.scene import Entity, Scene
 from pickgraph.proto.frames import RgbdFrame
 from pickgraph.proto.geometry import quaternion_to_matrix
 from pickgraph.proto.messages import CameraInfo, EntityMsg, Intrinsics, Pose, SceneGraph
-from pickgraph.proto.motion import MotionRequest
+from pickgraph.proto.motion import GripperCommand, JointTrajectory, MotionRequest, Segment
 from pickgraph.proto.world import CUBE_EDGE_M, TABLE_Z_M
 
 REPO = Path(__file__).resolve().parents[1]
@@ -226,3 +226,66 @@ class ServeProcess:
                 self.process.kill()
                 self.process.wait()
         return time.monotonic() - start
+
+
+def flat_scene() -> tuple[SceneGraph, SceneGraph]:
+    """Cubes side by side on the table (no two on one camera ray): a goal and a current graph."""
+    goal = SceneGraph(
+        entities=[
+            EntityMsg(id=f"g{i}", kind="object", type=t, position=(0.45 + 0.05 * i, 0.08, 0.21))
+            for i, t in enumerate((0, 1, 1))
+        ]
+    )
+    current = SceneGraph(
+        entities=[
+            EntityMsg(id=f"o{i}", kind="object", type=t, position=(0.42 + 0.06 * i, -0.1, 0.21))
+            for i, t in enumerate((1, 0, 1))
+        ]
+    )
+    return goal, current
+
+
+def sample_trajectory() -> JointTrajectory:
+    """A short two-joint trajectory with one gripper command and one segment."""
+    return JointTrajectory(
+        joint_names=["j1", "j2"],
+        times=[0.0, 0.5, 1.0],
+        positions=[[0.0, 0.0], [0.1, 0.2], [0.2, 0.4]],
+        velocities=[[0.0, 0.0], [0.2, 0.4], [0.0, 0.0]],
+        accelerations=[[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+        gripper=[GripperCommand(t=0.5, width=0.02, force=20.0)],
+        segments=[Segment(name="transfer", t_start=0.0, t_end=1.0)],
+        tcp_positions=[(0.4, 0.0, 0.3)] * 3,
+        tcp_quaternions=[(0.0, 1.0, 0.0, 0.0)] * 3,
+    )
+
+
+class RouterProcess:
+    """``pickgraph router`` in a subprocess; ``wait_ready`` until it printed its ready line."""
+
+    def __init__(self, *args: str):
+        self.args = list(args)
+        command = [sys.executable, "-m", "pickgraph", "router", *args]
+        self.process = subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO
+        )
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip())
+            if line.startswith("pickgraph router: ready"):
+                self._ready.set()
+
+    def wait_ready(self, timeout: float = 20.0) -> RouterProcess:
+        if not self._ready.wait(timeout):
+            self.process.kill()
+            raise AssertionError("pickgraph router did not get ready:\n" + "\n".join(self.lines))
+        return self
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.wait()

@@ -37,10 +37,10 @@ def assert_one_line_error(result: subprocess.CompletedProcess, code: int, *words
 @pytest.fixture
 def frames(tmp_path: Path) -> dict[str, str]:
     """A goal and a current frame the tests' marker perception plugin reads back, and their camera."""
-    from tests.service.test_service import _flat_scene
+    from tests.helpers import flat_scene
 
     paths = {}
-    for name, graph in zip(("goal", "current"), _flat_scene(), strict=True):
+    for name, graph in zip(("goal", "current"), flat_scene(), strict=True):
         frame = render_markers(graph)
         paths[f"{name}_colour"] = str(tmp_path / f"{name}.png")
         paths[f"{name}_depth"] = str(tmp_path / f"{name}_depth.png")

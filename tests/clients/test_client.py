@@ -158,9 +158,9 @@ def test_plain_zenoh_example(service):
 def test_cli_rgbd_inputs(service, tmp_path):
     import cv2
 
-    from tests.service.test_service import _flat_scene
+    from tests.helpers import flat_scene
 
-    goal, current = _flat_scene()
+    goal, current = flat_scene()
     paths = {}
     for name, graph in (("goal", goal), ("current", current)):
         frame = render_markers(graph)

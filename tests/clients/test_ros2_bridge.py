@@ -245,7 +245,7 @@ def test_bridge_is_in_the_ros_graph(ros):
 
 
 def test_trajectory_is_published(ros):
-    from tests.clients.test_ros2_types import _trajectory
+    from tests.helpers import sample_trajectory
 
     viewer, bridge = ros["viewer"], ros["bridge"]
     got: list[Any] = []
@@ -256,7 +256,7 @@ def test_trajectory_is_published(ros):
     )
     give_up = time.monotonic() + 10.0
     while not got and time.monotonic() < give_up:
-        bridge.publish_trajectory(_trajectory(), 5.0)
+        bridge.publish_trajectory(sample_trajectory(), 5.0)
         time.sleep(0.1)
     assert got and list(got[0].joint_names) == ["j1", "j2"] and len(got[0].points) == 3
     assert convert.seconds_of(got[0].points[-1].time_from_start) == 1.0

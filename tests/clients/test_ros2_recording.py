@@ -16,8 +16,7 @@ from pickgraph.clients.ros2 import recording
 from pickgraph.clients.ros2.interfaces import interfaces
 from pickgraph.clients.ros2.recording import EpisodeRecorder, RecordingError, recorded_decisions
 from pickgraph.proto import messages as m
-from tests.clients.test_ros2_types import _trajectory
-from tests.helpers import client_for, render_markers
+from tests.helpers import client_for, render_markers, sample_trajectory
 
 STEPS = 3
 EVERY_TOPIC = {
@@ -80,8 +79,8 @@ def episode(tmp_path, service) -> tuple[Path, list[m.DecideReply]]:
             bag.frame(t, render_markers(current), camera="fixed")
             bag.scene(t, recording.RecordedDecision(step, t, request, reply).scene)
             bag.decision(t, request, reply)
-            bag.trajectory(t + 0.1, _trajectory())
-            assert bag.joint_states(t + 0.1, _trajectory(), rate_hz=4.0) == 3
+            bag.trajectory(t + 0.1, sample_trajectory())
+            assert bag.joint_states(t + 0.1, sample_trajectory(), rate_hz=4.0) == 3
             replies.append(reply)
             current = _moved(current, reply)
         assert bag.steps == STEPS

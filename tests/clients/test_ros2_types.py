@@ -15,8 +15,7 @@ from pickgraph.clients.ros2.interfaces import (
     interfaces,
 )
 from pickgraph.proto import messages as m
-from pickgraph.proto.motion import GripperCommand, JointTrajectory, Segment
-from tests.helpers import DOWNWARD_CAMERA, render_markers
+from tests.helpers import DOWNWARD_CAMERA, render_markers, sample_trajectory
 
 # RIHS01 hashes published by ROS's own tools (rosidl_generator_type_description), each with where.
 DESIGN_DOC = "ros2/rmw_zenoh docs/design.md (commit 2feea92b), key expression examples"
@@ -179,7 +178,7 @@ def test_cdr_of_the_talker_sample_and_round_trips(types):
     for typename, message in (
         ("visualization_msgs/msg/MarkerArray", convert.ros_markers(types, _scene(), 1.0)),
         ("tf2_msgs/msg/TFMessage", convert.ros_transforms(types, _scene(), 1.0)),
-        ("trajectory_msgs/msg/JointTrajectory", convert.ros_trajectory(types, _trajectory(), 1.0)),
+        ("trajectory_msgs/msg/JointTrajectory", convert.ros_trajectory(types, sample_trajectory(), 1.0)),
         ("sensor_msgs/msg/JointState", convert.ros_joint_state(types, ["a", "b"], [0.1, 0.2], [0.0, 1.0])),
     ):
         data = types.serialize(message, typename)
@@ -408,18 +407,4 @@ def _reply() -> m.DecideReply:
         goal_scores={"goal/g0": 0.8},
         model_id="pg-test",
         instance="test",
-    )
-
-
-def _trajectory() -> JointTrajectory:
-    return JointTrajectory(
-        joint_names=["j1", "j2"],
-        times=[0.0, 0.5, 1.0],
-        positions=[[0.0, 0.0], [0.1, 0.2], [0.2, 0.4]],
-        velocities=[[0.0, 0.0], [0.2, 0.4], [0.0, 0.0]],
-        accelerations=[[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
-        gripper=[GripperCommand(t=0.5, width=0.02, force=20.0)],
-        segments=[Segment(name="transfer", t_start=0.0, t_end=1.0)],
-        tcp_positions=[(0.4, 0.0, 0.3)] * 3,
-        tcp_quaternions=[(0.0, 1.0, 0.0, 0.0)] * 3,
     )

@@ -14,60 +14,14 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
 from contextlib import ExitStack
 
 import pytest
 
 from pickgraph.proto import messages as m
-from tests.helpers import EXAMPLES, REPO, endpoint, free_port, unique_fleet
+from tests.helpers import EXAMPLES, REPO, RouterProcess, endpoint, free_port, unique_fleet
 
 pytestmark = pytest.mark.slow
-
-
-class RouterProcess:
-    """``pickgraph router`` in a subprocess; ``wait_ready`` until it printed its ready line."""
-
-    def __init__(self, *args: str):
-        self.args = list(args)
-        command = [sys.executable, "-m", "pickgraph", "router", *args]
-        self.process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO
-        )
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            self.lines.append(line.rstrip())
-            if line.startswith("pickgraph router: ready"):
-                self._ready.set()
-
-    def wait_ready(self, timeout: float = 20.0) -> RouterProcess:
-        if not self._ready.wait(timeout):
-            self.process.kill()
-            raise AssertionError("pickgraph router did not get ready:\n" + "\n".join(self.lines))
-        return self
-
-    def kill(self) -> None:
-        self.process.kill()
-        self.process.wait()
-
-
-@pytest.fixture
-def router_process() -> Iterator:
-    started: list[RouterProcess] = []
-
-    def start(*args: str) -> RouterProcess:
-        started.append(RouterProcess(*args))
-        return started[-1]
-
-    yield start
-    for router in started:
-        if router.process.poll() is None:
-            router.kill()
 
 
 def cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:

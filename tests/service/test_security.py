@@ -17,7 +17,6 @@ from pickgraph.clients.client import PickgraphClient, PickgraphError
 from pickgraph.proto import messages as m
 from pickgraph.service.security import write_security
 from tests.helpers import REPO, example_scene, free_port, unique_fleet
-from tests.service.test_fleet import router_process  # noqa: F401 (a fixture)
 
 pytestmark = pytest.mark.slow
 SHIPPED_MODEL = REPO / "pickgraph" / "models" / "default"
@@ -67,7 +66,7 @@ def test_init_security_writes_private_secrets_and_says_how_to_use_them(tmp_path)
 
 
 @pytest.fixture
-def secure_fleet(tmp_path, router_process, serve_process):  # noqa: F811
+def secure_fleet(tmp_path, router_process, serve_process):
     """A router and one instance ``secure`` (taking models) on the generated configs:
     (files, router port, fleet)."""
     port, fleet = free_port(), unique_fleet()

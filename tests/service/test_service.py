@@ -13,7 +13,7 @@ from pickgraph.clients.client import PickgraphError
 from pickgraph.proto import messages as m
 from pickgraph.proto.transport import FRAMES_ENCODING
 from pickgraph.service.convert import scene_of
-from tests.helpers import EXAMPLES, client_for, example_scene, render_markers
+from tests.helpers import EXAMPLES, client_for, example_scene, flat_scene, render_markers
 
 
 @pytest.fixture
@@ -161,25 +161,8 @@ def test_oversized_frame_and_broken_frames_payload(service, raw_session):
     assert raw_get(raw_session, service.settings.keys.shared("decide"), good_request())[0] == "ok"
 
 
-def _flat_scene() -> tuple[m.SceneGraph, m.SceneGraph]:
-    """Cubes side by side on the table (no two on one camera ray): a goal and a current graph."""
-    goal = m.SceneGraph(
-        entities=[
-            m.EntityMsg(id=f"g{i}", kind="object", type=t, position=(0.45 + 0.05 * i, 0.08, 0.21))
-            for i, t in enumerate((0, 1, 1))
-        ]
-    )
-    current = m.SceneGraph(
-        entities=[
-            m.EntityMsg(id=f"o{i}", kind="object", type=t, position=(0.42 + 0.06 * i, -0.1, 0.21))
-            for i, t in enumerate((1, 0, 1))
-        ]
-    )
-    return goal, current
-
-
 def test_rgbd_perceive_and_decide(service, marker_perception):
-    goal, current = _flat_scene()
+    goal, current = flat_scene()
     with client_for(service) as client:
         perceived = client.perceive(render_markers(goal))
         assert perceived.plugin == "MarkerPerception" and len(perceived.scene.entities) == 3
@@ -200,7 +183,7 @@ def test_rgbd_perceive_and_decide(service, marker_perception):
 
 def test_no_perception_plugin(service_factory):
     bare = service_factory(instance="bare")
-    goal, current = _flat_scene()
+    goal, current = flat_scene()
     with client_for(bare) as client, pytest.raises(PickgraphError) as caught:
         client.decide(goal=render_markers(goal), current=current)
     assert caught.value.code == "no_perception_plugin"
@@ -213,14 +196,14 @@ def test_perception_failure_is_reported(service_factory):
             raise RuntimeError("lens cap on")
 
     broken = service_factory(perception=Broken(), instance="broken")
-    goal, _ = _flat_scene()
+    goal, _ = flat_scene()
     with client_for(broken) as client, pytest.raises(PickgraphError) as caught:
         client.perceive(render_markers(goal))
     assert caught.value.code == "perception_failed" and "lens cap on" in caught.value.message
 
 
 def test_cubes_on_an_edge_long_quaternions_and_empty_goal_sets_get_their_own_answers(service):
-    goal, current = _flat_scene()
+    goal, current = flat_scene()
     scene = [*current.entities, *(e.model_copy(update={"kind": "goal"}) for e in goal.entities)]
     on_edge = scene[0].model_copy(update={"orientation": (0.9239, 0.3827, 0.0, 0.0)})
     too_long = scene[0].model_copy(update={"orientation": (2.0, 0.0, 0.0, 0.0)})
@@ -254,7 +237,7 @@ def test_what_perception_returns_is_checked_like_a_scene(service_factory, positi
             return m.SceneGraph(entities=cubes)
 
     impossible = service_factory(perception=Impossible(), instance="impossible")
-    goal, current = _flat_scene()
+    goal, current = flat_scene()
     with client_for(impossible) as client:
         with pytest.raises(PickgraphError) as caught:
             client.perceive(render_markers(goal))
