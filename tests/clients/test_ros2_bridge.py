@@ -218,21 +218,24 @@ def test_bridge_decides_on_camera_frames_and_as_a_ros_service(ros, service):
 def test_bridge_is_in_the_ros_graph(ros):
     viewer, bridge = ros["viewer"], ros["bridge"]
     types = viewer.types
+    expected = {
+        ("NN", None),
+        *(("MS", topic) for topic in CAMERA_TOPICS),
+        *(("SS", f"/pickgraph_bridge/{name}") for name in ("memorise_goal", "decide_now", "decide")),
+        *(
+            ("MP", f"/pickgraph_bridge/{name}")
+            for name in ("decision", "decision_json", "scene", "scene_markers", "trajectory")
+        ),
+    }
     give_up = time.monotonic() + 10.0
-    while True:
+    while True:  # the tokens arrive one by one, in no set order
         tokens = viewer.graph()
         mine = [t for t in tokens if t.node == "pickgraph_bridge"]
         kinds = {(t.kind, t.name) for t in mine}
-        if ("SS", "/pickgraph_bridge/decide") in kinds or time.monotonic() > give_up:
+        if expected <= kinds or time.monotonic() > give_up:
             break
         time.sleep(0.1)
-    assert ("NN", None) in kinds
-    for topic in CAMERA_TOPICS:
-        assert ("MS", topic) in kinds
-    for name in ("memorise_goal", "decide_now", "decide"):
-        assert ("SS", f"/pickgraph_bridge/{name}") in kinds
-    for name in ("decision", "decision_json", "scene", "scene_markers", "trajectory"):
-        assert ("MP", f"/pickgraph_bridge/{name}") in kinds
+    assert expected <= kinds, expected - kinds
     decide = next(t for t in mine if t.name == "/pickgraph_bridge/decide")
     assert decide.typename == "pickgraph_msgs/srv/Decide"
     assert decide.type_hash == types.type_hash("pickgraph_msgs/srv/Decide")
