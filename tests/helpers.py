@@ -188,16 +188,20 @@ def client_for(service, **options):
     return PickgraphClient(fleet=settings.fleet, connect=list(settings.listen), **options)
 
 
-class ServeProcess:
-    """``pickgraph serve`` in a subprocess; ``ready`` when it printed its ready line."""
+class PickgraphProcess:
+    """``python -m pickgraph COMMAND ARGS`` in a subprocess, its output kept in ``lines``; ready when
+    it printed ``pickgraph COMMAND: ready``."""
 
-    def __init__(self, args: list[str], model_path: Path | None, env: dict[str, str] | None = None):
-        command = [sys.executable, "-m", "pickgraph", "serve", *args]
-        if model_path is not None:
-            command += ["--model", str(model_path)]
-        env = {**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"}
+    def __init__(self, command: str, args: list[str], env: dict[str, str] | None = None):
+        self.command = command
+        self.args = list(args)
         self.process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO
+            [sys.executable, "-m", "pickgraph", command, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
+            cwd=REPO,
         )
         self.lines: list[str] = []
         self._ready = threading.Event()
@@ -207,13 +211,27 @@ class ServeProcess:
         assert self.process.stdout is not None
         for line in self.process.stdout:
             self.lines.append(line.rstrip())
-            if line.startswith("pickgraph serve: ready"):
+            if line.startswith(f"pickgraph {self.command}: ready"):
                 self._ready.set()
 
     def wait_ready(self, timeout: float = 30.0) -> None:
         if not self._ready.wait(timeout):
-            self.stop()
-            raise AssertionError("pickgraph serve did not get ready:\n" + "\n".join(self.lines))
+            self.kill()
+            raise AssertionError(f"pickgraph {self.command} did not get ready:\n" + "\n".join(self.lines))
+
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+
+
+class ServeProcess(PickgraphProcess):
+    """``pickgraph serve`` in a subprocess (with the test session's model, when there is one)."""
+
+    def __init__(self, args: list[str], model_path: Path | None, env: dict[str, str] | None = None):
+        super().__init__(
+            "serve", [*args, *(["--model", str(model_path)] if model_path is not None else [])], env
+        )
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 5.0) -> float:
         """Send ``sig``; seconds until the process was gone."""
@@ -260,32 +278,12 @@ def sample_trajectory() -> JointTrajectory:
     )
 
 
-class RouterProcess:
-    """``pickgraph router`` in a subprocess; ``wait_ready`` until it printed its ready line."""
+class RouterProcess(PickgraphProcess):
+    """``pickgraph router`` in a subprocess."""
 
     def __init__(self, *args: str):
-        self.args = list(args)
-        command = [sys.executable, "-m", "pickgraph", "router", *args]
-        self.process = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO
-        )
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
+        super().__init__("router", list(args))
 
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            self.lines.append(line.rstrip())
-            if line.startswith("pickgraph router: ready"):
-                self._ready.set()
-
-    def wait_ready(self, timeout: float = 20.0) -> RouterProcess:
-        if not self._ready.wait(timeout):
-            self.process.kill()
-            raise AssertionError("pickgraph router did not get ready:\n" + "\n".join(self.lines))
+    def wait_ready(self, timeout: float = 20.0) -> RouterProcess:  # type: ignore[override]
+        super().wait_ready(timeout)
         return self
-
-    def kill(self) -> None:
-        self.process.kill()
-        self.process.wait()
