@@ -20,7 +20,8 @@ mounted on the link that holds the TCP, ``HAND_TCP_D`` up the TCP's axis as on t
 
 Faults, seeded by ``fault_seed``: ``knock()`` pushes the top cube of a stack off it; ``drop_next()``
 makes the next ``execute`` open the fingers halfway through the move between grasp and release.
-Measured working values (friction, masses, drive gains) are those of ../shared/notes/sapien.md.
+Friction, masses and drive gains are working values for grasping 2 cm cubes (sapien_robot.py,
+sapien_scene.py).
 """
 
 from __future__ import annotations
